@@ -1,0 +1,41 @@
+# Two commands on a fresh machine: `make run` and `make test`.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+ARGS ?=
+
+.PHONY: run test test-slow lint format bench clean
+
+$(BIN)/python:
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (or make PYTHON=python3)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+
+# torch is installed first, pinned, so pip takes the local CPU build instead of a CUDA one.
+$(STAMP): $(BIN)/python pyproject.toml constraints.txt
+	$(BIN)/pip install -q -c constraints.txt torch
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
+	@touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/marketsim run scenarios/five_platforms.yaml $(ARGS)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest $(ARGS)
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow $(ARGS)
+
+lint: $(STAMP)
+	$(BIN)/ruff check marketsim agents tests benchmarks tools
+	$(BIN)/ruff format --check marketsim agents tests benchmarks tools
+
+format: $(STAMP)
+	$(BIN)/ruff format marketsim agents tests benchmarks tools
+	$(BIN)/ruff check --fix marketsim agents tests benchmarks tools
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_env.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache

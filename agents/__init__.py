@@ -1,0 +1,10 @@
+"""Who acts in the market: rule-based policies and learners behind one interface.
+
+``agents.make(kind, observation_space, action_space, seed=None, **params)`` builds an agent;
+``agents.load(path)`` restores a saved one. See ``agents.base.Agent`` for the interface.
+"""
+
+from agents import rules  # noqa: F401  (registers the rule kinds)
+from agents.base import Agent, ObservationLayout, agent_class, kinds, load, make, param_names
+
+__all__ = ["Agent", "ObservationLayout", "agent_class", "kinds", "load", "make", "param_names"]

@@ -1,0 +1,191 @@
+"""The agent interface (SPEC section 7) and the registry behind ``agents.make``.
+
+An agent maps one platform's observation to one action. It never sees the environment object;
+what it knows of the grid comes in through its constructor (``layout``), so the same agent class
+works on ``MarketEnv`` grid observations and on any flat Box observation.
+"""
+
+from __future__ import annotations
+
+import inspect
+import pickle
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """What an agent may know about a grid observation of shape (C, H, W).
+
+    Attributes:
+        channels: channel names in order (``MarketEnv.observation_channels``).
+        cell_ij: (n_cells, 2) row and column of each action index in the matrix.
+        shape: (H, W) of the matrix.
+    """
+
+    channels: tuple[str, ...]
+    cell_ij: np.ndarray
+    shape: tuple[int, int]
+
+    def channel(self, name: str) -> int:
+        """Index of a named channel; KeyError naming the known ones if absent."""
+        try:
+            return self.channels.index(name)
+        except ValueError:
+            raise KeyError(f"no observation channel {name!r}; channels: {self.channels}") from None
+
+    def per_cell(self, obs: np.ndarray, name: str) -> np.ndarray:
+        """The values of channel ``name`` at each cell, in action order (..., n_cells)."""
+        plane = np.asarray(obs)[..., self.channel(name), :, :]
+        return plane[..., self.cell_ij[:, 0], self.cell_ij[:, 1]]
+
+
+class Agent:
+    """Base class of every policy. Subclasses override ``act`` and, if they learn, ``observe``.
+
+    Args:
+        observation_space: the platform's observation space.
+        action_space: a Box; actions are returned inside its bounds.
+        seed: seed of the agent's own generators (exploration, initialisation).
+        layout: grid layout for (C, H, W) observations; None for flat observations.
+    """
+
+    kind: ClassVar[str] = ""
+    learns: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        seed: int | None = None,
+        layout: ObservationLayout | None = None,
+    ) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise TypeError(f"{self.kind}: action space must be a Box, got {action_space}")
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.seed = seed
+        self.layout = layout
+        self.params: dict[str, Any] = {}
+
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        """The action for ``obs``; ``explore`` adds the learner's exploration noise."""
+        raise NotImplementedError
+
+    def observe(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> dict[str, float]:
+        """Store a transition and learn from it. Returns training statistics (may be empty)."""
+        return {}
+
+    def begin_episode(self) -> None:
+        """Called before the first ``act`` of an episode."""
+
+    def end_episode(self) -> dict[str, float]:
+        """Called after the last ``observe`` of an episode. Returns the episode's statistics."""
+        return {}
+
+    def save(self, path: str | Path) -> None:
+        """Write everything needed to restore this agent with ``agents.load``."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump({"kind": self.kind, "agent": self}, fh)
+        tmp.replace(path)
+
+    def _constant(self, value: float | np.ndarray) -> np.ndarray:
+        """An action of the action space's shape, clipped to its bounds."""
+        low, high = self.action_space.low, self.action_space.high
+        action = np.broadcast_to(np.asarray(value, dtype=np.float32), self.action_space.shape)
+        return np.clip(action, low, high).astype(self.action_space.dtype)
+
+
+_REGISTRY: dict[str, Callable[..., Agent]] = {}
+
+
+def register(kind: str) -> Callable[[type[Agent]], type[Agent]]:
+    """Class decorator: make ``kind`` available to ``agents.make``."""
+
+    def deco(cls: type[Agent]) -> type[Agent]:
+        if kind in _REGISTRY:
+            raise ValueError(f"agent kind {kind!r} registered twice")
+        cls.kind = kind
+        _REGISTRY[kind] = cls
+        return cls
+
+    return deco
+
+
+def kinds() -> tuple[str, ...]:
+    """The registered agent kinds."""
+    return tuple(sorted(_REGISTRY))
+
+
+def agent_class(kind: str) -> type[Agent]:
+    """The class behind ``kind``; ValueError naming the known kinds if unknown."""
+    try:
+        return _REGISTRY[kind]  # type: ignore[return-value]
+    except KeyError:
+        raise ValueError(f"unknown agent kind {kind!r}; known kinds: {', '.join(kinds())}") from None
+
+
+def param_names(kind: str) -> tuple[str, ...]:
+    """The parameters ``agents.make(kind, ...)`` accepts beyond the common ones."""
+    sig = inspect.signature(agent_class(kind).__init__)
+    common = {"self", "observation_space", "action_space", "seed", "layout"}
+    return tuple(p for p in sig.parameters if p not in common)
+
+
+def make(
+    kind: str,
+    observation_space: spaces.Space,
+    action_space: spaces.Box,
+    seed: int | None = None,
+    **params: Any,
+) -> Agent:
+    """Build an agent of ``kind``. Unknown parameters are a ValueError naming them.
+
+    ``layout`` (an ``ObservationLayout``) may be passed among ``params`` for grid observations.
+    """
+    cls = agent_class(kind)
+    layout = params.pop("layout", None)
+    unknown = sorted(set(params) - set(param_names(kind)))
+    if unknown:
+        raise ValueError(
+            f"{kind}: unknown parameter(s) {', '.join(unknown)}; "
+            f"known: {', '.join(param_names(kind)) or 'none'}"
+        )
+    return cls(observation_space, action_space, seed=seed, layout=layout, **params)
+
+
+def load(path: str | Path) -> Agent:
+    """Restore an agent written by ``Agent.save``."""
+    path = Path(path)
+    if path.is_dir():
+        loader = getattr(agent_class(_dir_kind(path)), "load_dir", None)
+        if loader is None:
+            raise ValueError(f"{path}: not an agent checkpoint")
+        return loader(path)
+    with open(path, "rb") as fh:
+        blob = pickle.load(fh)
+    if not isinstance(blob, dict) or "agent" not in blob:
+        raise ValueError(f"{path}: not an agent checkpoint")
+    return blob["agent"]
+
+
+def _dir_kind(path: Path) -> str:
+    meta = path / "kind.txt"
+    if not meta.exists():
+        raise ValueError(f"{path}: not an agent checkpoint (no kind.txt)")
+    return meta.read_text().strip()
