@@ -137,7 +137,9 @@ def agent_class(kind: str) -> type[Agent]:
     try:
         return _REGISTRY[kind]  # type: ignore[return-value]
     except KeyError:
-        raise ValueError(f"unknown agent kind {kind!r}; known kinds: {', '.join(kinds())}") from None
+        raise ValueError(
+            f"unknown agent kind {kind!r}; known kinds: {', '.join(kinds())}"
+        ) from None
 
 
 def param_names(kind: str) -> tuple[str, ...]:

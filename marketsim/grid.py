@@ -52,7 +52,7 @@ class HexGrid:
         cells: H3 cell ids in action order.
         center: the centre cell (ring 0).
         resolution: H3 resolution of the cells.
-        local_ij: (n, 2) H3 local IJ coordinates relative to ``center``.
+        local_ij: (n, 2) H3 local IJ coordinates, shifted so that ``center`` is (0, 0).
         ij: (n, 2) (row, column) of each cell in the observation matrix.
         shape: (height, width) of the observation matrix.
         mask: (height, width) bool, True where a cell sits.
@@ -115,7 +115,8 @@ class HexGrid:
             raise ValueError(f"centre {center!r} is not one of the cells")
 
         local = np.array([h3.cell_to_local_ij(center, c) for c in cells], dtype=np.int64)
-        local = local.reshape(-1, 2)
+        # Local IJ has an arbitrary anchor: make the centre (0, 0).
+        local = local.reshape(-1, 2) - np.array(h3.cell_to_local_ij(center, center))
         ring = hex_distance(local[:, 0], local[:, 1])
         order = np.lexsort((local[:, 1], local[:, 0], ring))
         cells = [cells[k] for k in order]

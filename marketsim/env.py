@@ -1,0 +1,328 @@
+"""``MarketEnv``: the market as a PettingZoo ``ParallelEnv`` of all platforms.
+
+Agents
+    ``platform_1`` ... ``platform_P`` (P = 5 for the built-in profile), all acting every
+    interval.
+
+Observation (per platform, its own view only; SPEC section 5)
+    float32 array (C, H, W) on the grid's matrix (``env.grid``: 7 x 7 for the default 37
+    cells; positions outside the grid are 0). Channels, in ``env.observation_channels`` order:
+
+    ============ ==================================================================
+    idle_on      own idle drivers with the discount option on, as left by the last action
+    idle_off     own idle drivers with the option off
+    orders_1..3  orders of type 1, 2, 3 waiting in the cell (the interval's arrivals are in)
+    last_action  the platform's own action of the previous interval (0 at the first)
+    matched_1..3 own drivers matched in the previous interval, per order type, by the cell
+                 the driver was matched in
+    time_sin     sin(2 pi t / T), t the interval about to be decided, T the day
+    time_cos     cos(2 pi t / T)
+    mask         1 where a cell sits
+    ============ ==================================================================
+
+Action
+    ``Box(0, 1, (n_cells,), float32)``: per cell (in ``env.grid.cells`` order) the share of the
+    platform's idle drivers who accept Discount Express orders. Values outside [0, 1] are
+    clipped; NaN, inf or a wrong shape raise ``ValueError`` naming the platform.
+
+Reward
+    The fares of the orders the platform's drivers were matched to in the interval (Standard
+    f(d) = 0.6 + 0.4 d, Discount 0.7 f(d), d the trip's grid distance).
+
+Episode
+    One day of ``horizon`` intervals (96 of 15 minutes). The last interval returns
+    ``terminations`` True for every agent (a finite-horizon problem), and ``env.agents``
+    becomes empty. There is no truncation.
+
+Info (``infos[platform]``)
+    ``revenue``, ``revenue_standard``, ``revenue_discount``, ``matched_1..3``, ``idle_drivers``,
+    ``match_rate`` (matched idle drivers / idle drivers), ``option_on`` (idle drivers with the
+    option on), ``online_drivers``, ``interval``, and ``market``: ``orders_1..3``,
+    ``served_1..3``, ``service_rate_1..3``, ``service_rate``, ``share`` (each platform's share of
+    the interval's matches), ``gini`` (of online drivers' earnings today), ``earnings_on`` and
+    ``earnings_off`` (mean earnings today of online drivers with the option on / off). The
+    ``market`` dict is one object shared by all platforms' infos.
+
+Version history
+    v0: first release.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from marketsim.fares import Fares
+from marketsim.grid import HexGrid
+from marketsim.market import Interval, Market
+from marketsim.profiles import Profile
+from marketsim.profiles import get as get_profile
+
+OBSERVATION_CHANNELS: tuple[str, ...] = (
+    "idle_on",
+    "idle_off",
+    "orders_1",
+    "orders_2",
+    "orders_3",
+    "last_action",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "time_sin",
+    "time_cos",
+    "mask",
+)
+_CH = {name: k for k, name in enumerate(OBSERVATION_CHANNELS)}
+
+
+class MarketEnv(ParallelEnv):
+    """Five platforms (or the profile's count) choosing discount ratios per cell. See module doc.
+
+    Args:
+        profile: a ``Profile``, a built-in profile name or a profile ``.npz`` path.
+        horizon: intervals per episode (default: the profile's day).
+        matching: the integrator's rule ("priority").
+        fares: fare schedule (default: the profile's).
+        patience: intervals an unmatched order waits before it expires.
+        render_mode: None, "ansi" or "rgb_array".
+    """
+
+    metadata = {"name": "marketsim_v0", "render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        profile: Profile | str = "beijing",
+        *,
+        horizon: int | None = None,
+        matching: str = "priority",
+        fares: Fares | None = None,
+        patience: int = 1,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        self.profile = get_profile(profile)
+        self.market = Market(self.profile, horizon, matching, fares, patience)
+        self.grid: HexGrid = self.profile.grid
+        self.horizon = self.market.horizon
+        self.interval_minutes = self.profile.interval_minutes
+        self.render_mode = render_mode
+        self.observation_channels = OBSERVATION_CHANNELS
+        self.possible_agents = list(self.profile.platforms)
+        self.agents: list[str] = []
+        n = self.grid.n_cells
+        h, w = self.grid.shape
+        low = np.zeros((len(OBSERVATION_CHANNELS), h, w), dtype=np.float32)
+        high = np.full_like(low, np.inf)
+        for name in ("time_sin", "time_cos"):
+            low[_CH[name]] = -1.0
+        for name in ("last_action", "time_sin", "time_cos", "mask"):
+            high[_CH[name]] = 1.0
+        self._obs_space = spaces.Box(low, high, dtype=np.float32)
+        self._act_space = spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32)
+        self._rows, self._cols = self.grid.ij[:, 0], self.grid.ij[:, 1]
+        self._mask = self.grid.mask.astype(np.float32)
+        self._last_action = np.zeros((len(self.possible_agents), n))
+        self._last_matched = np.zeros((len(self.possible_agents), n, 3))
+        self._last: Interval | None = None
+        self._seed_count = 0
+        self._base_seed: int | None = None
+
+    # Spaces are built once and returned as the same objects (PettingZoo's convention).
+    @functools.cache  # noqa: B019  (one env, a handful of agents)
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_space
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._act_space
+
+    @property
+    def t(self) -> int:
+        """The interval about to be decided."""
+        return self.market.t
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start a day. ``seed`` fixes orders, drivers and tie-breaks; without a seed, days
+        follow from the last seed given (or fresh entropy if none was)."""
+        if seed is not None:
+            self._base_seed = int(seed)
+            self._seed_count = 0
+            ss = np.random.SeedSequence(self._base_seed)
+        elif self._base_seed is not None:
+            self._seed_count += 1
+            ss = np.random.SeedSequence([self._base_seed, self._seed_count])
+        else:
+            ss = np.random.SeedSequence()
+        self.market.reset(ss)
+        self.agents = list(self.possible_agents)
+        self._last_action[:] = 0.0
+        self._last_matched[:] = 0.0
+        self._last = None
+        obs = self._observations()
+        infos: dict[str, dict[str, Any]] = {a: {} for a in self.agents}
+        return obs, infos
+
+    def step(
+        self, actions: dict[str, np.ndarray]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        if not self.agents:
+            raise RuntimeError("the episode is over; call reset()")
+        ratios = self._ratios(actions)
+        iv = self.market.step(ratios)
+        self._last = iv
+        self._last_action = ratios
+        self._last_matched = iv.matched
+        done = self.market.done
+        infos = self._infos(iv)
+        rewards = {a: float(iv.revenue[k]) for k, a in enumerate(self.agents)}
+        terms = {a: done for a in self.agents}
+        truncs = {a: False for a in self.agents}
+        obs = self._observations()
+        if done:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def _ratios(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        n = self.grid.n_cells
+        ratios = np.empty((len(self.possible_agents), n))
+        for k, agent in enumerate(self.possible_agents):
+            if agent not in actions:
+                raise ValueError(f"{agent}: no action given")
+            a = np.asarray(actions[agent], dtype=np.float64)
+            if a.shape != (n,):
+                a = a.reshape(-1) if a.size == n else a
+                if a.shape != (n,):
+                    raise ValueError(f"{agent}: action must have shape ({n},), got {a.shape}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"{agent}: action holds NaN or inf")
+            ratios[k] = a
+        unknown = set(actions) - set(self.possible_agents)
+        if unknown:
+            raise ValueError(f"actions for unknown agents: {sorted(unknown)}")
+        np.clip(ratios, 0.0, 1.0, out=ratios)
+        return ratios
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        m = self.market
+        P = len(self.possible_agents)
+        t = min(m.t, self.horizon - 1) if m.done else m.t
+        obs = np.zeros((P,) + self._obs_space.shape, dtype=np.float32)
+        r, c = self._rows, self._cols
+        if not m.done:
+            idle = m.idle_counts()
+            orders = m.waiting_orders()
+        else:
+            idle = np.zeros((P, self.grid.n_cells, 2))
+            orders = np.zeros((self.grid.n_cells, 3))
+        obs[:, _CH["idle_off"], r, c] = idle[:, :, 0]
+        obs[:, _CH["idle_on"], r, c] = idle[:, :, 1]
+        obs[:, _CH["orders_1"] : _CH["orders_3"] + 1, r, c] = orders.T[None]
+        obs[:, _CH["last_action"], r, c] = self._last_action
+        obs[:, _CH["matched_1"] : _CH["matched_3"] + 1, r, c] = self._last_matched.transpose(
+            0, 2, 1
+        )
+        phase = 2.0 * np.pi * t / self.profile.n_intervals
+        obs[:, _CH["time_sin"]] = np.float32(np.sin(phase)) * self._mask
+        obs[:, _CH["time_cos"]] = np.float32(np.cos(phase)) * self._mask
+        obs[:, _CH["mask"]] = self._mask
+        return {a: obs[k] for k, a in enumerate(self.possible_agents)}
+
+    def _infos(self, iv: Interval) -> dict[str, dict[str, Any]]:
+        m = self.market
+        matched_pt = iv.matched.sum(axis=1)  # (P, 3)
+        idle_p = iv.idle.sum(axis=(1, 2))
+        on_p = iv.idle[:, :, 1].sum(axis=1)
+        total_matched = matched_pt.sum()
+        orders_t = iv.orders.sum(axis=0)
+        earnings_on, earnings_off = m.earnings_by_option()
+        market: dict[str, Any] = {
+            "orders_1": int(orders_t[0]),
+            "orders_2": int(orders_t[1]),
+            "orders_3": int(orders_t[2]),
+            "served_1": int(iv.served[0]),
+            "served_2": int(iv.served[1]),
+            "served_3": int(iv.served[2]),
+        }
+        for j in range(3):
+            market[f"service_rate_{j + 1}"] = _ratio(iv.served[j], orders_t[j])
+        market["service_rate"] = _ratio(iv.served.sum(), orders_t.sum())
+        market["share"] = {
+            a: _ratio(matched_pt[k].sum(), total_matched)
+            for k, a in enumerate(self.possible_agents)
+        }
+        market["gini"] = m.earnings_gini()
+        market["earnings_on"] = earnings_on
+        market["earnings_off"] = earnings_off
+        infos = {}
+        for k, a in enumerate(self.possible_agents):
+            matched = int(matched_pt[k].sum())
+            infos[a] = {
+                "revenue": float(iv.revenue[k]),
+                "revenue_standard": float(iv.revenue[k] - iv.revenue_discount[k]),
+                "revenue_discount": float(iv.revenue_discount[k]),
+                "matched_1": int(matched_pt[k, 0]),
+                "matched_2": int(matched_pt[k, 1]),
+                "matched_3": int(matched_pt[k, 2]),
+                "idle_drivers": int(idle_p[k]),
+                "match_rate": _ratio(matched, idle_p[k]),
+                "option_on": int(on_p[k]),
+                "online_drivers": int(iv.online[k]),
+                "interval": iv.t,
+                "market": market,
+            }
+        return infos
+
+    def render(self) -> str | np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        if self.render_mode == "ansi":
+            return self._render_ansi()
+        from marketsim.plots import render_rgb
+
+        values = self._last_action[0] if self._last is not None else np.zeros(self.grid.n_cells)
+        return render_rgb(self.grid, values)
+
+    def _render_ansi(self) -> str:
+        m = self.market
+        hour = m.t * self.interval_minutes / 60.0
+        lines = [f"marketsim  interval {m.t}/{self.horizon}  ({hour:05.2f} h)"]
+        if self._last is None:
+            lines.append("  no interval run yet")
+            return "\n".join(lines)
+        iv = self._last
+        orders = iv.orders.sum(axis=0)
+        lines.append(
+            f"  orders waiting (type 1/2/3): {orders[0]}/{orders[1]}/{orders[2]}"
+            f"  served: {iv.served.sum()} ({_ratio(iv.served.sum(), orders.sum()):.0%})"
+        )
+        for k, a in enumerate(self.possible_agents):
+            idle = int(iv.idle[k].sum())
+            matched = int(iv.matched[k].sum())
+            lines.append(
+                f"  {a:<11} idle {idle:4d}  option on {int(iv.idle[k, :, 1].sum()):4d}"
+                f"  matched {matched:4d}  revenue {iv.revenue[k]:8.2f}"
+                f"  mean ratio {self._last_action[k].mean():.2f}"
+            )
+        return "\n".join(lines)
+
+    def close(self) -> None:
+        pass
+
+
+def _ratio(num: float, den: float) -> float:
+    return float(num) / float(den) if den else 0.0

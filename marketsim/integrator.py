@@ -1,0 +1,228 @@
+"""The integrator: who serves which order (SPEC section 4).
+
+A matching rule is a class with ``match(origin, otype, driver_cell, driver_on, rng)`` that
+returns pairs (order index, driver index). ``PriorityMatcher`` is the paper's rule:
+
+1. type 1 orders (Discount only) go only to drivers with the discount option on;
+2. type 2 orders (Standard only) go to option-off drivers first, then to option-on drivers;
+3. type 3 orders (either) go to the drivers still free, option-off first.
+
+Drivers of different platforms with the same setting are equally likely to be picked. Every
+cell first matches its own orders with its own drivers, for each type in the order above; then
+orders still unmatched look for eligible drivers in adjacent cells. The neighbour phase runs in
+six rounds, one per H3 direction, in an order shuffled every interval: in one round each cell
+draws only from its neighbour in that direction, and no two cells share that neighbour, so a
+round treats all cells at once with no conflict. Within a round the type order above holds.
+
+The rule works on counts: per cell, type and driver class it computes how many orders are
+matched in each round, then pairs concrete orders and drivers in one vectorised pass. Orders of
+a (cell, type) group are taken first-come first-served (the market keeps them in arrival order,
+and same-interval arrivals are exchangeable); drivers of a (cell, class) group in a random order.
+``tests/reference_matcher.py`` is a slow per-order version with the same semantics.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from marketsim.grid import NEIGHBOR_OFFSETS, HexGrid
+
+OFF, ON = 0, 1
+N_TYPES = 3
+# The paper's priority sequence within one round: (type index 0..2, driver class).
+SUBSTEPS: tuple[tuple[int, int], ...] = ((0, ON), (1, OFF), (1, ON), (2, OFF), (2, ON))
+_SUB_TYPE = np.array([j for j, _ in SUBSTEPS])
+_SUB_CLASS = np.array([k for _, k in SUBSTEPS])
+
+
+class Matcher(Protocol):
+    """A matching rule of the integrator."""
+
+    name: str
+
+    def match(
+        self,
+        origin: np.ndarray,
+        otype: np.ndarray,
+        driver_cell: np.ndarray,
+        driver_on: np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pair orders with idle drivers.
+
+        Args:
+            origin: (n_orders,) origin cell of each waiting order; orders are sorted by
+                (origin, type), earliest first within a group.
+            otype: (n_orders,) order type 1, 2 or 3.
+            driver_cell: (n_drivers,) cell of each idle driver.
+            driver_on: (n_drivers,) bool, the driver's discount option.
+            rng: the matching generator.
+
+        Returns:
+            (order_index, driver_index): matched pairs, each order and driver at most once.
+        """
+        ...
+
+
+class PriorityMatcher:
+    """The paper's priority rule, same cell first, then the six neighbour directions.
+
+    Counts live on the grid's matrix padded by one empty cell on every side and flattened, so
+    the cells' neighbours in one direction are a shifted slice of the same array: a round is
+    fifteen array operations on contiguous views, with no gathering.
+    """
+
+    name = "priority"
+
+    def __init__(self, grid: HexGrid) -> None:
+        self.grid = grid
+        n = grid.n_cells
+        self.n = n
+        h, w = grid.shape
+        width = w + 2
+        self._size = (h + 2) * width
+        # Flat positions of the cells in the padded matrix.
+        self._flat = (grid.ij[:, 0] + 1) * width + grid.ij[:, 1] + 1
+        # Every cell lies in [lo, hi); shifting that range by a direction's offset gives the
+        # neighbours, and a padded border means no row ever wraps into the next.
+        self._lo, self._hi = width + 1, (h + 1) * width - 1
+        self._inner = slice(self._lo, self._hi)
+        self._shifted = [
+            slice(self._lo + di * width + dj, self._hi + di * width + dj)
+            for di, dj in NEIGHBOR_OFFSETS
+        ]
+        self._dst = np.vstack([np.arange(n)[None, :], grid.neighbors.T])  # (7, n)
+        self.n_directions = len(NEIGHBOR_OFFSETS)
+
+    def round_order(self, rng: np.random.Generator) -> np.ndarray:
+        """The shuffled direction order of one interval (drawn first from ``rng``)."""
+        return rng.permutation(self.n_directions)
+
+    def flows(
+        self, orders: np.ndarray, drivers: np.ndarray, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Matched counts per round, substep and cell.
+
+        Args:
+            orders: (n, 3) waiting orders per cell and type.
+            drivers: (n, 2) idle drivers per cell and class (OFF, ON).
+            directions: the neighbour directions in round order.
+
+        Returns:
+            (flow, dst): flow[r, s, c] orders of cell c matched in round r (0: own cell) and
+            substep s (``SUBSTEPS``) with drivers of cell dst[r, c] (-1 where no neighbour).
+        """
+        n_rounds = 1 + len(directions)
+        o = np.zeros((N_TYPES, self._size), dtype=np.int64)
+        d = np.zeros((2, self._size), dtype=np.int64)
+        o[:, self._flat] = orders.T
+        d[:, self._flat] = drivers.T
+        flow = np.zeros((n_rounds, len(SUBSTEPS), self._size), dtype=np.int64)
+        inner = self._inner
+        self._round(o, d, inner, inner, flow[0])
+        for r, direction in enumerate(directions, start=1):
+            if not (o.any() and d.any()):
+                break
+            self._round(o, d, inner, self._shifted[direction], flow[r])
+        cells = flow[:, :, self._flat]
+        dst = self._dst[np.concatenate(([0], np.asarray(directions) + 1))]
+        return cells, dst
+
+    @staticmethod
+    def _round(o: np.ndarray, d: np.ndarray, src: slice, to: slice, out: np.ndarray) -> None:
+        """One round of the priority sequence: orders of ``src`` cells, drivers of ``to``.
+
+        ``src`` and ``to`` are slices of the flat padded matrix, so every name below is a view
+        and the updates land in ``o`` and ``d`` directly.
+        """
+        o1, o2, o3 = o[0, src], o[1, src], o[2, src]
+        off, on = d[OFF, to], d[ON, to]
+        f1, f2off, f2on, f3off, f3on = out[:, src]
+        np.minimum(o1, on, out=f1)  # type 1: option-on drivers only
+        on -= f1
+        o1 -= f1
+        np.minimum(o2, off, out=f2off)  # type 2: option-off first ...
+        off -= f2off
+        o2 -= f2off
+        np.minimum(o2, on, out=f2on)  # ... then option-on
+        on -= f2on
+        o2 -= f2on
+        np.minimum(o3, off, out=f3off)  # type 3: whoever is left, option-off first
+        off -= f3off
+        o3 -= f3off
+        np.minimum(o3, on, out=f3on)
+        on -= f3on
+        o3 -= f3on
+
+    def match(
+        self,
+        origin: np.ndarray,
+        otype: np.ndarray,
+        driver_cell: np.ndarray,
+        driver_on: np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        directions = self.round_order(rng)
+        ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
+        ocount = np.bincount(ogroup, minlength=n * N_TYPES)
+        dgroup = driver_cell * 2 + driver_on.astype(np.int64)
+        dcount = np.bincount(dgroup, minlength=n * 2)
+
+        # Drivers in random order within their (cell, class) group: shuffle, then a stable
+        # sort by group keeps the shuffled order inside each group.
+        perm = rng.permutation(len(dgroup))
+        dsorted = perm[np.argsort(dgroup[perm], kind="stable")]
+
+        flow, dst = self.flows(ocount.reshape(n, N_TYPES), dcount.reshape(n, 2), directions)
+        r_idx, s_idx, c_idx = np.nonzero(flow)
+        if r_idx.size == 0:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, empty
+        m = flow[r_idx, s_idx, c_idx]
+        jtype = _SUB_TYPE[s_idx]
+        kclass = _SUB_CLASS[s_idx]
+        dcell = dst[r_idx, c_idx]
+
+        # Offsets inside each order group and driver group: earlier segments (in round, then
+        # substep order, which is the order np.nonzero returns them in) consumed the first ranks.
+        o_key = c_idx * N_TYPES + jtype
+        d_key = dcell * 2 + kclass
+        o_off = _exclusive_running_sum(o_key, m, n * N_TYPES)
+        d_off = _exclusive_running_sum(d_key, m, n * 2)
+
+        ostart = np.concatenate(([0], np.cumsum(ocount)[:-1]))
+        dstart = np.concatenate(([0], np.cumsum(dcount)[:-1]))
+        seg = np.repeat(np.arange(m.size), m)
+        within = np.arange(seg.size) - np.repeat(np.cumsum(m) - m, m)
+        order_index = ostart[o_key[seg]] + o_off[seg] + within
+        driver_index = dsorted[dstart[d_key[seg]] + d_off[seg] + within]
+        return order_index, driver_index
+
+
+def _exclusive_running_sum(keys: np.ndarray, values: np.ndarray, n_keys: int) -> np.ndarray:
+    """For each position i, the sum of values[j] over j < i with keys[j] == keys[i]."""
+    order = np.argsort(keys, kind="stable")
+    k_sorted = keys[order]
+    v_sorted = values[order]
+    csum = np.cumsum(v_sorted) - v_sorted
+    first = np.searchsorted(k_sorted, k_sorted, side="left")
+    out = np.empty_like(values)
+    out[order] = csum - csum[first]
+    return out
+
+
+MATCHERS: dict[str, type] = {"priority": PriorityMatcher}
+
+
+def make_matcher(name: str, grid: HexGrid) -> Matcher:
+    """The matching rule called ``name`` for ``grid``."""
+    try:
+        cls = MATCHERS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown matching rule {name!r}; known: {', '.join(sorted(MATCHERS))}"
+        ) from None
+    return cls(grid)

@@ -1,0 +1,235 @@
+"""One day of the market, interval by interval, in the paper's order (section 6.1).
+
+At decision time of interval t the interval's orders have arrived and drivers have come online
+or gone offline. ``Market.step(ratios)`` then:
+
+1. sets each platform's discount option on its idle drivers (``Fleet.set_options``);
+2. lets the integrator match waiting orders with idle drivers (``integrator``);
+3. bills the trips, makes the matched drivers busy and moves them to the destinations;
+4. expires orders that waited ``patience`` intervals;
+5. moves to t + 1: idle drivers may go offline, new drivers come online, new orders arrive.
+
+Randomness: three generators spawned from the episode seed, for demand, supply and matching
+(SPEC section 3). Demand and supply are drawn for the whole day at ``reset``, so the orders and
+the drivers of a seed do not depend on the policies.
+
+This module knows nothing of reinforcement learning; ``marketsim.env`` wraps it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from marketsim.demand import DayOrders, draw_day
+from marketsim.fares import Fares, trip_intervals
+from marketsim.fleet import Fleet, SupplyPlan, draw_supply
+from marketsim.integrator import Matcher, make_matcher
+from marketsim.profiles import N_TYPES, Profile
+
+
+@dataclass(frozen=True)
+class Interval:
+    """What happened in one interval. Arrays are per platform unless said otherwise.
+
+    Attributes:
+        t: the interval.
+        idle: (P, n, 2) idle drivers per cell with the option (off, on) after the action.
+        online: (P,) online drivers (idle or busy) at decision time.
+        orders: (n, 3) orders waiting per cell and type at decision time (market-wide).
+        served: (3,) orders served per type (market-wide).
+        matched: (P, n, 3) matches per platform, driver's cell and order type.
+        revenue: (P,) fares earned.
+        revenue_discount: (P,) the part billed as Discount Express.
+    """
+
+    t: int
+    idle: np.ndarray
+    online: np.ndarray
+    orders: np.ndarray
+    served: np.ndarray
+    matched: np.ndarray
+    revenue: np.ndarray
+    revenue_discount: np.ndarray
+
+    @property
+    def revenue_standard(self) -> np.ndarray:
+        return self.revenue - self.revenue_discount
+
+
+class Market:
+    """The market core: fleet, orders and the integrator over one day.
+
+    Args:
+        profile: the market's inputs.
+        horizon: intervals per day (default: the profile's).
+        matching: name of the integrator's rule.
+        fares: fare schedule (default: the profile's).
+        patience: intervals an unmatched order waits before it expires (1: it expires at the
+            end of the interval in which it arrived).
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        horizon: int | None = None,
+        matching: str = "priority",
+        fares: Fares | None = None,
+        patience: int = 1,
+    ) -> None:
+        self.profile = profile
+        self.grid = profile.grid
+        self.horizon = profile.n_intervals if horizon is None else int(horizon)
+        if not 1 <= self.horizon <= profile.n_intervals:
+            raise ValueError(f"horizon must lie in [1, {profile.n_intervals}], got {self.horizon}")
+        if patience < 1:
+            raise ValueError(f"patience must be >= 1, got {patience}")
+        self.patience = int(patience)
+        self.fares = fares or profile.fares
+        self.matcher: Matcher = make_matcher(matching, self.grid)
+        self.n_platforms = profile.n_platforms
+        self.n_cells = profile.n_cells
+        self._type3_discount = self.fares.type3_on_billing == "discount"
+        self._distance = self.grid.distance
+        self._trip = trip_intervals(np.arange(self._distance.max() + 1), profile.trip_per_distance)
+        self.t = 0
+        self.fleet = Fleet(self.n_platforms, self.n_cells)
+
+    # -- episode -------------------------------------------------------------------------------
+
+    def reset(self, seed: int | np.random.SeedSequence | None) -> None:
+        """Start a day. The same seed gives the same orders, drivers and tie-breaks."""
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        demand_ss, supply_ss, match_ss = ss.spawn(3)
+        self.rng_demand = np.random.default_rng(demand_ss)
+        self.rng_supply = np.random.default_rng(supply_ss)
+        self.rng_match = np.random.default_rng(match_ss)
+        self.day: DayOrders = draw_day(self.profile, self.horizon, self.rng_demand)
+        self.plan: SupplyPlan = draw_supply(self.profile, self.horizon, self.rng_supply)
+        self.fleet = Fleet(self.n_platforms, self.n_cells)
+        self.fleet.join(self.plan, 0)
+        self.t = 0
+        s = self.day.interval(0)
+        self.w_origin = self.day.origin[s]
+        self.w_dest = self.day.dest[s]
+        self.w_type = self.day.otype[s]
+        self.w_arrived = np.zeros(s.stop - s.start, dtype=np.int64)
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.horizon
+
+    def waiting_orders(self) -> np.ndarray:
+        """(n, 3) orders waiting per cell and type."""
+        key = self.w_origin * N_TYPES + (self.w_type - 1)
+        return np.bincount(key, minlength=self.n_cells * N_TYPES).reshape(self.n_cells, N_TYPES)
+
+    def idle_counts(self) -> np.ndarray:
+        """(P, n, 2) idle drivers per platform, cell and option (off, on)."""
+        return self.fleet.counts(self.fleet.idle(self.t))
+
+    # -- one interval --------------------------------------------------------------------------
+
+    def step(self, ratios: np.ndarray) -> Interval:
+        """Run interval t with the platforms' discount ratios (P, n) and move to t + 1."""
+        if self.done:
+            raise RuntimeError("the day is over; call reset()")
+        t = self.t
+        fleet = self.fleet
+        P, n = self.n_platforms, self.n_cells
+
+        idle = fleet.idle(t)
+        fleet.set_options(idle, ratios, self.rng_match)
+        idle_counts = fleet.counts(idle)
+        online = np.bincount(fleet.platform, minlength=P)
+        orders = self.waiting_orders()
+
+        o_idx, d_local = self.matcher.match(
+            self.w_origin, self.w_type, fleet.cell[idle], fleet.option_on[idle], self.rng_match
+        )
+        drv = idle[d_local]
+        origin, dest = self.w_origin[o_idx], self.w_dest[o_idx]
+        otype = self.w_type[o_idx].astype(np.int64)
+        dist = self._distance[origin, dest]
+        standard = self.fares.standard(dist)
+        on = fleet.option_on[drv]
+        discounted = (otype == 1) | ((otype == 3) & on & self._type3_discount)
+        fare = np.where(discounted, standard * self.fares.discount_factor, standard)
+        plat = fleet.platform[drv]
+        revenue = np.bincount(plat, weights=fare, minlength=P)
+        revenue_discount = np.bincount(plat, weights=fare * discounted, minlength=P)
+        key = (plat * n + fleet.cell[drv]) * N_TYPES + (otype - 1)
+        matched = np.bincount(key, minlength=P * n * N_TYPES).reshape(P, n, N_TYPES)
+        served = np.bincount(otype - 1, minlength=N_TYPES)
+
+        fleet.earnings[drv] += fare
+        fleet.cell[drv] = dest
+        fleet.busy_until[drv] = t + self._trip[dist]
+
+        # Orders left unmatched wait until their patience runs out.
+        keep = np.ones(self.w_origin.size, dtype=bool)
+        keep[o_idx] = False
+        keep &= self.w_arrived + self.patience > t + 1
+        self._advance(keep)
+
+        return Interval(
+            t=t,
+            idle=idle_counts,
+            online=online,
+            orders=orders,
+            served=served,
+            matched=matched,
+            revenue=revenue,
+            revenue_discount=revenue_discount,
+        )
+
+    def _advance(self, keep: np.ndarray) -> None:
+        """Move to the next interval: supply changes, new orders arrive."""
+        t_next = self.t + 1
+        self.t = t_next
+        if t_next >= self.horizon:
+            return
+        self.fleet.go_offline(self.plan.hazard[:, t_next - 1], t_next)
+        self.fleet.join(self.plan, t_next)
+        s = self.day.interval(t_next)
+        new = s.stop - s.start
+        if keep.any():
+            origin = np.concatenate([self.w_origin[keep], self.day.origin[s]])
+            otype = np.concatenate([self.w_type[keep], self.day.otype[s]])
+            dest = np.concatenate([self.w_dest[keep], self.day.dest[s]])
+            arrived = np.concatenate([self.w_arrived[keep], np.full(new, t_next)])
+            # Group by (cell, type); the stable sort keeps older orders first in each group.
+            order = np.argsort(origin * N_TYPES + otype, kind="stable")
+            self.w_origin, self.w_type = origin[order], otype[order]
+            self.w_dest, self.w_arrived = dest[order], arrived[order]
+        else:
+            self.w_origin = self.day.origin[s]
+            self.w_type = self.day.otype[s]
+            self.w_dest = self.day.dest[s]
+            self.w_arrived = np.full(new, t_next, dtype=np.int64)
+
+    # -- market-wide figures -------------------------------------------------------------------
+
+    def earnings_gini(self) -> float:
+        """Gini coefficient of today's earnings over the drivers online now."""
+        return gini(self.fleet.earnings)
+
+    def earnings_by_option(self) -> tuple[float, float]:
+        """Mean earnings today of online drivers with the option on, and off (nan if none)."""
+        e, on = self.fleet.earnings, self.fleet.option_on
+        mean_on = float(e[on].mean()) if on.any() else float("nan")
+        mean_off = float(e[~on].mean()) if (~on).any() else float("nan")
+        return mean_on, mean_off
+
+
+def gini(values: np.ndarray) -> float:
+    """Gini coefficient of non-negative values (0: all equal; 0 for an empty or zero set)."""
+    x = np.sort(np.asarray(values, dtype=np.float64))
+    n = x.size
+    total = x.sum()
+    if n == 0 or total <= 0:
+        return 0.0
+    # G = sum_i (2i - n - 1) x_(i) / (n sum x), i = 1..n over the sorted values.
+    i = np.arange(1, n + 1)
+    return float(((2 * i - n - 1) * x).sum() / (n * total))

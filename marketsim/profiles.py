@@ -1,0 +1,356 @@
+"""Market profiles: the calibrated inputs of the simulator (SPEC sections 3 and 6).
+
+A profile holds, for one city and day type:
+
+- ``cells``: the H3 cells (their grid is ``profile.grid``);
+- ``demand``: mean order arrivals per interval, cell and type, shape (T, n_cells, 3);
+- ``od``: origin-destination distribution, (n_cells, n_cells) or (T, n_cells, n_cells), rows
+  summing to 1;
+- ``supply``: mean online drivers per platform and interval, shape (n_platforms, T);
+- ``fares`` and ``trip_per_distance`` (intervals of driving per unit of grid distance).
+
+Profiles are stored as versioned ``.npz`` files (``save``/``load``). The built-in ``beijing``
+profile is synthetic: the paper's data is private, so ``tools/make_beijing_profile.py`` generates
+it with ``synthetic_profile`` from a fixed seed, with parameters chosen so that the market shows
+the paper's stylised facts (``docs/model.md``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+import h3
+import numpy as np
+
+from marketsim.fares import Fares
+from marketsim.grid import DEFAULT_CENTER, DEFAULT_RESOLUTION, HexGrid
+
+PROFILE_FORMAT = "marketsim-profile"
+PROFILE_VERSION = 1
+N_TYPES = 3  # 1 = Discount Express only, 2 = Standard Express only, 3 = either
+BUILTIN = ("beijing",)
+
+
+class ProfileError(ValueError):
+    """A profile file or array that cannot be used."""
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """The inputs of one market. Arrays are read-only after construction.
+
+    Attributes:
+        name: short name (used in reports).
+        cells: H3 cell ids (any order; ``grid.cells`` is the action order and the arrays are
+            stored in that order).
+        demand: (T, n_cells, 3) mean arrivals per interval, cell and order type.
+        od: (n_cells, n_cells) or (T, n_cells, n_cells) destination distribution per origin.
+        supply: (n_platforms, T) mean online drivers.
+        platforms: platform names, e.g. ``("platform_1", ..., "platform_5")``.
+        interval_minutes: length of one interval.
+        fares: the fare schedule.
+        trip_per_distance: intervals of driving per unit of grid distance (a trip lasts
+            ``max(1, ceil(trip_per_distance * d))`` intervals).
+        center: centre cell of the grid (ring 0); None picks the most central cell.
+        description: free text (provenance).
+    """
+
+    name: str
+    cells: tuple[str, ...]
+    demand: np.ndarray
+    od: np.ndarray
+    supply: np.ndarray
+    platforms: tuple[str, ...]
+    interval_minutes: int = 15
+    fares: Fares = field(default_factory=Fares)
+    trip_per_distance: float = 0.7
+    center: str | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        grid = HexGrid.from_cells(self.cells, center=self.center)
+        # Store every per-cell array in the grid's action order.
+        position = {c: k for k, c in enumerate(self.cells)}
+        order = np.array([position[c] for c in grid.cells])
+        demand = np.asarray(self.demand, dtype=np.float64)
+        od = np.asarray(self.od, dtype=np.float64)
+        supply = np.asarray(self.supply, dtype=np.float64)
+        _check_shapes(len(self.cells), demand, od, supply, len(self.platforms))
+        demand = demand[:, order, :]
+        od = od[..., order, :][..., order]
+        for arr in (demand, od, supply):
+            arr.setflags(write=False)
+        object.__setattr__(self, "cells", grid.cells)
+        object.__setattr__(self, "center", grid.center)
+        object.__setattr__(self, "demand", demand)
+        object.__setattr__(self, "od", od)
+        object.__setattr__(self, "supply", supply)
+        object.__setattr__(self, "platforms", tuple(self.platforms))
+        self.__dict__["grid"] = grid
+        if self.interval_minutes <= 0 or 1440 % self.interval_minutes:
+            raise ProfileError(f"interval_minutes must divide a day, got {self.interval_minutes}")
+        if not self.trip_per_distance >= 0:
+            raise ProfileError(f"trip_per_distance must be >= 0, got {self.trip_per_distance}")
+
+    @cached_property
+    def grid(self) -> HexGrid:
+        return HexGrid.from_cells(self.cells, center=self.center)
+
+    @property
+    def n_intervals(self) -> int:
+        return int(self.demand.shape[0])
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.cells)
+
+    @property
+    def n_platforms(self) -> int:
+        return len(self.platforms)
+
+    def od_at(self, t: int) -> np.ndarray:
+        """The (n_cells, n_cells) destination distribution of interval t."""
+        return self.od if self.od.ndim == 2 else self.od[t]
+
+
+def _check_shapes(
+    n: int, demand: np.ndarray, od: np.ndarray, supply: np.ndarray, n_platforms: int
+) -> None:
+    if demand.ndim != 3 or demand.shape[1:] != (n, N_TYPES):
+        raise ProfileError(f"demand must have shape (T, {n}, {N_TYPES}), got {demand.shape}")
+    t = demand.shape[0]
+    if t < 1:
+        raise ProfileError("demand has no intervals")
+    if od.shape not in ((n, n), (t, n, n)):
+        raise ProfileError(f"od must have shape ({n}, {n}) or ({t}, {n}, {n}), got {od.shape}")
+    if supply.shape != (n_platforms, t):
+        raise ProfileError(
+            f"supply must have shape (n_platforms={n_platforms}, T={t}), got {supply.shape}"
+        )
+    if n_platforms < 1:
+        raise ProfileError("a profile needs at least one platform")
+    for name, arr in (("demand", demand), ("od", od), ("supply", supply)):
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise ProfileError(f"{name} must be finite and non-negative")
+    if not np.allclose(od.sum(axis=-1), 1.0, atol=1e-6):
+        raise ProfileError("od rows must sum to 1")
+
+
+def save(profile: Profile, path: str | Path) -> Path:
+    """Write ``profile`` to a versioned ``.npz`` file (atomically)."""
+    path = Path(path)
+    meta = {
+        "format": PROFILE_FORMAT,
+        "version": PROFILE_VERSION,
+        "name": profile.name,
+        "platforms": list(profile.platforms),
+        "interval_minutes": profile.interval_minutes,
+        "fares": profile.fares.to_dict(),
+        "trip_per_distance": profile.trip_per_distance,
+        "center": profile.center,
+        "resolution": profile.grid.resolution,
+        "description": profile.description,
+    }
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(
+        tmp,
+        meta=np.array(json.dumps(meta)),
+        cells=np.array(profile.cells),
+        demand=profile.demand,
+        od=profile.od,
+        supply=profile.supply,
+    )
+    tmp.replace(path)
+    return path
+
+
+def load(path: str | Path) -> Profile:
+    """Read a profile written by ``save`` (or ``marketsim calibrate``).
+
+    Raises:
+        ProfileError: unreadable file, unknown format or version, inconsistent shapes.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: no such profile file") from None
+    except Exception as exc:  # zip, pickle or format errors all mean "not a profile"
+        raise ProfileError(f"{path}: not a readable profile file ({exc})") from None
+    missing = {"meta", "cells", "demand", "od", "supply"} - set(arrays)
+    if missing:
+        raise ProfileError(f"{path}: not a marketsim profile (missing {sorted(missing)})")
+    meta = json.loads(str(arrays["meta"]))
+    if meta.get("format") != PROFILE_FORMAT:
+        raise ProfileError(f"{path}: not a marketsim profile")
+    if meta.get("version") != PROFILE_VERSION:
+        raise ProfileError(
+            f"{path}: profile version {meta.get('version')} is not supported "
+            f"(this marketsim reads version {PROFILE_VERSION})"
+        )
+    try:
+        return Profile(
+            name=meta["name"],
+            cells=tuple(str(c) for c in arrays["cells"]),
+            demand=arrays["demand"],
+            od=arrays["od"],
+            supply=arrays["supply"],
+            platforms=tuple(meta["platforms"]),
+            interval_minutes=int(meta["interval_minutes"]),
+            fares=Fares(**meta["fares"]),
+            trip_per_distance=float(meta["trip_per_distance"]),
+            center=meta.get("center"),
+            description=meta.get("description", ""),
+        )
+    except (ProfileError, ValueError, KeyError, TypeError) as exc:
+        raise ProfileError(f"{path}: {exc}") from None
+
+
+def get(profile: str | Path | Profile) -> Profile:
+    """A profile by built-in name, by path, or as given."""
+    if isinstance(profile, Profile):
+        return profile
+    if str(profile) in BUILTIN:
+        return builtin(str(profile))
+    return load(profile)
+
+
+_BUILTIN_CACHE: dict[str, Profile] = {}
+
+
+def builtin(name: str) -> Profile:
+    """A profile shipped with the package (``marketsim/data/<name>.npz``)."""
+    if name not in BUILTIN:
+        raise ProfileError(f"unknown built-in profile {name!r}; built-in: {', '.join(BUILTIN)}")
+    if name not in _BUILTIN_CACHE:
+        ref = resources.files("marketsim") / "data" / f"{name}.npz"
+        with resources.as_file(ref) as p:
+            _BUILTIN_CACHE[name] = load(p)
+    return _BUILTIN_CACHE[name]
+
+
+def beijing() -> Profile:
+    """The default synthetic profile: 37 cells of resolution 6 over central Beijing."""
+    return builtin("beijing")
+
+
+# --- synthetic markets -------------------------------------------------------------------------
+
+# Hour-of-day shapes, as mixtures of Gaussian bumps (hour, width in hours, weight).
+DEMAND_BUMPS = ((8.25, 1.3, 1.0), (18.5, 1.6, 1.05), (13.0, 3.5, 0.55))
+DEMAND_NIGHT = 0.08
+SUPPLY_BUMPS = ((9.5, 2.2, 0.85), (14.0, 4.0, 0.75))
+SUPPLY_NIGHT = 0.22
+
+
+@dataclass(frozen=True)
+class SyntheticParams:
+    """Parameters of ``synthetic_profile`` (defaults: the ``beijing`` profile).
+
+    Densities are per cell at the busiest interval, so a larger radius means a larger city
+    with the same density.
+    """
+
+    peak_orders_per_cell: float = 2.6
+    peak_drivers_per_cell: float = 2.0
+    type_shares: tuple[float, float, float] = (0.75, 0.16, 0.09)
+    platform_shares: tuple[float, ...] = (0.30, 0.25, 0.20, 0.15, 0.10)
+    demand_decay: float = 0.45  # demand weight exp(-ring / (demand_decay * radius))
+    od_decay: float = 1.2  # destination weight exp(-distance / od_decay) * demand weight
+    cell_noise: float = 0.25  # lognormal sigma of per-cell demand weights
+    trip_per_distance: float = 0.7
+
+
+def hourly_shape(bumps: tuple[tuple[float, float, float], ...], floor: float, n: int) -> np.ndarray:
+    """A smooth daily profile on ``n`` intervals, max 1: floor + sum of periodic bumps."""
+    hours = (np.arange(n) + 0.5) * 24.0 / n
+    shape = np.full(n, floor)
+    for centre, width, weight in bumps:
+        gap = np.minimum(np.abs(hours - centre), 24.0 - np.abs(hours - centre))
+        shape += weight * np.exp(-0.5 * (gap / width) ** 2)
+    return shape / shape.max()
+
+
+def synthetic_profile(
+    radius: int = 3,
+    supply_scale: float = 1.0,
+    demand_scale: float = 1.0,
+    seed: int = 0,
+    *,
+    center: tuple[float, float] = DEFAULT_CENTER,
+    resolution: int = DEFAULT_RESOLUTION,
+    n_intervals: int = 96,
+    params: SyntheticParams | None = None,
+    name: str | None = None,
+) -> Profile:
+    """A synthetic market of any size around ``center``.
+
+    Demand is concentrated in the centre (weights decaying with ring level, with lognormal
+    noise per cell), with morning and evening peaks; supply rises in the morning and does not
+    follow the evening peak; new drivers appear uniformly over cells (SPEC section 3).
+
+    Args:
+        radius: grid disk radius (3 gives the 37 cells of the default; 20 gives 1,261).
+        supply_scale: multiplies every platform's mean online drivers.
+        demand_scale: multiplies every mean arrival rate.
+        seed: seed of the per-cell noise.
+        params: the shape parameters (defaults: the ``beijing`` profile's).
+    """
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    if supply_scale <= 0 or demand_scale <= 0:
+        raise ValueError("supply_scale and demand_scale must be > 0")
+    p = params or SyntheticParams()
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    grid = HexGrid.disk(center[0], center[1], resolution, radius)
+    n = grid.n_cells
+    ring = grid.ring.astype(np.float64)
+
+    scale_r = max(radius, 1) * p.demand_decay
+    weight = np.exp(-ring / scale_r) * rng.lognormal(0.0, p.cell_noise, n)
+    weight /= weight.mean()
+
+    t_shape = hourly_shape(DEMAND_BUMPS, DEMAND_NIGHT, n_intervals)
+    shares = np.asarray(p.type_shares, dtype=np.float64)
+    shares = shares / shares.sum()
+    demand = (
+        demand_scale
+        * p.peak_orders_per_cell
+        * t_shape[:, None, None]
+        * weight[None, :, None]
+        * shares[None, None, :]
+    )
+
+    attract = weight[None, :] * np.exp(-grid.distance / p.od_decay)
+    od = attract / attract.sum(axis=1, keepdims=True)
+
+    s_shape = hourly_shape(SUPPLY_BUMPS, SUPPLY_NIGHT, n_intervals)
+    pshares = np.asarray(p.platform_shares, dtype=np.float64)
+    pshares = pshares / pshares.sum()
+    supply = supply_scale * p.peak_drivers_per_cell * n * pshares[:, None] * s_shape[None, :]
+
+    return Profile(
+        name=name or f"synthetic_r{radius}",
+        cells=grid.cells,
+        demand=demand,
+        od=od,
+        supply=supply,
+        platforms=tuple(f"platform_{k + 1}" for k in range(len(pshares))),
+        interval_minutes=1440 // n_intervals,
+        trip_per_distance=p.trip_per_distance,
+        center=grid.center,
+        description=(
+            f"synthetic profile: radius {radius}, supply x{supply_scale}, demand x{demand_scale},"
+            f" seed {seed}"
+        ),
+    )
+
+
+def cell_latlng(cells: tuple[str, ...]) -> np.ndarray:
+    """(n, 2) latitude and longitude of cell centres."""
+    return np.array([h3.cell_to_latlng(c) for c in cells])
