@@ -126,8 +126,8 @@ class MarketEnv(ParallelEnv):
             high[_CH[name]] = 1.0
         self._obs_space = spaces.Box(low, high, dtype=np.float32)
         self._act_space = spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32)
-        self._rows, self._cols = self.grid.ij[:, 0], self.grid.ij[:, 1]
-        self._mask = self.grid.mask.astype(np.float32)
+        self._hw = h * w
+        self._flat = self.grid.ij[:, 0] * w + self.grid.ij[:, 1]  # cells in the flat matrix
         self._last_action = np.zeros((len(self.possible_agents), n))
         self._last_matched = np.zeros((len(self.possible_agents), n, 3))
         self._last: Interval | None = None
@@ -189,7 +189,7 @@ class MarketEnv(ParallelEnv):
         self._last_matched = iv.matched
         done = self.market.done
         infos = self._infos(iv)
-        rewards = {a: float(iv.revenue[k]) for k, a in enumerate(self.agents)}
+        rewards = dict(zip(self.agents, iv.revenue.tolist()))
         terms = {a: done for a in self.agents}
         truncs = {a: False for a in self.agents}
         obs = self._observations()
@@ -199,89 +199,106 @@ class MarketEnv(ParallelEnv):
 
     def _ratios(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         n = self.grid.n_cells
-        ratios = np.empty((len(self.possible_agents), n))
-        for k, agent in enumerate(self.possible_agents):
-            if agent not in actions:
-                raise ValueError(f"{agent}: no action given")
-            a = np.asarray(actions[agent], dtype=np.float64)
-            if a.shape != (n,):
-                a = a.reshape(-1) if a.size == n else a
-                if a.shape != (n,):
+        if len(actions) != len(self.possible_agents) or any(
+            a not in actions for a in self.possible_agents
+        ):
+            missing = [a for a in self.possible_agents if a not in actions]
+            if missing:
+                raise ValueError(f"{missing[0]}: no action given")
+            raise ValueError(
+                f"actions for unknown agents: {sorted(set(actions) - set(self.possible_agents))}"
+            )
+        try:
+            ratios = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        except (ValueError, TypeError):
+            ratios = None  # ragged or non-numeric: find the culprit below
+        if ratios is None or ratios.shape != (len(self.possible_agents), n):
+            ratios = np.empty((len(self.possible_agents), n))
+            for k, agent in enumerate(self.possible_agents):
+                try:
+                    a = np.asarray(actions[agent], dtype=np.float64)
+                except (ValueError, TypeError):
+                    raise ValueError(f"{agent}: action is not numeric") from None
+                if a.size != n:
                     raise ValueError(f"{agent}: action must have shape ({n},), got {a.shape}")
-            if not np.isfinite(a).all():
-                raise ValueError(f"{agent}: action holds NaN or inf")
-            ratios[k] = a
-        unknown = set(actions) - set(self.possible_agents)
-        if unknown:
-            raise ValueError(f"actions for unknown agents: {sorted(unknown)}")
+                ratios[k] = a.reshape(n)
+        if not np.isfinite(ratios).all():
+            bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(ratios).all(axis=1))[0])]
+            raise ValueError(f"{bad}: action holds NaN or inf")
         np.clip(ratios, 0.0, 1.0, out=ratios)
         return ratios
 
     def _observations(self) -> dict[str, np.ndarray]:
         m = self.market
-        P = len(self.possible_agents)
-        t = min(m.t, self.horizon - 1) if m.done else m.t
-        obs = np.zeros((P,) + self._obs_space.shape, dtype=np.float32)
-        r, c = self._rows, self._cols
-        if not m.done:
-            idle = m.idle_counts()
-            orders = m.waiting_orders()
+        P, C = len(self.possible_agents), len(OBSERVATION_CHANNELS)
+        n = self.grid.n_cells
+        obs = np.zeros((P, C, self._hw), dtype=np.float32)
+        values = np.empty((P, C, n), dtype=np.float32)
+        if m.done:
+            values[:, _CH["idle_on"]] = 0.0
+            values[:, _CH["idle_off"]] = 0.0
+            values[:, _CH["orders_1"] : _CH["orders_3"] + 1] = 0.0
+            t = self.horizon - 1
         else:
-            idle = np.zeros((P, self.grid.n_cells, 2))
-            orders = np.zeros((self.grid.n_cells, 3))
-        obs[:, _CH["idle_off"], r, c] = idle[:, :, 0]
-        obs[:, _CH["idle_on"], r, c] = idle[:, :, 1]
-        obs[:, _CH["orders_1"] : _CH["orders_3"] + 1, r, c] = orders.T[None]
-        obs[:, _CH["last_action"], r, c] = self._last_action
-        obs[:, _CH["matched_1"] : _CH["matched_3"] + 1, r, c] = self._last_matched.transpose(
-            0, 2, 1
-        )
+            idle = m.idle_counts()
+            values[:, _CH["idle_off"]] = idle[:, :, 0]
+            values[:, _CH["idle_on"]] = idle[:, :, 1]
+            values[:, _CH["orders_1"] : _CH["orders_3"] + 1] = m.waiting_orders().T[None]
+            t = m.t
+        values[:, _CH["last_action"]] = self._last_action
+        values[:, _CH["matched_1"] : _CH["matched_3"] + 1] = self._last_matched.transpose(0, 2, 1)
         phase = 2.0 * np.pi * t / self.profile.n_intervals
-        obs[:, _CH["time_sin"]] = np.float32(np.sin(phase)) * self._mask
-        obs[:, _CH["time_cos"]] = np.float32(np.cos(phase)) * self._mask
-        obs[:, _CH["mask"]] = self._mask
+        values[:, _CH["time_sin"]] = np.sin(phase)
+        values[:, _CH["time_cos"]] = np.cos(phase)
+        values[:, _CH["mask"]] = 1.0
+        obs[:, :, self._flat] = values
+        obs = obs.reshape((P,) + self._obs_space.shape)
         return {a: obs[k] for k, a in enumerate(self.possible_agents)}
 
     def _infos(self, iv: Interval) -> dict[str, dict[str, Any]]:
         m = self.market
         matched_pt = iv.matched.sum(axis=1)  # (P, 3)
+        matched_p = matched_pt.sum(axis=1)
         idle_p = iv.idle.sum(axis=(1, 2))
         on_p = iv.idle[:, :, 1].sum(axis=1)
-        total_matched = matched_pt.sum()
-        orders_t = iv.orders.sum(axis=0)
+        orders_t = iv.orders.sum(axis=0).tolist()
+        served = iv.served.tolist()
+        total_matched = int(matched_p.sum())
         earnings_on, earnings_off = m.earnings_by_option()
-        market: dict[str, Any] = {
-            "orders_1": int(orders_t[0]),
-            "orders_2": int(orders_t[1]),
-            "orders_3": int(orders_t[2]),
-            "served_1": int(iv.served[0]),
-            "served_2": int(iv.served[1]),
-            "served_3": int(iv.served[2]),
-        }
+        market: dict[str, Any] = {}
         for j in range(3):
-            market[f"service_rate_{j + 1}"] = _ratio(iv.served[j], orders_t[j])
-        market["service_rate"] = _ratio(iv.served.sum(), orders_t.sum())
-        market["share"] = {
-            a: _ratio(matched_pt[k].sum(), total_matched)
-            for k, a in enumerate(self.possible_agents)
-        }
+            market[f"orders_{j + 1}"] = orders_t[j]
+        for j in range(3):
+            market[f"served_{j + 1}"] = served[j]
+        for j in range(3):
+            market[f"service_rate_{j + 1}"] = _ratio(served[j], orders_t[j])
+        market["service_rate"] = _ratio(sum(served), sum(orders_t))
+        market["share"] = dict(
+            zip(self.possible_agents, (_ratio(x, total_matched) for x in matched_p.tolist()))
+        )
         market["gini"] = m.earnings_gini()
         market["earnings_on"] = earnings_on
         market["earnings_off"] = earnings_off
+        revenue = iv.revenue.tolist()
+        discount = iv.revenue_discount.tolist()
+        per_type = matched_pt.tolist()
+        idle = idle_p.tolist()
+        matched_all = matched_p.tolist()
+        on = on_p.tolist()
+        online = iv.online.tolist()
         infos = {}
         for k, a in enumerate(self.possible_agents):
-            matched = int(matched_pt[k].sum())
             infos[a] = {
-                "revenue": float(iv.revenue[k]),
-                "revenue_standard": float(iv.revenue[k] - iv.revenue_discount[k]),
-                "revenue_discount": float(iv.revenue_discount[k]),
-                "matched_1": int(matched_pt[k, 0]),
-                "matched_2": int(matched_pt[k, 1]),
-                "matched_3": int(matched_pt[k, 2]),
-                "idle_drivers": int(idle_p[k]),
-                "match_rate": _ratio(matched, idle_p[k]),
-                "option_on": int(on_p[k]),
-                "online_drivers": int(iv.online[k]),
+                "revenue": revenue[k],
+                "revenue_standard": revenue[k] - discount[k],
+                "revenue_discount": discount[k],
+                "matched_1": per_type[k][0],
+                "matched_2": per_type[k][1],
+                "matched_3": per_type[k][2],
+                "idle_drivers": idle[k],
+                "match_rate": _ratio(matched_all[k], idle[k]),
+                "option_on": on[k],
+                "online_drivers": online[k],
                 "interval": iv.t,
                 "market": market,
             }

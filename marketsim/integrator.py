@@ -95,6 +95,9 @@ class PriorityMatcher:
         ]
         self._dst = np.vstack([np.arange(n)[None, :], grid.neighbors.T])  # (7, n)
         self.n_directions = len(NEIGHBOR_OFFSETS)
+        # Group keys fit int16 on grids of up to 10,922 cells, and numpy sorts int16 stably by
+        # radix sort, in linear time.
+        self._key_dtype = np.int16 if N_TYPES * n < np.iinfo(np.int16).max else np.int64
 
     def round_order(self, rng: np.random.Generator) -> np.ndarray:
         """The shuffled direction order of one interval (drawn first from ``rng``)."""
@@ -122,10 +125,9 @@ class PriorityMatcher:
         flow = np.zeros((n_rounds, len(SUBSTEPS), self._size), dtype=np.int64)
         inner = self._inner
         self._round(o, d, inner, inner, flow[0])
-        for r, direction in enumerate(directions, start=1):
-            if not (o.any() and d.any()):
-                break
-            self._round(o, d, inner, self._shifted[direction], flow[r])
+        if o.any() and d.any():  # else no neighbour round can match anything
+            for r, direction in enumerate(directions, start=1):
+                self._round(o, d, inner, self._shifted[direction], flow[r])
         cells = flow[:, :, self._flat]
         dst = self._dst[np.concatenate(([0], np.asarray(directions) + 1))]
         return cells, dst
@@ -172,46 +174,44 @@ class PriorityMatcher:
         dcount = np.bincount(dgroup, minlength=n * 2)
 
         # Drivers in random order within their (cell, class) group: shuffle, then a stable
-        # sort by group keeps the shuffled order inside each group.
+        # sort by group keeps the shuffled order inside each group (a radix sort on int16 keys).
         perm = rng.permutation(len(dgroup))
-        dsorted = perm[np.argsort(dgroup[perm], kind="stable")]
+        dsorted = perm[np.argsort(dgroup[perm].astype(self._key_dtype), kind="stable")]
 
         flow, dst = self.flows(ocount.reshape(n, N_TYPES), dcount.reshape(n, 2), directions)
-        r_idx, s_idx, c_idx = np.nonzero(flow)
-        if r_idx.size == 0:
+        rs_idx, c_idx = np.nonzero(flow.reshape(-1, n))
+        if rs_idx.size == 0:
             empty = np.zeros(0, dtype=np.int64)
             return empty, empty
-        m = flow[r_idx, s_idx, c_idx]
-        jtype = _SUB_TYPE[s_idx]
-        kclass = _SUB_CLASS[s_idx]
-        dcell = dst[r_idx, c_idx]
+        n_sub = len(SUBSTEPS)
+        m = flow.reshape(-1, n)[rs_idx, c_idx]
+        s_idx = rs_idx % n_sub
+        dcell = dst[rs_idx // n_sub, c_idx]
+        o_key = c_idx * N_TYPES + _SUB_TYPE[s_idx]
+        d_key = dcell * 2 + _SUB_CLASS[s_idx]
 
-        # Offsets inside each order group and driver group: earlier segments (in round, then
-        # substep order, which is the order np.nonzero returns them in) consumed the first ranks.
-        o_key = c_idx * N_TYPES + jtype
-        d_key = dcell * 2 + kclass
-        o_off = _exclusive_running_sum(o_key, m, n * N_TYPES)
-        d_off = _exclusive_running_sum(d_key, m, n * 2)
+        # Where each segment starts inside its order group and its driver group: earlier
+        # segments (round, then substep order, as np.nonzero lists them) took the first ranks.
+        o_first = (np.cumsum(ocount) - ocount)[o_key] + self._running_sum(o_key, m)
+        d_first = (np.cumsum(dcount) - dcount)[d_key] + self._running_sum(d_key, m)
 
-        ostart = np.concatenate(([0], np.cumsum(ocount)[:-1]))
-        dstart = np.concatenate(([0], np.cumsum(dcount)[:-1]))
+        # Pair the k-th order of each segment with its k-th driver.
         seg = np.repeat(np.arange(m.size), m)
         within = np.arange(seg.size) - np.repeat(np.cumsum(m) - m, m)
-        order_index = ostart[o_key[seg]] + o_off[seg] + within
-        driver_index = dsorted[dstart[d_key[seg]] + d_off[seg] + within]
+        order_index = o_first[seg] + within
+        driver_index = dsorted[d_first[seg] + within]
         return order_index, driver_index
 
-
-def _exclusive_running_sum(keys: np.ndarray, values: np.ndarray, n_keys: int) -> np.ndarray:
-    """For each position i, the sum of values[j] over j < i with keys[j] == keys[i]."""
-    order = np.argsort(keys, kind="stable")
-    k_sorted = keys[order]
-    v_sorted = values[order]
-    csum = np.cumsum(v_sorted) - v_sorted
-    first = np.searchsorted(k_sorted, k_sorted, side="left")
-    out = np.empty_like(values)
-    out[order] = csum - csum[first]
-    return out
+    def _running_sum(self, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """For each position i, the sum of values[j] over j < i with keys[j] == keys[i]."""
+        order = np.argsort(keys.astype(self._key_dtype), kind="stable")
+        k_sorted = keys[order]
+        v_sorted = values[order]
+        csum = np.cumsum(v_sorted) - v_sorted
+        first = np.searchsorted(k_sorted, k_sorted, side="left")
+        out = np.empty_like(values)
+        out[order] = csum - csum[first]
+        return out
 
 
 MATCHERS: dict[str, type] = {"priority": PriorityMatcher}

@@ -217,9 +217,11 @@ class Market:
 
     def earnings_by_option(self) -> tuple[float, float]:
         """Mean earnings today of online drivers with the option on, and off (nan if none)."""
-        e, on = self.fleet.earnings, self.fleet.option_on
-        mean_on = float(e[on].mean()) if on.any() else float("nan")
-        mean_off = float(e[~on].mean()) if (~on).any() else float("nan")
+        on = self.fleet.option_on.astype(np.int64)
+        total = np.bincount(on, weights=self.fleet.earnings, minlength=2).tolist()
+        count = np.bincount(on, minlength=2).tolist()
+        mean_off = total[0] / count[0] if count[0] else float("nan")
+        mean_on = total[1] / count[1] if count[1] else float("nan")
         return mean_on, mean_off
 
 
@@ -227,9 +229,8 @@ def gini(values: np.ndarray) -> float:
     """Gini coefficient of non-negative values (0: all equal; 0 for an empty or zero set)."""
     x = np.sort(np.asarray(values, dtype=np.float64))
     n = x.size
-    total = x.sum()
-    if n == 0 or total <= 0:
+    total = float(x.sum()) if n else 0.0
+    if total <= 0:
         return 0.0
     # G = sum_i (2i - n - 1) x_(i) / (n sum x), i = 1..n over the sorted values.
-    i = np.arange(1, n + 1)
-    return float(((2 * i - n - 1) * x).sum() / (n * total))
+    return float(np.dot(np.arange(1 - n, n, 2, dtype=np.float64), x) / (n * total))
