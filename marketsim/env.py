@@ -189,7 +189,7 @@ class MarketEnv(ParallelEnv):
         self._last_matched = iv.matched
         done = self.market.done
         infos = self._infos(iv)
-        rewards = dict(zip(self.agents, iv.revenue.tolist()))
+        rewards = dict(zip(self.agents, iv.revenue.tolist(), strict=True))
         terms = {a: done for a in self.agents}
         truncs = {a: False for a in self.agents}
         obs = self._observations()
@@ -274,7 +274,11 @@ class MarketEnv(ParallelEnv):
             market[f"service_rate_{j + 1}"] = _ratio(served[j], orders_t[j])
         market["service_rate"] = _ratio(sum(served), sum(orders_t))
         market["share"] = dict(
-            zip(self.possible_agents, (_ratio(x, total_matched) for x in matched_p.tolist()))
+            zip(
+                self.possible_agents,
+                (_ratio(x, total_matched) for x in matched_p.tolist()),
+                strict=True,
+            )
         )
         market["gini"] = m.earnings_gini()
         market["earnings_on"] = earnings_on
