@@ -149,7 +149,7 @@ class HexGrid:
             ij=ij,
             shape=shape,
             mask=mask,
-            ring=ring.astype(np.int64),
+            ring=ring,  # int64 already (from local); astype would copy and drop read-only
             neighbors=neighbors,
             distance=distance,
         )

@@ -1,0 +1,176 @@
+"""The run folder's report, its figures, and the runner's files behind them."""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.collections import PolyCollection
+
+from marketsim import plots
+from marketsim.grid import HexGrid
+from marketsim.report import read_metrics, read_traces, write_report
+from marketsim.runner import (
+    METRIC_COLUMNS,
+    MetricsWriter,
+    RunDirError,
+    check_run_dir,
+    run_scenario,
+)
+from marketsim.scenario import Scenario, make_env
+
+ROOT = Path(__file__).parents[1]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def scenario(focal_agent: dict, *, horizon: int = 8, seed: int = 0) -> Scenario:
+    return Scenario.from_dict(
+        {
+            "name": "report_test",
+            "seed": seed,
+            "market": {"horizon": horizon},
+            "platforms": {
+                "platform_1": focal_agent,
+                "default": {"agent": "fixed_ratio", "params": {"ratio": 0.3}},
+            },
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "threshold"
+    s = scenario({"agent": "threshold"})
+    return run_scenario(s, episodes=2, out_dir=out, progress=False)
+
+
+def test_every_figure_in_the_report_exists(run_dir: Path) -> None:
+    report = (run_dir / "report.md").read_text()
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(images) >= 4  # revenue, market over the day, action heatmap, action map
+    for name in images:
+        path = run_dir / name
+        assert path.is_file(), name
+        assert path.read_bytes()[:8] == PNG_MAGIC, name
+    assert not list(run_dir.glob(".*tmp*")), "temporary files left behind"
+
+
+def test_headline_table_puts_the_focal_platform_first(run_dir: Path) -> None:
+    report = (run_dir / "report.md").read_text()
+    table = [line for line in report.splitlines() if line.startswith("| ")]
+    assert table[0].startswith("| platform | agent | mean daily revenue | ± std")
+    assert table[1].startswith("| **platform_1** (focal) | `threshold`")
+    assert [row.split("|")[1].strip() for row in table[2:]] == [
+        f"platform_{k}" for k in range(2, 6)
+    ]
+    rows = [r for r in read_metrics(run_dir) if r["platform"] == "platform_1"]
+    mean = np.mean([r["revenue"] for r in rows])
+    assert f"**{mean:,.1f}**" in table[1]
+    # The report's first section after the title is the summary and the headline.
+    assert report.index("## Result") < report.index("![")
+
+
+def test_traces_hold_the_documented_arrays(run_dir: Path) -> None:
+    traces = read_traces(run_dir)
+    assert traces is not None
+    t, m, n = 8, 5, 37
+    assert int(traces["episodes"]) == 2
+    for name in ("online_drivers", "idle_drivers", "matched", "match_rate", "revenue"):
+        assert traces[name].shape == (t, m), name
+    assert traces["orders"].shape == (t, 3) and traces["served"].shape == (t, 3)
+    assert traces["focal_action"].shape == (t, n)
+    assert traces["focal_action_last"].shape == (t, n)
+    assert np.allclose(traces["hours"], np.arange(t) * 0.25)
+    assert list(traces["platforms"]) == [f"platform_{k}" for k in range(1, 6)]
+    assert (traces["focal_action"] >= 0).all() and (traces["focal_action"] <= 1).all()
+    # The mean over episodes agrees with the per-episode day totals of metrics.csv.
+    rows = read_metrics(run_dir)
+    day_orders_1 = np.mean([r["orders_1"] for r in rows if r["platform"] == "platform_1"])
+    assert traces["orders"][:, 0].sum() == pytest.approx(day_orders_1, rel=1e-5)
+
+
+def test_same_seed_same_orders_whatever_the_policy(run_dir: Path, tmp_path: Path) -> None:
+    other = run_scenario(
+        scenario({"agent": "always_accept"}),
+        episodes=2,
+        out_dir=tmp_path / "aa",
+        progress=False,
+        report=False,
+    )
+    a = [r for r in read_metrics(run_dir) if r["platform"] == "platform_1"]
+    b = [r for r in read_metrics(other) if r["platform"] == "platform_1"]
+    for row_a, row_b in zip(a, b, strict=True):
+        assert row_a["env_seed"] == row_b["env_seed"]
+        assert [row_a[f"orders_{j}"] for j in (1, 2, 3)] == [
+            row_b[f"orders_{j}"] for j in (1, 2, 3)
+        ]
+    # And a rerun reproduces the run exactly.
+    again = run_scenario(
+        scenario({"agent": "threshold"}),
+        episodes=2,
+        out_dir=tmp_path / "again",
+        progress=False,
+        report=False,
+    )
+    assert (again / "metrics.csv").read_text() == (run_dir / "metrics.csv").read_text()
+
+
+def test_report_of_a_run_without_episodes(tmp_path: Path) -> None:
+    out = run_scenario(
+        scenario({"agent": "always_accept"}), episodes=0, out_dir=tmp_path / "r", progress=False
+    )
+    assert "nothing to report" in (out / "report.md").read_text()
+    with pytest.raises(FileNotFoundError):
+        write_report(tmp_path)
+
+
+def test_metrics_writer_widens_the_header_for_new_statistics(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.csv"
+    writer = MetricsWriter(path, columns=("episode", "platform"))
+    writer.append([{"episode": 0, "platform": "p", "critic_loss": float("nan")}])
+    writer.append([{"episode": 1, "platform": "p", "critic_loss": 0.5, "q_actor": 2.0}])
+    writer.append([{"episode": 2, "platform": "p"}])
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["episode", "platform", "critic_loss", "q_actor"]
+    assert [r["critic_loss"] for r in rows] == ["", "0.5", ""]
+    assert [r["q_actor"] for r in rows] == ["", "2", ""]
+
+
+def test_check_run_dir(tmp_path: Path) -> None:
+    check_run_dir(tmp_path / "new")  # a new folder
+    (tmp_path / "notes.txt").write_text("x")
+    check_run_dir(tmp_path)  # unrelated files do not block a run
+    (tmp_path / "metrics.csv").write_text("episode\n")
+    with pytest.raises(RunDirError, match="already holds a run"):
+        check_run_dir(tmp_path)
+
+
+def test_outputs_doc_names_every_metric_column() -> None:
+    doc = (ROOT / "docs" / "outputs.md").read_text()
+    missing = [c for c in METRIC_COLUMNS if f"`{c}`" not in doc]
+    assert not missing, missing
+
+
+def test_hex_map_draws_one_polygon_per_cell() -> None:
+    grid = HexGrid.disk(radius=2)
+    fig = plots.new_figure()
+    ax = fig.add_subplot()
+    values = np.linspace(0, 1, grid.n_cells)
+    values[3] = np.nan
+    collection = plots.hex_map(ax, grid, values, vmin=0, vmax=1, label="ratio")
+    assert isinstance(collection, PolyCollection)
+    assert len(collection.get_paths()) == grid.n_cells
+    assert len(fig.axes) == 2  # the map and its colour bar
+    with pytest.raises(ValueError, match="need 19 values"):
+        plots.hex_map(ax, grid, values[:5])
+
+
+def test_render_rgb_is_an_image_of_the_requested_size() -> None:
+    env = make_env(scenario({"agent": "always_accept"}))
+    image = plots.render_rgb(env.grid, np.full(env.grid.n_cells, 0.3), size=(320, 240))
+    assert image.shape == (240, 320, 3) and image.dtype == np.uint8
+    assert image.std() > 0  # something was drawn
