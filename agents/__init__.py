@@ -4,7 +4,7 @@
 ``agents.load(path)`` restores a saved one. See ``agents.base.Agent`` for the interface.
 """
 
-from agents import ddpg, pi_ddpg, rules  # noqa: F401  (registers the rule and learner kinds)
+from agents import rules  # noqa: F401  (registers the rule kinds; learners load on first use)
 from agents.base import Agent, ObservationLayout, agent_class, kinds, load, make, param_names
 
 __all__ = ["Agent", "ObservationLayout", "agent_class", "kinds", "load", "make", "param_names"]

@@ -7,6 +7,7 @@ works on ``MarketEnv`` grid observations and on any flat Box observation.
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import pickle
 from collections.abc import Callable
@@ -112,6 +113,9 @@ class Agent:
 
 
 _REGISTRY: dict[str, Callable[..., Agent]] = {}
+# Kinds whose module imports torch are registered when first asked for, so that rule-based
+# runs, scenario checks and the CLI's start do not pay for importing torch.
+_LAZY: dict[str, str] = {"ddpg": "agents.ddpg", "pi_ddpg": "agents.pi_ddpg"}
 
 
 def register(kind: str) -> Callable[[type[Agent]], type[Agent]]:
@@ -128,15 +132,17 @@ def register(kind: str) -> Callable[[type[Agent]], type[Agent]]:
 
 
 def kinds() -> tuple[str, ...]:
-    """The registered agent kinds."""
-    return tuple(sorted(_REGISTRY))
+    """The available agent kinds."""
+    return tuple(sorted(set(_REGISTRY) | set(_LAZY)))
 
 
 def agent_class(kind: str) -> type[Agent]:
     """The class behind ``kind``; ValueError naming the known kinds if unknown."""
+    if kind not in _REGISTRY and kind in _LAZY:
+        importlib.import_module(_LAZY[kind])
     try:
         return _REGISTRY[kind]  # type: ignore[return-value]
-    except KeyError:
+    except (KeyError, TypeError):
         raise ValueError(
             f"unknown agent kind {kind!r}; known kinds: {', '.join(kinds())}"
         ) from None
