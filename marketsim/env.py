@@ -32,7 +32,9 @@ Reward
 Episode
     One day of ``horizon`` intervals (96 of 15 minutes). The last interval returns
     ``terminations`` True for every agent (a finite-horizon problem), and ``env.agents``
-    becomes empty. There is no truncation.
+    becomes empty. There is no truncation. The observation returned with the termination has
+    zero idle drivers and orders (the day is over), the last interval's action and matches,
+    and the time channels of the last interval.
 
 Info (``infos[platform]``)
     ``revenue``, ``revenue_standard``, ``revenue_discount``, ``matched_1..3``, ``idle_drivers``,
@@ -219,9 +221,9 @@ class MarketEnv(ParallelEnv):
                     a = np.asarray(actions[agent], dtype=np.float64)
                 except (ValueError, TypeError):
                     raise ValueError(f"{agent}: action is not numeric") from None
-                if a.size != n:
+                if a.shape != (n,):
                     raise ValueError(f"{agent}: action must have shape ({n},), got {a.shape}")
-                ratios[k] = a.reshape(n)
+                ratios[k] = a
         if not np.isfinite(ratios).all():
             bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(ratios).all(axis=1))[0])]
             raise ValueError(f"{bad}: action holds NaN or inf")

@@ -3,7 +3,9 @@
 Drivers come online and go offline following each platform's mean online count n[m, t]:
 between t and t + 1, Poisson(max(0, n[m,t+1] - n[m,t])) new drivers appear, uniformly over
 cells, and each idle driver goes offline with probability max(0, (n[m,t] - n[m,t+1]) / n[m,t])
-(the paper's section 6.2). Busy drivers finish their trip first.
+(the paper's section 6.2). Busy drivers finish their trip first: the drivers exposed to going
+offline between t and t + 1 are those free at t + 1, which includes a driver whose trip ends
+exactly then (a one-interval trip taken at t).
 
 All supply randomness is drawn when the day starts (``draw_supply``), from the supply
 generator alone: the initial fleet, the new drivers of each interval, each driver's preference
