@@ -52,21 +52,30 @@ class AlwaysAccept(FixedRatio):
 
 @register("threshold")
 class Threshold(Agent):
-    """Keep off the option only as many drivers as the cell's standard orders can absorb.
+    """Keep off the option only as many drivers as the cell's standard-paying orders.
 
-    In each cell the platform expects to win a ``share`` of the orders that pay the standard
-    fare to an option-off driver (types 2 and 3, waiting at decision time). It keeps that many
-    of its idle drivers off the option, so they serve those orders at the full fare, and turns
-    the option on for the rest, who would otherwise wait idle while discount-only orders go to
-    rivals. Where standard orders are scarce (the periphery, the night) the ratio tends to 1;
-    where they are plentiful (the centre at peak hours) it falls towards ``floor``.
+    The rule, per cell and interval, from the platform's own observation only:
+
+        keep_off = min(idle, share * (orders_2 + orders_3))
+        ratio    = max(floor, 1 - keep_off / idle)        (1 where the cell has no idle driver)
+
+    where ``idle`` is the platform's idle drivers in the cell and ``orders_2 + orders_3`` the
+    waiting orders that pay an option-off driver the Standard fare (type 2 "Standard only" and
+    type 3 "either"; the integrator offers both to option-off drivers first). Why: an option-on
+    driver is the only one who can take the dominant type 1 (Discount only) orders, but at 70%
+    of the fare; an option-off driver earns the full fare, but only where standard-paying orders
+    are left for it. So the platform keeps drivers off where such orders are plentiful (central
+    cells at the peaks, where drivers are short and every driver gets an order anyway) and turns
+    the option on everywhere else (the periphery and the night, where idle drivers wait and only
+    type 1 orders would reach them). On the built-in ``beijing`` profile, against four platforms
+    at 0.3, the defaults earn about 6% more than always accepting (``docs/model.md``, fact 4).
 
     Needs a grid observation with the channels ``idle_on``, ``idle_off``, ``orders_2`` and
     ``orders_3`` (``layout``).
 
     Args:
-        share: expected share of a cell's type 2 and 3 orders won by this platform's
-            option-off drivers (rivals compete for the same orders), >= 0.
+        share: drivers kept off per waiting type 2 or 3 order in the cell, >= 0 (rivals' option-
+            off drivers compete for the same orders; 0 gives always-accept).
         floor: lowest ratio the rule sets, in [0, 1].
     """
 
@@ -76,7 +85,7 @@ class Threshold(Agent):
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
-        share: float = 0.35,
+        share: float = 1.0,
         floor: float = 0.0,
     ) -> None:
         super().__init__(observation_space, action_space, seed, layout)

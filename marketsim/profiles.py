@@ -17,6 +17,7 @@ the paper's stylised facts (``docs/model.md``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -121,23 +122,36 @@ def _check_shapes(
     n: int, demand: np.ndarray, od: np.ndarray, supply: np.ndarray, n_platforms: int
 ) -> None:
     if demand.ndim != 3 or demand.shape[1:] != (n, N_TYPES):
-        raise ProfileError(f"demand must have shape (T, {n}, {N_TYPES}), got {demand.shape}")
+        raise ProfileError(
+            f"demand must have shape (T, n_cells={n}, {N_TYPES} order types), got {demand.shape}"
+        )
     t = demand.shape[0]
     if t < 1:
         raise ProfileError("demand has no intervals")
     if od.shape not in ((n, n), (t, n, n)):
-        raise ProfileError(f"od must have shape ({n}, {n}) or ({t}, {n}, {n}), got {od.shape}")
+        raise ProfileError(
+            f"od must have shape (n_cells, n_cells) = ({n}, {n}) or (T, n_cells, n_cells) = "
+            f"({t}, {n}, {n}), got {od.shape}"
+        )
+    if n_platforms < 1:
+        raise ProfileError("a profile needs at least one platform")
     if supply.shape != (n_platforms, t):
         raise ProfileError(
             f"supply must have shape (n_platforms={n_platforms}, T={t}), got {supply.shape}"
         )
-    if n_platforms < 1:
-        raise ProfileError("a profile needs at least one platform")
     for name, arr in (("demand", demand), ("od", od), ("supply", supply)):
-        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-            raise ProfileError(f"{name} must be finite and non-negative")
-    if not np.allclose(od.sum(axis=-1), 1.0, atol=1e-6):
-        raise ProfileError("od rows must sum to 1")
+        if not np.all(np.isfinite(arr)):
+            raise ProfileError(f"{name} must be finite (it holds NaN or inf)")
+        if np.any(arr < 0):
+            raise ProfileError(f"{name} must be non-negative (min {float(arr.min()):g})")
+    sums = od.sum(axis=-1)
+    bad = np.flatnonzero(~np.isclose(sums.reshape(-1), 1.0, rtol=0.0, atol=1e-6))
+    if bad.size:
+        where = np.unravel_index(bad[0], sums.shape)
+        row = f"interval {where[0]}, origin {where[1]}" if od.ndim == 3 else f"origin {where[0]}"
+        raise ProfileError(
+            f"od rows must sum to 1 ({bad.size} do not; {row} sums to {float(sums[where]):.6g})"
+        )
 
 
 def save(profile: Profile, path: str | Path) -> Path:
@@ -172,7 +186,8 @@ def load(path: str | Path) -> Profile:
     """Read a profile written by ``save`` (or ``marketsim calibrate``).
 
     Raises:
-        ProfileError: unreadable file, unknown format or version, inconsistent shapes.
+        ProfileError: unreadable file, unknown format or version, missing or ill-typed fields,
+            inconsistent shapes, or a ``resolution`` that disagrees with the cells'.
     """
     path = Path(path)
     try:
@@ -180,35 +195,77 @@ def load(path: str | Path) -> Profile:
             arrays = {k: data[k] for k in data.files}
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such profile file") from None
+    except IsADirectoryError:
+        raise ProfileError(f"{path}: is a folder, not a profile file") from None
     except Exception as exc:  # zip, pickle or format errors all mean "not a profile"
         raise ProfileError(f"{path}: not a readable profile file ({exc})") from None
-    missing = {"meta", "cells", "demand", "od", "supply"} - set(arrays)
-    if missing:
-        raise ProfileError(f"{path}: not a marketsim profile (missing {sorted(missing)})")
-    meta = json.loads(str(arrays["meta"]))
-    if meta.get("format") != PROFILE_FORMAT:
-        raise ProfileError(f"{path}: not a marketsim profile")
-    if meta.get("version") != PROFILE_VERSION:
-        raise ProfileError(
-            f"{path}: profile version {meta.get('version')} is not supported "
-            f"(this marketsim reads version {PROFILE_VERSION})"
-        )
+    if "meta" not in arrays:
+        raise ProfileError(f"{path}: not a marketsim profile (no meta record)")
     try:
-        return Profile(
-            name=meta["name"],
-            cells=tuple(str(c) for c in arrays["cells"]),
+        meta = json.loads(str(arrays["meta"]))
+    except json.JSONDecodeError as exc:
+        raise ProfileError(f"{path}: not a marketsim profile (meta is not JSON: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != PROFILE_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise ProfileError(
+            f"{path}: not a marketsim profile (format {found!r}, expected {PROFILE_FORMAT!r})"
+        )
+    version = meta.get("version")
+    if version != PROFILE_VERSION:
+        newer = isinstance(version, int) and version > PROFILE_VERSION
+        raise ProfileError(
+            f"{path}: profile version {version!r} is not supported (this marketsim reads "
+            f"version {PROFILE_VERSION}"
+            + ("; the file was written by a newer marketsim)" if newer else ")")
+        )
+    missing = [k for k in ("cells", "demand", "od", "supply") if k not in arrays]
+    missing += [f"meta.{k}" for k in _META_FIELDS if k not in meta]
+    if missing:
+        raise ProfileError(f"{path}: incomplete profile (missing {', '.join(missing)})")
+    cells = arrays["cells"]
+    if cells.ndim != 1 or cells.dtype.kind not in "US":
+        raise ProfileError(
+            f"{path}: cells must be a 1-D array of H3 ids, got {cells.dtype} of shape {cells.shape}"
+        )
+    for key in ("demand", "od", "supply"):
+        if arrays[key].dtype.kind not in "iuf":
+            raise ProfileError(f"{path}: {key} must be numeric, got dtype {arrays[key].dtype}")
+    platforms = meta["platforms"]
+    if not isinstance(platforms, list) or not all(isinstance(p, str) and p for p in platforms):
+        raise ProfileError(f"{path}: meta.platforms must be a list of names, got {platforms!r}")
+    if len(set(platforms)) != len(platforms):
+        raise ProfileError(f"{path}: platform names repeat: {platforms}")
+    if not isinstance(meta["fares"], dict):
+        raise ProfileError(f"{path}: meta.fares must be a mapping, got {meta['fares']!r}")
+    unknown = sorted(set(meta["fares"]) - {f.name for f in dataclasses.fields(Fares)})
+    if unknown:
+        raise ProfileError(f"{path}: meta.fares has unknown field(s) {', '.join(unknown)}")
+    try:
+        profile = Profile(
+            name=str(meta["name"]),
+            cells=tuple(str(c) for c in cells),
             demand=arrays["demand"],
             od=arrays["od"],
             supply=arrays["supply"],
-            platforms=tuple(meta["platforms"]),
+            platforms=tuple(platforms),
             interval_minutes=int(meta["interval_minutes"]),
             fares=Fares(**meta["fares"]),
             trip_per_distance=float(meta["trip_per_distance"]),
             center=meta.get("center"),
-            description=meta.get("description", ""),
+            description=str(meta.get("description", "")),
         )
     except (ProfileError, ValueError, KeyError, TypeError) as exc:
         raise ProfileError(f"{path}: {exc}") from None
+    resolution = meta.get("resolution")  # optional: files before it was recorded lack it
+    if resolution is not None and resolution != profile.grid.resolution:
+        raise ProfileError(
+            f"{path}: meta.resolution is {resolution!r} but the cells are of resolution "
+            f"{profile.grid.resolution}"
+        )
+    return profile
+
+
+_META_FIELDS = ("name", "platforms", "interval_minutes", "fares", "trip_per_distance")
 
 
 def get(profile: str | Path | Profile) -> Profile:
@@ -242,10 +299,10 @@ def beijing() -> Profile:
 # --- synthetic markets -------------------------------------------------------------------------
 
 # Hour-of-day shapes, as mixtures of Gaussian bumps (hour, width in hours, weight).
-DEMAND_BUMPS = ((8.25, 1.3, 1.0), (18.5, 1.6, 1.05), (13.0, 3.5, 0.55))
-DEMAND_NIGHT = 0.08
+DEMAND_BUMPS = ((8.25, 1.3, 1.0), (18.5, 1.6, 1.05), (13.0, 3.5, 0.45))
+DEMAND_NIGHT = 0.09
 SUPPLY_BUMPS = ((9.5, 2.2, 0.85), (14.0, 4.0, 0.75))
-SUPPLY_NIGHT = 0.22
+SUPPLY_NIGHT = 0.45
 
 
 @dataclass(frozen=True)
@@ -253,15 +310,27 @@ class SyntheticParams:
     """Parameters of ``synthetic_profile`` (defaults: the ``beijing`` profile).
 
     Densities are per cell at the busiest interval, so a larger radius means a larger city
-    with the same density.
+    with the same density (radius 20 with ``supply_scale=40``: about 2.0 x 1,261 x 40 = 100,000
+    drivers at the peak).
+
+    Why the defaults (measured in ``docs/model.md`` and ``tests/test_facts.py``): type shares
+    0.747/0.163/0.090 give the paper's 83.7% of orders requesting Discount Express; demand is
+    concentrated in the centre (``demand_decay``) more than drivers are, because trips end
+    near their origin (``od_decay``) and only weakly follow the busy cells (``od_pull`` < 1);
+    the peaks hold more orders than there are drivers (``peak_orders_per_cell`` against
+    ``peak_drivers_per_cell``, and supply does not follow the evening peak), while the night
+    (``SUPPLY_NIGHT`` against ``DEMAND_NIGHT``) and the periphery have drivers to spare. Then a
+    platform always accepting matches about 79% of its idle drivers, always accepting beats
+    every other constant ratio, and a state-dependent rule beats always accepting.
     """
 
-    peak_orders_per_cell: float = 2.6
+    peak_orders_per_cell: float = 2.3
     peak_drivers_per_cell: float = 2.0
-    type_shares: tuple[float, float, float] = (0.75, 0.16, 0.09)
+    type_shares: tuple[float, float, float] = (0.747, 0.163, 0.090)
     platform_shares: tuple[float, ...] = (0.30, 0.25, 0.20, 0.15, 0.10)
-    demand_decay: float = 0.45  # demand weight exp(-ring / (demand_decay * radius))
-    od_decay: float = 1.2  # destination weight exp(-distance / od_decay) * demand weight
+    demand_decay: float = 0.4  # demand weight exp(-ring / (demand_decay * radius))
+    od_decay: float = 0.8  # destination weight exp(-distance / od_decay) * demand weight ** od_pull
+    od_pull: float = 0.35  # how strongly destinations follow the demand weights (0: not at all)
     cell_noise: float = 0.25  # lognormal sigma of per-cell demand weights
     trip_per_distance: float = 0.7
 
@@ -290,9 +359,11 @@ def synthetic_profile(
 ) -> Profile:
     """A synthetic market of any size around ``center``.
 
-    Demand is concentrated in the centre (weights decaying with ring level, with lognormal
-    noise per cell), with morning and evening peaks; supply rises in the morning and does not
-    follow the evening peak; new drivers appear uniformly over cells (SPEC section 3).
+    Demand is concentrated in the centre (weights w decaying with ring level, with lognormal
+    noise per cell), with morning and evening peaks; destinations are drawn with weight
+    ``w ** od_pull * exp(-distance / od_decay)`` (short trips, weakly drawn to busy cells);
+    supply rises in the morning and does not follow the evening peak; new drivers appear
+    uniformly over cells (SPEC section 3).
 
     Args:
         radius: grid disk radius (3 gives the 37 cells of the default; 20 gives 1,261).
@@ -326,7 +397,7 @@ def synthetic_profile(
         * shares[None, None, :]
     )
 
-    attract = weight[None, :] * np.exp(-grid.distance / p.od_decay)
+    attract = weight[None, :] ** p.od_pull * np.exp(-grid.distance / p.od_decay)
     od = attract / attract.sum(axis=1, keepdims=True)
 
     s_shape = hourly_shape(SUPPLY_BUMPS, SUPPLY_NIGHT, n_intervals)

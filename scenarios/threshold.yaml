@@ -1,8 +1,9 @@
 # A state-dependent rule for platform 1 against four rivals at 0.3.
 # `threshold` keeps off the discount option only as many idle drivers as the cell's waiting
-# Standard-paying orders (types 2 and 3) can absorb, with an expected `share` of them won
-# against the rivals; the rest take discount orders. So the option is off in the centre at
-# peak hours and on in the periphery and at night.
+# Standard-paying orders (types 2 and 3) can absorb (`share` drivers per such order); the rest
+# take discount orders. So the option is partly off in the centre at peak hours and on in the
+# periphery and at night. On the beijing profile it earns about 6% more than always-accept
+# (docs/model.md, fact 4).
 #
 #   marketsim run scenarios/threshold.yaml
 
@@ -19,7 +20,7 @@ platforms:
   platform_1:
     agent: threshold
     params:
-      share: 0.35             # expected share of a cell's type 2 and 3 orders this platform wins (>= 0)
+      share: 1.0              # drivers kept off per waiting type 2 or 3 order in the cell (>= 0)
       floor: 0.0              # lowest discount ratio the rule sets, in [0, 1]
   default:                    # platforms 2 to 5
     agent: fixed_ratio

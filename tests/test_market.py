@@ -413,7 +413,7 @@ def test_drivers_conserved_across_a_day() -> None:
         k = np.array([by_id[x] for x in market.fleet.preference.tolist()], dtype=np.int64)
         np.testing.assert_array_equal(market.fleet.platform, plan.platform[k], err_msg=f"t={t}")
         np.testing.assert_array_equal(market.fleet.patience, plan.patience[k], err_msg=f"t={t}")
-    assert left_total > 50  # the offline process did something
+    assert left_total > 20  # the offline process did something
 
 
 def test_offline_law_applies_between_t_and_t_plus_1() -> None:

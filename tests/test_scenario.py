@@ -224,7 +224,7 @@ def test_defaults_fill_the_lineup_and_params() -> None:
     bare = Scenario.from_dict({"platforms": {"default": {"agent": "threshold"}}}, name="bare")
     assert bare.name == "bare" and bare.seed == 0 and bare.focal == "platform_1"
     assert bare.market.horizon is None and bare.market.matching == "priority"
-    assert bare.platforms["platform_3"].params == {"share": 0.35, "floor": 0.0}
+    assert bare.platforms["platform_3"].params == {"share": 1.0, "floor": 0.0}
 
 
 def test_yaml_errors_give_the_line(tmp_path: Path) -> None:
@@ -265,7 +265,10 @@ def test_shipped_scenarios_are_the_documented_lineups() -> None:
     by_name = {p.stem: load_scenario(p) for p in SCENARIOS}
     assert {"five_platforms", "baseline", "threshold"} <= set(by_name)
     five = by_name["five_platforms"].platforms
-    assert five["platform_1"].agent == "always_accept"
+    assert five["platform_1"].agent == "pi_ddpg" and five["platform_1"].learn
+    assert by_name["ddpg"].platforms["platform_1"].agent == "ddpg"
+    paper = by_name["paper_training"]
+    assert paper.training.episodes == 1000 and paper.platforms["platform_1"].learn
     assert all(
         five[p].agent == "fixed_ratio" and five[p].params["ratio"] == 0.3 for p in list(five)[1:]
     )

@@ -3,9 +3,12 @@
 The paper's Beijing data is private. This script builds a synthetic stand-in with
 ``marketsim.profiles.synthetic_profile`` from a fixed seed; its parameters were chosen so that
 the market shows the paper's stylised facts (SPEC section 6, ``docs/model.md``,
-``tests/test_facts.py``). Rerun after changing them:
+``tests/test_facts.py``); ``SyntheticParams`` documents why. Rerun after changing them, then
+rerun the measurements:
 
     .venv/bin/python tools/make_beijing_profile.py
+    .venv/bin/python -m pytest tests/test_facts.py
+    .venv/bin/python tools/make_model_figures.py
 """
 
 from __future__ import annotations

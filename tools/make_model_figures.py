@@ -1,0 +1,607 @@
+"""Measure the built-in ``beijing`` profile and write ``docs/model.md`` with its figures.
+
+Every number in ``docs/model.md`` is computed by this script (from the profile, the market's
+defaults or the simulations below) and written into the markdown; rerun after any change to
+the profile, the mechanics or the ``threshold`` rule:
+
+    .venv/bin/python tools/make_model_figures.py            # 100 seeds, a few minutes
+    .venv/bin/python tools/make_model_figures.py --seeds 20 # quicker, for a draft
+
+Figures go to ``docs/figures/*.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import h3
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from marketsim import facts  # noqa: E402
+from marketsim import profiles as mp  # noqa: E402
+from marketsim.env import OBSERVATION_CHANNELS  # noqa: E402
+from marketsim.fares import trip_intervals  # noqa: E402
+from marketsim.market import Market  # noqa: E402
+
+DOCS = ROOT / "docs"
+FIGURES = DOCS / "figures"
+TYPE_LABELS = ("type 1: Discount only", "type 2: Standard only", "type 3: either")
+DPI = 110
+
+
+# --- drawing helpers --------------------------------------------------------------------------
+
+
+def new_figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save(fig: Figure, name: str) -> str:
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    fig.savefig(FIGURES / name, format="png", dpi=DPI)
+    return f"figures/{name}"
+
+
+def hex_map(ax, cells, values, cmap="viridis", label="", fmt="{:.0f}", vmin=None, vmax=None):
+    """Each H3 cell as its polygon (``h3.cell_to_boundary``), coloured by its value."""
+    polys = [[(lng, lat) for lat, lng in h3.cell_to_boundary(c)] for c in cells]
+    values = np.asarray(values, dtype=np.float64)
+    coll = PolyCollection(polys, cmap=colormaps[cmap], edgecolors="white", linewidths=0.8)
+    coll.set_array(values)
+    coll.set_clim(
+        vmin if vmin is not None else values.min(), vmax if vmax is not None else values.max()
+    )
+    ax.add_collection(coll)
+    for c, v, rgba in zip(cells, values, coll.to_rgba(values), strict=True):
+        lat, lng = h3.cell_to_latlng(c)
+        light = 0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2] > 0.5
+        ax.text(
+            lng,
+            lat,
+            fmt.format(v),
+            ha="center",
+            va="center",
+            fontsize=7,
+            color="black" if light else "white",
+        )
+    ax.autoscale_view()
+    ax.set_aspect(1.0 / np.cos(np.radians(np.mean([h3.cell_to_latlng(c)[0] for c in cells]))))
+    ax.set_xlabel("longitude")
+    ax.set_ylabel("latitude")
+    ax.figure.colorbar(coll, ax=ax, label=label, shrink=0.8)
+
+
+def _profile_script():
+    """``tools/make_beijing_profile.py`` as a module (its seed and parameters)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "make_beijing_profile", ROOT / "tools" / "make_beijing_profile.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# --- measurements -----------------------------------------------------------------------------
+
+
+def per_cell_day(profile, seeds, policy=1.0, hours=None):
+    """Mean per cell over seeds of orders, and of idle drivers of every platform (summed over
+    the intervals in ``hours``, or the whole day), with the focal platform at ``policy``."""
+    m = Market(profile)
+    n, P = m.n_cells, m.n_platforms
+    ratios = np.full((P, n), facts.RIVALS_RATIO)
+    ratios[facts.FOCAL] = policy
+    per_hour = 60 // profile.interval_minutes
+    orders = np.zeros(n)
+    idle = np.zeros(n)
+    for s in seeds:
+        m.reset(int(s))
+        while not m.done:
+            t = m.t
+            iv = m.step(ratios)
+            if hours is None or hours[0] <= t // per_hour < hours[1]:
+                orders += iv.orders.sum(axis=1)
+                idle += iv.idle.sum(axis=(0, 2))
+    return orders / len(seeds), idle / len(seeds)
+
+
+def measure(seeds, fact_seeds):
+    prof = mp.beijing()
+    out = {"profile": prof, "seeds": seeds, "fact_seeds": fact_seeds}
+    t0 = time.time()
+    out["type_shares"] = facts.type_shares(prof, fact_seeds)
+    out["expected_type_shares"] = facts.expected_type_shares(prof)
+    out["match_rate"] = facts.match_rate(prof, seeds)
+    out["sweep"] = facts.constant_ratio_sweep(seeds, facts.RATIOS, prof)
+    out["threshold"] = facts.threshold_gain(seeds, prof)
+    out["peaks"] = facts.peaks(prof)
+    out["sparse"] = facts.sparse_fleet(prof, fact_seeds)
+    out["shapes"] = facts.hourly_shapes(prof)
+    out["cells_day"] = per_cell_day(prof, fact_seeds)
+    pk = out["peaks"]["evening_peak"]
+    out["evening_hours"] = (int(pk) - 1, int(pk) + 2)
+    out["cells_evening"] = per_cell_day(prof, fact_seeds, hours=out["evening_hours"])
+    out["seconds"] = time.time() - t0
+    return out
+
+
+# --- figures ----------------------------------------------------------------------------------
+
+
+def fig_hourly(r):
+    prof = r["profile"]
+    sh = r["shapes"]
+    hours = np.arange(24) + 0.5
+    fig = new_figure(10, 3.8)
+    ax1, ax2 = fig.subplots(1, 2)
+    d = sh["demand"]
+    ax1.stackplot(hours, d.T, labels=TYPE_LABELS, alpha=0.85)
+    ax1.set_xlabel("hour of day")
+    ax1.set_ylabel("mean orders per hour (all 37 cells)")
+    ax1.set_title("Demand by order type")
+    ax1.legend(loc="upper left", fontsize=8)
+    ax1.set_xlim(0, 24)
+    s = sh["supply"]
+    for k, name in enumerate(prof.platforms):
+        ax2.plot(hours, s[:, k], label=name)
+    ax2.plot(hours, s.sum(axis=1), "k--", label="all platforms")
+    ax2.set_xlabel("hour of day")
+    ax2.set_ylabel("mean online drivers")
+    ax2.set_title("Supply by platform")
+    ax2.legend(loc="upper left", fontsize=8)
+    ax2.set_xlim(0, 24)
+    return save(fig, "hourly_demand_supply.png")
+
+
+def fig_maps(r):
+    prof = r["profile"]
+    orders_day, _ = r["cells_day"]
+    orders_ev, idle_ev = r["cells_evening"]
+    h0, h1 = r["evening_hours"]
+    fig = new_figure(11, 4.2)
+    ax1, ax2 = fig.subplots(1, 2)
+    hex_map(ax1, prof.cells, orders_day, cmap="magma", label="mean orders per day")
+    ax1.set_title("Orders per cell and day")
+    ratio = orders_ev / np.maximum(idle_ev, 1e-9)
+    hex_map(
+        ax2,
+        prof.cells,
+        ratio,
+        cmap="RdYlBu_r",
+        label="orders per idle driver",
+        fmt="{:.1f}",
+        vmin=0,
+    )
+    ax2.set_title(f"Orders per idle driver (all platforms), {h0}:00-{h1}:00")
+    return save(fig, "demand_map.png")
+
+
+def fig_sweep(r):
+    sweep = r["sweep"]
+    ratios = np.array(facts.RATIOS)
+    mean = sweep.mean(axis=1)
+    half = 1.96 * sweep.std(axis=1, ddof=1) / np.sqrt(sweep.shape[1])
+    diffs = [facts.paired(sweep[k], sweep[-1]) for k in range(len(ratios))]
+    fig = new_figure(10, 3.8)
+    ax1, ax2 = fig.subplots(1, 2)
+    ax1.errorbar(ratios, mean, yerr=half, fmt="o-", capsize=3)
+    ax1.set_xlabel("constant ratio of platform_1")
+    ax1.set_ylabel("mean daily revenue of platform_1")
+    ax1.set_title(f"Mean daily revenue ± 95% CI ({sweep.shape[1]} seeds)")
+    dm = np.array([d.mean for d in diffs])
+    dh = np.array([1.96 * d.se for d in diffs])
+    zoom = ratios >= 0.5
+    ax2.errorbar(ratios[zoom], dm[zoom], yerr=dh[zoom], fmt="o-", capsize=3, color="C3")
+    ax2.axhline(0, color="grey", lw=0.8)
+    ax2.set_xlabel("constant ratio of platform_1")
+    ax2.set_ylabel("paired difference to ratio 1.0")
+    ax2.set_title("Paired difference to ratio 1.0 (95% CI)")
+    return save(fig, "revenue_vs_ratio.png")
+
+
+def fig_threshold(r):
+    prof = r["profile"]
+    th = r["threshold"]
+    gain = th["threshold"] / th["always_accept"] - 1.0
+    p = th["paired"]
+    fig = new_figure(11, 4.0)
+    ax1, ax2 = fig.subplots(1, 2, width_ratios=(1, 1.4))
+    ax1.hist(100 * gain, bins=20, color="C2", alpha=0.8)
+    lo, hi = p.relative_ci()
+    ax1.axvline(100 * p.relative, color="k", label=f"gain of mean revenue {100 * p.relative:.1f}%")
+    ax1.axvspan(100 * lo, 100 * hi, color="k", alpha=0.15, label="95% CI")
+    ax1.axvline(100 * facts.MIN_THRESHOLD_GAIN, color="C3", ls="--", label="fact 4 threshold")
+    ax1.set_xlabel("threshold rule vs always-accept, daily revenue gain per seed (%)")
+    ax1.set_ylabel("seeds")
+    ax1.legend(fontsize=8)
+    ax1.set_title(f"Paired gain over {p.n} seeds")
+    # The rule's mean ratio per cell (sorted by ring, centre at the bottom) and hour.
+    ratio_t = np.mean([d["ratio_t"] for d in th["threshold_days"]], axis=0)  # (T, n)
+    per_hour = 60 // prof.interval_minutes
+    hourly = ratio_t.reshape(24, per_hour, -1).mean(axis=1).T  # (n, 24)
+    im = ax2.imshow(
+        hourly,
+        aspect="auto",
+        origin="lower",
+        cmap="viridis",
+        vmin=0,
+        vmax=1,
+        extent=(0, 24, -0.5, prof.n_cells - 0.5),
+    )
+    ring = prof.grid.ring
+    for k in range(1, ring.max() + 1):
+        ax2.axhline(np.flatnonzero(ring == k)[0] - 0.5, color="white", lw=0.6)
+    ax2.set_xlabel("hour of day")
+    ax2.set_ylabel("cell (action order: ring 0 at the bottom)")
+    ax2.set_title("Threshold rule: mean ratio per cell and hour")
+    fig.colorbar(im, ax=ax2, label="share of idle drivers with the option on")
+    return save(fig, "threshold_rule.png")
+
+
+# --- the markdown -----------------------------------------------------------------------------
+
+
+def fmt_ci(x, digits=3):
+    m, h = facts.mean_ci(x)
+    return f"{m:.{digits}f} ± {h:.{digits}f}"
+
+
+def write_markdown(r, figs, command):
+    prof = r["profile"]
+    grid = prof.grid
+    fares = prof.fares
+    script = _profile_script()
+    params = script.PARAMS
+    PROFILE_SEED = script.SEED  # noqa: N806
+
+    seeds, fact_seeds = r["seeds"], r["fact_seeds"]
+    ts = r["type_shares"]
+    ets = r["expected_type_shares"]
+    mr = r["match_rate"]
+    sweep = r["sweep"]
+    means = sweep.mean(axis=1)
+    best = facts.RATIOS[int(np.argmax(means))]
+    d09 = facts.paired(sweep[-1], sweep[-2])
+    d08 = facts.paired(sweep[-1], sweep[-3])
+    th = r["threshold"]["paired"]
+    thr_params = facts.make_threshold(prof).params
+    pk = r["peaks"]
+    sp = r["sparse"]
+    supply = prof.supply
+    peak_drivers = supply.sum(axis=0).max()
+    trip = trip_intervals(np.arange(grid.distance.max() + 1), prof.trip_per_distance)
+    demand_day = prof.demand.sum()
+    patience = Market(prof).patience
+    cells_r20 = 3 * 20 * 21 + 1  # cells of a grid disk of radius 20
+    channels = ", ".join(f"`{c}`" for c in OBSERVATION_CHANNELS)
+    seeds_txt = f"{len(seeds)} days, seeds {seeds.start}-{seeds.stop - 1}"
+    fseeds_txt = f"{len(fact_seeds)} days, seeds {fact_seeds.start}-{fact_seeds.stop - 1}"
+    orders_ev, idle_ev = r["cells_evening"]
+    ring = grid.ring
+    scarcity = {
+        k: orders_ev[ring == k].sum() / max(idle_ev[ring == k].sum(), 1e-9)
+        for k in range(int(ring.max()) + 1)
+    }
+    scarcity_txt = ", ".join(f"ring {k}: {v:.1f}" for k, v in scarcity.items())
+
+    def bumps(b):
+        return ", ".join(f"({c:g} h, width {w:g} h, weight {a:g})" for c, w, a in b)
+
+    sweep_rows = "\n".join(
+        f"| {r_:.1f} | {means[k]:.1f} | {1.96 * sweep[k].std(ddof=1) / np.sqrt(sweep.shape[1]):.1f}"
+        f" | {facts.paired(sweep[k], sweep[-1]).mean:+.1f} ± "
+        f"{1.96 * facts.paired(sweep[k], sweep[-1]).se:.1f} |"
+        if k < len(facts.RATIOS) - 1
+        else f"| {r_:.1f} | {means[k]:.1f} | "
+        f"{1.96 * sweep[k].std(ddof=1) / np.sqrt(sweep.shape[1]):.1f} | 0 |"
+        for k, r_ in enumerate(facts.RATIOS)
+    )
+    lo_mr, hi_mr = facts.MATCH_RATE_RANGE
+    f1 = ts[0] + ts[2]
+    ok1 = abs(f1 - facts.DISCOUNT_TARGET) <= 0.01 and ts[0] == ts.max()
+    ok2 = lo_mr <= mr.mean() <= hi_mr
+    ok3 = best == 1.0 and d09.t > 2
+    ok4 = th.relative >= facts.MIN_THRESHOLD_GAIN
+    ok5 = (
+        pk["morning_peak"] < 12 <= pk["evening_peak"]
+        and pk["supply_change_into_evening"] < 1.0
+        and sp["zero_or_one"] >= 0.5
+    )
+
+    def yes(ok):
+        return "yes" if ok else "**NO**"
+
+    lo3, hi3 = th.relative_ci()
+    ok5a = pk["morning_peak"] < 12 <= pk["evening_peak"] and pk["midday_trough"] < 0.8
+    ok5b = pk["supply_change_into_evening"] < 1.0
+    fact_rows = "\n".join(
+        "| " + " | ".join(cells) + " |"
+        for cells in (
+            (
+                "1. share of orders requesting Discount Express (types 1 + 3); type 1 largest",
+                f"{100 * facts.DISCOUNT_TARGET:.1f}% ± 1%",
+                f"{100 * f1:.2f}% (types 1/2/3: {ts[0]:.3f}/{ts[1]:.3f}/{ts[2]:.3f}; "
+                f"profile means {ets[0]:.3f}/{ets[1]:.3f}/{ets[2]:.3f})",
+                fseeds_txt,
+                yes(ok1),
+            ),
+            (
+                "2. idle-driver match rate of platform_1 always accepting",
+                f"{lo_mr:g} to {hi_mr:g} (paper ≈ 0.79)",
+                f"{fmt_ci(mr)} (95% CI; per seed {mr.min():.3f} to {mr.max():.3f})",
+                seeds_txt,
+                yes(ok2),
+            ),
+            (
+                "3. best constant ratio among 0, 0.1, ..., 1",
+                "1.0",
+                f"{best:.1f}; paired 1.0 − 0.9 = {d09.mean:+.1f} ± {1.96 * d09.se:.1f} per day "
+                f"(95% CI; 1.0 earns {100 * d09.relative:.2f}% more; t = {d09.t:.1f})",
+                seeds_txt,
+                yes(ok3),
+            ),
+            (
+                "4. gain of the threshold rule over always-accept",
+                f"≥ {100 * facts.MIN_THRESHOLD_GAIN:.0f}%",
+                f"{100 * th.relative:.1f}% (95% CI {100 * lo3:.1f}% to {100 * hi3:.1f}%)",
+                seeds_txt,
+                yes(ok4),
+            ),
+            (
+                "5a. demand peaks in the morning and the evening",
+                "two peaks",
+                f"{pk['morning_peak']:.1f} h and {pk['evening_peak']:.1f} h, "
+                f"midday trough {100 * pk['midday_trough']:.0f}% of the lower peak",
+                "profile",
+                yes(ok5a),
+            ),
+            (
+                "5b. supply does not follow the evening peak",
+                "falls into it",
+                f"supply at the evening peak {100 * pk['supply_change_into_evening']:.0f}% of "
+                f"2 h before, {100 * pk['supply_at_evening']:.0f}% of its maximum",
+                "profile",
+                yes(ok5b),
+            ),
+            (
+                "5c. platform_5 smallest; cells holding 0 or 1 of its idle drivers",
+                "many",
+                f"smallest fleet: platform_{sp['platform'] + 1}; {100 * sp['zero_or_one']:.1f}% "
+                f"of cell-intervals hold 0 or 1; {100 * sp['one_of_held']:.0f}% of those "
+                "holding any hold exactly 1",
+                fseeds_txt,
+                yes(ok5),
+            ),
+        )
+    )
+    type_shares = tuple(round(x, 3) for x in params.type_shares)
+    evening_drop = 100 * (1 - pk["supply_change_into_evening"])
+    per_driver = pk["demand_per_driver_evening_vs_morning"]
+
+    text = f"""# The market model
+
+`marketsim` simulates one day of a ride-hailing market in which {prof.n_platforms} platforms sell
+Express rides through one third-party integrator (the setting of the source paper, section 6).
+Every {prof.interval_minutes} minutes each platform decides, for every hexagonal grid cell, what
+share of its idle drivers accept cheap "Discount Express" orders. This page explains the model
+for a new reader and shows what the built-in `beijing` profile looks like.
+
+> **The `beijing` profile is SYNTHETIC.** The paper's Beijing data is private. The profile that
+> ships with the package (`marketsim/data/beijing.npz`) is generated by
+> `tools/make_beijing_profile.py` from a fixed seed ({PROFILE_SEED}) with
+> `marketsim.profiles.synthetic_profile`; its parameters were chosen so that the simulated market
+> shows the paper's stylised facts (table at the end). It is not real data.
+
+All numbers on this page were computed by `{command}`
+({r["seconds"]:.0f} s); rerun it after changing the profile, the mechanics or the rules.
+
+## Grid
+
+- {grid.n_cells} H3 cells of resolution {grid.resolution}: the grid disk of radius
+  {int(grid.ring.max())} around the cell `{grid.center}` (central Beijing).
+- Action order of the cells: by ring level (grid distance to the centre), then by H3 local IJ
+  coordinates. Cell k of every per-cell array (action, observation, profile) is `env.grid.cells[k]`.
+- For observations the cells sit on a {grid.shape[0]} x {grid.shape[1]} matrix built from H3
+  local IJ coordinates (`env.grid.ij`, with a validity `mask`). In local IJ the six neighbours
+  of a cell are at (+1,0), (-1,0), (0,+1), (0,-1), (+1,+1), (-1,-1).
+- Trip distance is the H3 grid distance d between origin and destination cells
+  (0 to {int(grid.distance.max())} here).
+
+## Time
+
+A day (an episode) is T = {prof.n_intervals} intervals of {prof.interval_minutes} minutes.
+
+## Demand
+
+- Three order types: 1 = Discount Express only, 2 = Standard Express only, 3 = either.
+- Orders of type j in cell i during interval t arrive as Poisson(d[t, i, j]). The profile's
+  `demand` array holds d; the `beijing` profile expects {demand_day:.0f} orders per day.
+- Each order draws a destination from the origin-destination distribution `od[i, :]` of its
+  origin cell. Every order is offered to every platform (one shared pool).
+- An order not matched within its patience expires (default {patience} interval: it expires at
+  the end of the interval in which it arrived; configurable).
+- A day's orders are drawn when the day starts, from the demand generator alone: two policies
+  run with the same seed face the same orders (common random numbers).
+
+## Supply
+
+Platform m has a mean online driver count n[m, t] (the profile's `supply`). Between t and t+1:
+
+- new drivers: Poisson(λ) with λ = max(0, n[m,t+1] − n[m,t]), placed uniformly over cells;
+- each idle driver goes offline with probability p(t) = max(0, (n[m,t] − n[m,t+1]) / n[m,t]);
+  busy drivers finish their trip first;
+- the day starts with n[m, 0] drivers, placed uniformly.
+
+Each driver has a fixed preference for discount orders drawn when it comes online. When a
+platform sets ratio a for a cell holding k of its idle drivers, the option goes on for the
+round(a·k) drivers of highest preference (stochastic rounding, so the expected count is a·k) and
+off for the others. A driver keeps its setting while busy; new drivers start with it off.
+
+## The integrator: the priority rule
+
+In every interval the integrator matches waiting orders with idle drivers of all platforms:
+
+1. type 1 orders go only to drivers with the discount option **on**;
+2. type 2 orders go first to drivers with the option **off**, then to drivers with it on;
+3. type 3 orders go to the drivers still free, option-off drivers first.
+
+Drivers of different platforms with the same setting are equally likely to be picked. Every
+cell first matches its own orders with its own drivers (all three steps above); then orders still
+unmatched look for eligible drivers in the six adjacent cells, in six rounds (one per H3
+direction, in an order shuffled every interval; each round repeats the three steps).
+
+## Fares and trips
+
+- A Standard trip over grid distance d pays f(d) = {fares.base:g} + {fares.per_distance:g} d
+  (normalised: f(1) = {float(fares.standard(1)):g}); a Discount trip pays {fares.discount_factor:g}
+  f(d). A type 3 order served by a driver with the option on is billed as
+  {fares.type3_on_billing.capitalize()}; type 2 orders always pay the Standard fare.
+- A matched driver is busy for max(1, ceil({prof.trip_per_distance:g} d)) intervals
+  ({", ".join(f"d={d}: {int(x)}" for d, x in enumerate(trip))}) and then becomes idle at the
+  destination cell.
+- A platform's reward for an interval is the sum of the fares of the orders its drivers were
+  matched to.
+
+## What a platform sees and does
+
+- **Observation** (`MarketEnv`, per platform, its own view only): a float32 array
+  (C, {grid.shape[0]}, {grid.shape[1]}) on the matrix above with the channels
+  `env.observation_channels` ({channels}): own idle drivers with the option on / off, waiting
+  orders of each type, its last action, its own matches of the last interval per type, sin and
+  cos of the time of day, and the cell mask. It never sees other platforms' drivers.
+- **Action**: a vector of {grid.n_cells} ratios in [0, 1], one per cell in action order.
+- **Reward**: the interval's fares earned by the platform's drivers.
+
+## Order of events in one interval t
+
+1. (Already done at decision time) the interval's orders have arrived and drivers have come
+   online or gone offline; each platform observes the market.
+2. Every platform's action sets the discount option of its idle drivers, cell by cell.
+3. The integrator matches orders and drivers (priority rule, own cell then neighbours).
+4. Trips are billed; matched drivers become busy and move to their destinations.
+5. Unmatched orders whose patience ran out expire.
+6. Move to t + 1: idle drivers may go offline, new drivers come online, new orders arrive.
+
+The last interval ends the episode (`terminations` True).
+
+## How the synthetic `beijing` profile is generated
+
+`synthetic_profile(radius={int(grid.ring.max())}, seed={PROFILE_SEED}, params=SyntheticParams())`:
+
+- **Where orders start**: cell weight w_i = exp(−ring_i / ({params.demand_decay:g} · radius)) ·
+  LogNormal(0, {params.cell_noise:g}), normalised to mean 1, so demand is concentrated in the
+  centre.
+- **When**: an hourly shape, the maximum of which is 1: {mp.DEMAND_NIGHT:g} (night floor) +
+  Gaussian bumps {bumps(mp.DEMAND_BUMPS)}: a morning and an evening peak, a broad midday shoulder.
+- **Demand**: d[t, i, j] = {params.peak_orders_per_cell:g} orders per cell and interval at the
+  peak · shape(t) · w_i · share_j, with type shares {type_shares}.
+- **Destinations**: od[i, k] ∝ w_k^{params.od_pull:g} · exp(−d(i, k) / {params.od_decay:g}):
+  mostly short trips, drawn towards busy cells less strongly than demand is concentrated
+  (od_pull = {params.od_pull:g} < 1), so drivers end up less concentrated in the centre than the
+  orders.
+- **Supply**: n[m, t] = {params.peak_drivers_per_cell:g} drivers per cell at the peak ·
+  {grid.n_cells} cells · platform share_m · shape_s(t), with platform shares
+  {tuple(params.platform_shares)} and the supply shape {mp.SUPPLY_NIGHT:g} (night floor) + bumps
+  {bumps(mp.SUPPLY_BUMPS)}: supply rises in the morning and does not follow the evening peak.
+  At its busiest interval the market has {peak_drivers:.0f} drivers online.
+- Trips last max(1, ceil({params.trip_per_distance:g} d)) intervals.
+
+The same function builds markets of any size: radius 20 gives {cells_r20:,} cells with the same
+densities, and `supply_scale=40` then means about
+{params.peak_drivers_per_cell * cells_r20 * 40:,.0f} drivers at the peak.
+
+![Hourly demand by type and supply by platform]({figs["hourly"]})
+
+Demand peaks at {pk["morning_peak"]:.1f} h and {pk["evening_peak"]:.1f} h; the midday trough is
+{100 * pk["midday_trough"]:.0f}% of the lower peak and the night {100 * pk["night_to_peak"]:.0f}%
+of the highest. Supply peaks at {pk["supply_peak"]:.1f} h; at the evening demand peak it is
+{100 * pk["supply_at_evening"]:.0f}% of its maximum and {evening_drop:.0f}% lower
+than two hours earlier, so orders per online driver are {per_driver:.1f}
+times as many at the evening peak as at the morning peak.
+
+![Orders per cell and day, and orders per idle driver in the evening]({figs["maps"]})
+
+Left: mean orders per cell and day ({fseeds_txt}). Right: orders per idle driver of all
+platforms at decision time, {r["evening_hours"][0]}:00-{r["evening_hours"][1]}:00, with
+platform_1 always accepting and the others at {facts.RIVALS_RATIO} (same days): the centre is
+shorter of drivers than the periphery ({scarcity_txt}).
+
+## Constant ratios and a state-dependent rule
+
+The focal platform is `platform_1`; the other four keep a constant ratio of {facts.RIVALS_RATIO}
+in every cell (the paper's rivals). Days are paired: every policy runs on the same
+{seeds_txt}, so the paired differences below are free of the day-to-day noise that
+dominates the confidence intervals of the means.
+
+![Revenue against the constant ratio]({figs["sweep"]})
+
+| constant ratio | mean daily revenue | 95% CI ± | paired difference to 1.0 (95% CI) |
+|---|---|---|---|
+{sweep_rows}
+
+Ratio {best:.1f} earns the most. Paired, 1.0 earns {d09.mean:.1f} ± {1.96 * d09.se:.1f} (95% CI;
+t = {d09.t:.1f}) more per day than 0.9, and {d08.mean:.1f} ± {1.96 * d08.se:.1f} more than 0.8.
+
+The `threshold` rule ({", ".join(f"{k}={v:g}" for k, v in thr_params.items())}) uses only the
+platform's own observation: in each cell it keeps off the option as many of its idle drivers as
+`share` × the waiting type 2 and 3 orders (those that pay an option-off driver the full fare),
+and turns it on for the rest. Where standard orders are plentiful (the centre at the peaks) it
+keeps many drivers off; at night and in the periphery nearly all accept discount orders.
+
+![Threshold rule against always-accept]({figs["threshold"]})
+
+Over the same {seeds_txt} the threshold rule earns {100 * th.relative:.1f}% (95% CI
+{100 * th.relative_ci()[0]:.1f}% to {100 * th.relative_ci()[1]:.1f}%) more mean daily revenue than
+always-accept ({th.mean:+.1f} per day, paired).
+
+## The stylised facts (SPEC section 6)
+
+Measured by `{command}` and asserted by `tests/test_facts.py`
+(`.venv/bin/python -m pytest tests/test_facts.py`; the many-seed version of fact 3:
+`-m slow`). Focal platform `platform_1`, rivals at {facts.RIVALS_RATIO}.
+
+| fact | required | measured | seeds | holds |
+|---|---|---|---|---|
+{fact_rows}
+"""
+    DOCS.mkdir(exist_ok=True)
+    (DOCS / "model.md").write_text(text)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=100, help="days for facts 2-4 (seeds 0..N-1)")
+    ap.add_argument("--fact-seeds", type=int, default=20, help="days for facts 1 and 5")
+    args = ap.parse_args(argv)
+    command = (
+        "python tools/make_model_figures.py"
+        + (f" --seeds {args.seeds}" if args.seeds != 100 else "")
+        + (f" --fact-seeds {args.fact_seeds}" if args.fact_seeds != 20 else "")
+    )
+    r = measure(range(args.seeds), range(args.fact_seeds))
+    figs = {
+        "hourly": fig_hourly(r),
+        "maps": fig_maps(r),
+        "sweep": fig_sweep(r),
+        "threshold": fig_threshold(r),
+    }
+    write_markdown(r, figs, command)
+    print(f"wrote {DOCS / 'model.md'} and {len(figs)} figures ({r['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
