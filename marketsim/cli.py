@@ -1,23 +1,38 @@
 """The ``marketsim`` command line.
 
-``marketsim run SCENARIO [--episodes N] [--seed S] [--out DIR] [--no-progress]`` plays a
-scenario and writes its run folder (``docs/outputs.md``), then prints where the report is.
+``marketsim run SCENARIO [--episodes N] [--seed S] [--out DIR] [--checkpoint-every N]
+[--threads N] [--no-progress]`` plays a scenario and writes its run folder
+(``docs/outputs.md``): learning platforms train, checkpoints go to ``DIR/checkpoints/``, and a
+run with learners ends with a greedy evaluation; then it prints where the report is.
 
-Exit codes: 0 done; 2 bad input (missing or invalid scenario, bad flag value, an output folder
-that already holds a run), reported as one line ``marketsim: error: <message>`` on stderr with
-no traceback; 130 interrupted by Ctrl-C, after writing the episodes that had finished and
-their report. An existing run folder is never deleted or overwritten: ``--out`` must name a
-new or empty folder, or one without a run's files (``config.yaml``, ``metrics.csv``,
-``traces.npz``, ``report.md``).
+``marketsim run [SCENARIO] --out DIR --resume [--episodes N]`` continues the run in DIR from
+its newest checkpoint (``docs/training.md``): the scenario is ``DIR/config.yaml`` (a SCENARIO
+given must match it), ``--episodes N`` sets the total and so may extend the run.
+
+``marketsim evaluate RUN_DIR [--episodes N] [--seed S]`` evaluates the newest checkpoint of a
+run greedily against always_accept, fixed_ratio 0.3 and threshold in the same seat, writes
+``RUN_DIR/evaluation.csv`` and rewrites the report.
+
+Exit codes: 0 done (also: ``--resume`` on a run that is complete); 2 bad input (missing or
+invalid scenario, bad flag value, an output folder that already holds a run, nothing to
+resume), reported as one line ``marketsim: error: <message>`` on stderr with no traceback;
+130 interrupted by SIGINT or SIGTERM: the episode in flight is finished, a checkpoint and the
+report are written, and one line says how to resume (a second Ctrl-C stops at once). An
+existing run folder is never deleted or overwritten by ``run`` without ``--resume``: ``--out``
+must name a new or empty folder, or one without a run's files.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
+
+if TYPE_CHECKING:  # the runner imports the model; the CLI loads it only when a verb runs
+    from marketsim.runner import RunInterrupted
 
 EXIT_OK = 0
 EXIT_USAGE = 2  # argparse's code for bad input
@@ -59,7 +74,7 @@ def _positive(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (verbs as subcommands; ``run`` for now)."""
+    """The argument parser (verbs as subcommands: ``run``, ``evaluate``)."""
     parser = _Parser(
         prog="marketsim",
         description="Ride-hailing platforms competing through one integrator: run scenarios.",
@@ -68,16 +83,23 @@ def build_parser() -> argparse.ArgumentParser:
     verbs.required = True
     run = verbs.add_parser(
         "run",
-        help="play a scenario and write a run folder with metrics and a report",
-        description="Play a scenario's episodes; write config.yaml, metrics.csv, traces.npz "
-        "and report.md (with figures) into a run folder.",
+        help="play (and train) a scenario and write a run folder with metrics and a report",
+        description="Play a scenario's episodes, training its learning platforms; write "
+        "config.yaml, metrics.csv, traces.npz, checkpoints/ and report.md (with figures) into "
+        "a run folder. With --resume, continue the run in --out DIR from its newest checkpoint.",
     )
-    run.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
+    run.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        nargs="?",
+        help="scenario YAML file (optional with --resume: DIR/config.yaml is used)",
+    )
     run.add_argument(
         "--episodes",
         type=_positive,
         metavar="N",
-        help="episodes (days) to play (default: the scenario's training.episodes)",
+        help="episodes (days) to play (default: the scenario's training.episodes); "
+        "with --resume, the run's total",
     )
     run.add_argument(
         "--seed", type=_count, metavar="S", help="root seed (default: the scenario's seed)"
@@ -88,7 +110,51 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="run folder (default: <output.dir>/<scenario name>/<YYYYmmdd-HHMMSS>)",
     )
+    run.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out DIR from its newest checkpoint",
+    )
+    run.add_argument(
+        "--checkpoint-every",
+        type=_count,
+        metavar="N",
+        help="episodes between checkpoints (default: the scenario's training.checkpoint_every; "
+        "0 = only at the end and on Ctrl-C)",
+    )
+    run.add_argument(
+        "--threads",
+        type=_positive,
+        metavar="N",
+        help="torch threads of the learners (default: 1, the fastest on a shared machine; "
+        "2 is ~1.35x faster on 2 idle cores; on --resume, the run's)",
+    )
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    evaluate = verbs.add_parser(
+        "evaluate",
+        help="greedy evaluation of a run's trained policies against rules in the same seat",
+        description="Restore the newest checkpoint of RUN_DIR and play, on fresh days, each "
+        "learning platform's policy without exploration beside always_accept, fixed_ratio 0.3 "
+        "and threshold in its seat (same days for all: paired differences). Writes "
+        "RUN_DIR/evaluation.csv and rewrites RUN_DIR/report.md.",
+    )
+    evaluate.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder")
+    evaluate.add_argument(
+        "--episodes",
+        type=_positive,
+        metavar="N",
+        help="evaluation days (default: the scenario's evaluation.episodes)",
+    )
+    evaluate.add_argument(
+        "--seed",
+        type=_count,
+        metavar="S",
+        help="root seed of the evaluation days (default: the run's seed; the days never "
+        "coincide with training days)",
+    )
+    evaluate.add_argument("--threads", type=_positive, metavar="N", help="torch threads")
+    evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -97,7 +163,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "run":
-            return _run(args)
+            return _resume(args) if args.resume else _run(args)
+        if args.command == "evaluate":
+            return _evaluate(args)
     except KeyboardInterrupt:  # before a run folder existed (e.g. while loading): nothing lost
         print("marketsim: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -109,11 +177,13 @@ def _run(args: argparse.Namespace) -> int:
     from marketsim.runner import RunDirError, RunInterrupted, check_run_dir, run_scenario
     from marketsim.scenario import ScenarioError, load_scenario
 
+    if args.scenario is None:
+        _fail("the following arguments are required: SCENARIO (or --out DIR --resume)")
     if args.out is not None:
         try:  # before loading anything: refuse an occupied folder at once
             check_run_dir(args.out)
         except RunDirError as err:
-            _fail(str(err))
+            _fail(f"{err} (to continue it: marketsim run --out {_quote(args.out)} --resume)")
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
@@ -125,18 +195,109 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
             out_dir=args.out,
             progress=not args.no_progress,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
         )
-    except (RunDirError, ScenarioError) as err:
+    except (RunDirError, ScenarioError, ValueError) as err:
         _fail(str(err))
     except RunInterrupted as stop:
-        print(
-            f"marketsim: interrupted after {stop.episodes_done} finished episode(s); "
-            f"results in {stop.run_dir}",
-            file=sys.stderr,
-        )
-        return EXIT_INTERRUPTED
+        return _interrupted(stop)
     print(f"report: {run_dir / 'report.md'}")
     return EXIT_OK
+
+
+def _resume(args: argparse.Namespace) -> int:
+    from marketsim.runner import ResumeError, RunInterrupted, resume_run
+    from marketsim.scenario import ScenarioError
+
+    if args.out is None:
+        _fail("--resume needs --out DIR, the run folder to continue")
+    try:
+        outcome = resume_run(
+            args.out,
+            scenario=args.scenario,
+            episodes=args.episodes,
+            seed=args.seed,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
+            progress=not args.no_progress,
+        )
+    except ScenarioError as err:
+        where = args.scenario or args.out / "config.yaml"
+        _fail(f"{where}: {err}" if err.field else str(err))
+    except (ResumeError, ValueError) as err:
+        _fail(str(err))
+    except RunInterrupted as stop:
+        return _interrupted(stop)
+    if outcome.was_complete:
+        print(
+            f"{outcome.run_dir} is complete: {outcome.episodes} of {outcome.episodes} "
+            "episode(s) played, checkpointed and evaluated; nothing to resume "
+            f"(--episodes N > {outcome.episodes} extends it)"
+        )
+        return EXIT_OK
+    print(
+        f"resumed from the checkpoint after episode {outcome.resumed_from}: played "
+        f"{outcome.played} episode(s), {outcome.episodes} in all"
+        + ("; evaluated" if outcome.evaluated else "")
+    )
+    print(f"report: {outcome.run_dir / 'report.md'}")
+    return EXIT_OK
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from marketsim.evaluation import EvaluationError, evaluate_run
+    from marketsim.scenario import ScenarioError
+
+    try:
+        path = evaluate_run(
+            args.run_dir,
+            episodes=args.episodes,
+            seed=args.seed,
+            progress=not args.no_progress,
+            threads=args.threads,
+        )
+    except ScenarioError as err:
+        _fail(f"{args.run_dir / 'config.yaml'}: {err}" if err.field else str(err))
+    except (EvaluationError, ValueError) as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        print("marketsim: evaluation interrupted; nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    from marketsim.report import write_report
+
+    report = write_report(args.run_dir)
+    print(f"evaluation: {path}")
+    print(f"report: {report}")
+    return EXIT_OK
+
+
+def _interrupted(stop: RunInterrupted) -> int:
+    """The one line after SIGINT / SIGTERM: what was kept and how to go on."""
+    run_dir, done, checkpoint = stop.run_dir, stop.episodes_done, stop.checkpoint
+    command = f"marketsim run --out {_quote(run_dir)} --resume"
+    if stop.during == "evaluation":
+        message = (
+            f"interrupted during the evaluation, after {done} finished and checkpointed "
+            f"episode(s); finish with: {command}"
+        )
+    elif checkpoint is None:
+        message = (
+            f"interrupted after {done} finished episode(s), before any checkpoint; results in "
+            f"{run_dir}, but the run cannot be resumed"
+        )
+    else:
+        lost = "" if checkpoint == done else f" (episodes after {checkpoint} are replayed)"
+        message = (
+            f"interrupted after {done} finished episode(s), checkpoint after episode "
+            f"{checkpoint}{lost}; resume with: {command}"
+        )
+    print(f"marketsim: {message}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _quote(path: Path | str) -> str:
+    return shlex.quote(str(path))
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import h3
 import numpy as np
@@ -164,7 +165,8 @@ def action_heatmap(
     interval_minutes: float = 15,
     *,
     title: str | None = None,
-) -> None:
+    colorbar: bool = True,
+) -> Any:
     """The paper's policy-evolution figure: action per interval (x, hours) and cell (y).
 
     Cells run bottom to top in action order, which is by ring level (the centre at the bottom);
@@ -176,6 +178,10 @@ def action_heatmap(
         actions: (T, n_cells) discount ratio per interval and cell.
         interval_minutes: length of an interval.
         title: axes title.
+        colorbar: draw a colour bar beside the axes (off for panels sharing one).
+
+    Returns:
+        The image (for a colour bar of the caller's own).
     """
     actions = np.asarray(actions, dtype=np.float64)
     steps = actions.shape[0]
@@ -202,4 +208,6 @@ def action_heatmap(
     hour_ticks(ax, hours)
     if title:
         ax.set_title(title)
-    ax.figure.colorbar(image, ax=ax, label=ACTION_LABEL)
+    if colorbar:
+        ax.figure.colorbar(image, ax=ax, label=ACTION_LABEL)
+    return image

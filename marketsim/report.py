@@ -1,8 +1,14 @@
 """``report.md`` of a run folder: a headline table and the figures that explain it.
 
 ``write_report(run_dir)`` reads ``config.yaml``, ``metrics.csv`` and ``traces.npz`` (written by
-``marketsim.runner``) and writes ``report.md`` with PNG figures beside it. It can be re-run at
-any time, also on a run that was interrupted (it reports the episodes that finished).
+``marketsim.runner``), and for a run with learners ``evaluation.csv`` and ``actions/*.npy``, and
+writes ``report.md`` with PNG figures beside it. It can be re-run at any time, also on a run
+that was interrupted (it reports the episodes that finished).
+
+For learners the first screen says how the trained policy compares with always_accept in the
+greedy evaluation (mean daily revenue, paired difference with its 95% t interval, days won);
+further down come the learning curves against the always-accept level on the same seeds, the
+refiner's Q gain (pi-DDPG) and the policy's evolution over blocks of episodes.
 """
 
 from __future__ import annotations
@@ -19,11 +25,15 @@ import yaml
 from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
+from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.grid import HexGrid
 from marketsim.runner import (
+    ACTIONS_DIR,
     CONFIG_FILE,
+    EVALUATION_FILE,
     METRIC_COLUMNS,
     METRICS_FILE,
+    REFERENCE_COLUMN,
     REPORT_FILE,
     TRACES_FILE,
 )
@@ -33,8 +43,21 @@ MARKET_DAY_PNG = "market_day.png"
 ACTION_HEATMAP_PNG = "focal_action_heatmap.png"
 ACTION_MAP_PNG = "focal_action_map.png"
 LEARNING_PNG = "learning.png"
-FIGURES = (REVENUE_PNG, MARKET_DAY_PNG, ACTION_HEATMAP_PNG, ACTION_MAP_PNG, LEARNING_PNG)
+LEARNING_CURVE_PNG = "learning_curve.png"
+REFINER_GAIN_PNG = "refiner_gain.png"
+POLICY_EVOLUTION_PNG = "policy_evolution.png"
+FIGURES = (
+    REVENUE_PNG,
+    MARKET_DAY_PNG,
+    ACTION_HEATMAP_PNG,
+    ACTION_MAP_PNG,
+    LEARNING_PNG,
+    LEARNING_CURVE_PNG,
+    REFINER_GAIN_PNG,
+    POLICY_EVOLUTION_PNG,
+)
 REVENUE_UNIT = "fare units (a Standard trip to an adjacent cell pays 1)"
+POLICY_BLOCKS = 5  # blocks of episodes in the policy-evolution figure
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
@@ -53,6 +76,32 @@ def read_traces(run_dir: str | Path) -> dict[str, np.ndarray] | None:
         return None
     with np.load(path, allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
+
+
+def read_actions(run_dir: str | Path, platform: str) -> np.ndarray | None:
+    """A learning platform's actions (episodes, T, N) from ``actions/<platform>.npy``, or None."""
+    path = Path(run_dir) / ACTIONS_DIR / f"{platform}.npy"
+    if not path.exists():
+        return None
+    return np.load(path)
+
+
+def smooth(values: Sequence[float], window: int) -> np.ndarray:
+    """Trailing moving average: point i is the mean of the last ``window`` values up to i
+    (fewer at the start); NaNs are skipped."""
+    x = np.asarray(values, dtype=np.float64)
+    out = np.full(x.shape, np.nan)
+    for i in range(len(x)):
+        part = x[max(0, i - window + 1) : i + 1]
+        part = part[np.isfinite(part)]
+        if part.size:
+            out[i] = part.mean()
+    return out
+
+
+def smoothing_window(n_episodes: int) -> int:
+    """Episodes per moving average of the learning curves: n / 20, at least 1, at most 50."""
+    return int(min(50, max(1, round(n_episodes / 20))))
 
 
 def write_report(run_dir: str | Path) -> Path:
@@ -76,14 +125,27 @@ def write_report(run_dir: str | Path) -> Path:
     order = [focal] + [p for p in platforms if p != focal]
     episodes = sorted({int(r["episode"]) for r in rows})
 
+    learners = [p for p in platforms if config["platforms"][p].get("learn")]
+
     lines = [f"# Run report: {config['name']}", ""]
     lines += _scenario_summary(config, len(episodes))
+    evaluation = read_evaluation(run_dir)
+    if learners or evaluation:
+        lines += ["", "## Greedy evaluation", ""]
+        lines += _evaluation_section(run_dir, evaluation, len(episodes))
     if not rows:
         lines += ["", "No episode finished, so there is nothing to report yet.", ""]
         return _write(run_dir, lines)
 
-    lines += ["", "## Result", ""]
+    lines += ["", "## Result" + (" over the training episodes" if learners else ""), ""]
     lines += _headline(config, rows, order, len(episodes))
+    if learners:
+        lines += [
+            "",
+            "Training episodes explore (noisy actions) while they learn; the greedy evaluation",
+            "above is the measure of the trained policy.",
+        ]
+        lines += _learning_sections(run_dir, rows, learners, traces)
 
     lines += ["", "## Daily revenue over episodes", ""]
     _revenue_figure(run_dir / REVENUE_PNG, config, rows, order)
@@ -158,9 +220,296 @@ def write_report(run_dir: str | Path) -> Path:
         f"- `{CONFIG_FILE}`: the resolved scenario (`marketsim run {CONFIG_FILE}` repeats it).",
         f"- `{METRICS_FILE}`: one row per episode and platform (columns: `docs/outputs.md`).",
         f"- `{TRACES_FILE}`: the per-interval curves behind the figures.",
-        "",
     ]
+    if learners:
+        lines += [
+            f"- `{ACTIONS_DIR}/<platform>.npy`: the learning platforms' actions per episode, "
+            "interval and cell.",
+            "- `checkpoints/`: the last two checkpoints "
+            "(`marketsim run --out DIR --resume` continues the run).",
+        ]
+    if evaluation:
+        lines.append(f"- `{EVALUATION_FILE}`: one row per evaluation day, seat and policy.")
+    lines.append("")
     return _write(run_dir, lines)
+
+
+# --------------------------------------------------------------------------- learning
+
+
+def _evaluation_section(
+    run_dir: Path, evaluation: list[dict[str, Any]], n_episodes: int
+) -> list[str]:
+    """First-screen text: the trained policy against always_accept in greedy evaluation."""
+    if not evaluation:
+        return [
+            "Not evaluated yet: `marketsim evaluate "
+            f"{run_dir}` plays the trained policies greedily against always_accept, "
+            "fixed_ratio 0.3 and threshold in their seats.",
+        ]
+    summaries = summarize(evaluation)
+    days = summaries[0].days
+    trained = int(evaluation[0]["checkpoint_episodes"])
+    lines = []
+    for seat in dict.fromkeys(s.seat for s in summaries):
+        mine = [s for s in summaries if s.seat == seat]
+        own = mine[0]  # the seat's own policy is evaluated first
+        base = next((s for s in mine if s.policy == BASELINE), None)
+        vs = own.vs_baseline
+        if base is None or vs is None:
+            continue
+        if vs.low > 0:
+            verdict = "above always_accept (the interval excludes 0)"
+        elif vs.high < 0:
+            verdict = "below always_accept (the interval excludes 0)"
+        else:
+            verdict = "no clear difference (the interval includes 0)"
+        lines.append(
+            f"**{seat}**'s {own.policy} `{own.agent}` policy earns "
+            f"**{_num(own.mean_revenue)}** per day in greedy evaluation on {days} fresh days, "
+            f"vs **{_num(base.mean_revenue)}** for always_accept in the same seat on the same "
+            f"days: {_signed(vs.mean)} ({_signed(100 * vs.mean / base.mean_revenue, '%')}), "
+            f"95% CI {_interval(vs.low, vs.high)}, higher on {vs.wins} of {vs.n} days: "
+            f"{verdict}."
+        )
+        lines.append("")
+    lines += [
+        "| seat | policy | agent | mean daily revenue | ± std | vs always_accept | 95% CI | "
+        "days won | match rate |",
+        "|---|---|---|---:|---:|---:|---|---:|---:|",
+    ]
+    for s in summaries:
+        vs = s.vs_baseline
+        cells = [
+            s.seat,
+            f"**{s.policy}**" if s.policy in ("trained", "scenario") else s.policy,
+            f"`{s.agent}`",
+            _num(s.mean_revenue),
+            _num(s.std_revenue),
+            "(baseline)" if vs is None else _signed(vs.mean),
+            "" if vs is None else _interval(vs.low, vs.high),
+            "" if vs is None else f"{vs.wins}/{vs.n}",
+            _pct(s.match_rate),
+        ]
+        table_row = "| " + " | ".join(cells) + " |"
+        lines.append(table_row)
+    stale = (
+        f" (the run now has {n_episodes} episodes: `marketsim evaluate {run_dir}` re-evaluates)"
+        if trained != n_episodes
+        else ""
+    )
+    lines += [
+        "",
+        f"Policies of the checkpoint after {trained} training episode(s){stale}, acting without",
+        "exploration noise, each in the seat while the other platforms keep their own policies.",
+        "Every policy plays the same evaluation days (seeds disjoint from the training days), so",
+        "the market's orders are identical and `vs always_accept` is the mean of the paired daily",
+        "differences; the interval is mean ± t(0.975, n-1) · sd / √n over the days.",
+        f"Days won: days the policy earned more than always_accept. Revenue in {REVENUE_UNIT}.",
+    ]
+    return lines
+
+
+def _learning_sections(
+    run_dir: Path,
+    rows: list[dict[str, Any]],
+    learners: list[str],
+    traces: dict[str, np.ndarray] | None,
+) -> list[str]:
+    lines: list[str] = []
+    n = len({int(r["episode"]) for r in rows})
+    window = smoothing_window(n)
+    lines += ["", "## Learning curves", ""]
+    _learning_curve_figure(run_dir / LEARNING_CURVE_PNG, rows, learners, window)
+    lines.append(f"![Episode revenue of the learning platforms]({LEARNING_CURVE_PNG})")
+    lines.append("")
+    for p in learners:
+        mine = sorted((r for r in rows if r["platform"] == p), key=lambda r: r["episode"])
+        last = mine[-window:]
+        own = _mean(_values(last, "revenue"))
+        ref = _mean(_values(last, REFERENCE_COLUMN))
+        lines.append(
+            f"- {p}: over the last {len(last)} training episode(s) {_num(own)} per day "
+            f"(exploring), always_accept on the same seeds {_num(ref)}."
+        )
+    lines += [
+        "",
+        "Points: each training episode's revenue; lines: moving averages over the last "
+        f"{window} episode(s). Dashed: the always-accept level, what the platform earns on the",
+        "same episode seed when every learning platform plays always_accept instead (the column",
+        f"`{REFERENCE_COLUMN}` of `{METRICS_FILE}`, one rule-based day per episode).",
+    ]
+
+    refiners = [p for p in learners if any(r.get("q_refined") is not None for r in rows)]
+    if refiners:
+        lines += ["", "## The refiner's Q gain", ""]
+        _refiner_gain_figure(run_dir / REFINER_GAIN_PNG, rows, refiners, window)
+        lines.append(f"![Critic value gained by refining the actor's action]({REFINER_GAIN_PNG})")
+        lines.append("")
+        for p in refiners:
+            gains = [
+                float(r["q_refined"]) - float(r["q_actor"])
+                for r in rows
+                if r["platform"] == p
+                and isinstance(r.get("q_refined"), float | int)
+                and isinstance(r.get("q_actor"), float | int)
+            ]
+            if gains:
+                lines.append(
+                    f"- {p}: mean gain {_num(_mean(gains))} fare units per interval "
+                    f"(last {min(window, len(gains))} episode(s): {_num(_mean(gains[-window:]))})."
+                )
+        lines += [
+            "",
+            "`q_refined - q_actor` per episode: the episode's mean critic value of the refined",
+            "action minus that of the actor's action (fare units, the critic's estimate of the",
+            "day's remaining revenue). Positive: the refiner found actions the critic prefers.",
+        ]
+
+    if traces is not None and "cells" in traces:
+        blocks = _policy_blocks(run_dir, learners)
+        if blocks:
+            cells = [str(c) for c in traces["cells"]]
+            grid = HexGrid.from_cells(cells, center=_centre(traces))
+            position = {c: k for k, c in enumerate(cells)}
+            reorder = np.array([position[c] for c in grid.cells])
+            lines += ["", "## Policy evolution", ""]
+            _policy_evolution_figure(
+                run_dir / POLICY_EVOLUTION_PNG,
+                grid,
+                {p: [(a, b, m[:, reorder]) for a, b, m in v] for p, v in blocks.items()},
+                float(traces["interval_minutes"]),
+            )
+            lines += [
+                f"![Policy per block of training episodes]({POLICY_EVOLUTION_PNG})",
+                "",
+                "The learning platforms' actions (discount ratio per interval and cell, as",
+                "played, exploration noise included) averaged over consecutive blocks of",
+                "training episodes, as in the paper's figure of policy evolution: x = hour of",
+                "day, y = cells by ring level with the centre at the bottom. Yellow: near 1,",
+                "purple: near 0.",
+            ]
+    return lines
+
+
+def _policy_blocks(
+    run_dir: Path, learners: list[str]
+) -> dict[str, list[tuple[int, int, np.ndarray]]]:
+    """Per learner, (first episode, last episode, (T, N) mean action) of up to 5 blocks."""
+    out = {}
+    for p in learners:
+        actions = read_actions(run_dir, p)
+        if actions is None or len(actions) == 0:
+            continue
+        n = len(actions)
+        edges = np.linspace(0, n, min(POLICY_BLOCKS, n) + 1).round().astype(int)
+        out[p] = [
+            (int(a), int(b) - 1, actions[a:b].astype(np.float64).mean(axis=0))
+            for a, b in zip(edges[:-1], edges[1:], strict=True)
+        ]
+    return out
+
+
+def _learning_curve_figure(
+    path: Path, rows: list[dict[str, Any]], learners: list[str], window: int
+) -> None:
+    fig = plots.new_figure(8.5, 3.4 * len(learners))
+    axes = np.atleast_1d(fig.subplots(len(learners), 1, sharex=True, squeeze=False)[:, 0])
+    for k, (ax, p) in enumerate(zip(axes, learners, strict=True)):
+        mine = sorted((r for r in rows if r["platform"] == p), key=lambda r: r["episode"])
+        x = np.array([int(r["episode"]) + 1 for r in mine])
+        own = np.array([_float(r.get("revenue")) for r in mine])
+        ref = np.array([_float(r.get(REFERENCE_COLUMN)) for r in mine])
+        colour = f"C{k}"
+        ax.plot(x, own, "o", markersize=2.5, color=colour, alpha=0.35)
+        ax.plot(x, smooth(own, window), color=colour, linewidth=2.2, label=f"{p} (learning)")
+        ax.plot(x, ref, "o", markersize=2, color="grey", alpha=0.3)
+        ax.plot(
+            x,
+            smooth(ref, window),
+            color="black",
+            linestyle="--",
+            linewidth=1.4,
+            label="always_accept in the seat, same seeds",
+        )
+        ax.set_ylabel("daily revenue (fare units)")
+        ax.set_title(f"{p}: revenue per training episode (moving average over {window})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    axes[-1].set_xlabel("training episode (day)")
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
+    plots.save_figure(fig, path)
+
+
+def _refiner_gain_figure(
+    path: Path, rows: list[dict[str, Any]], learners: list[str], window: int
+) -> None:
+    fig = plots.new_figure(8.5, 3.6)
+    ax = fig.add_subplot()
+    for k, p in enumerate(learners):
+        mine = sorted((r for r in rows if r["platform"] == p), key=lambda r: r["episode"])
+        x = np.array([int(r["episode"]) + 1 for r in mine])
+        gain = np.array([_float(r.get("q_refined")) - _float(r.get("q_actor")) for r in mine])
+        ax.plot(x, gain, "o", markersize=2.5, color=f"C{k}", alpha=0.35)
+        ax.plot(x, smooth(gain, window), color=f"C{k}", linewidth=2.0, label=p)
+    ax.axhline(0.0, color="black", linewidth=0.8)
+    ax.set_xlabel("training episode (day)")
+    ax.set_ylabel("q_refined - q_actor (fare units)")
+    ax.set_title("Critic value gained by the refiner, per episode")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    plots.save_figure(fig, path)
+
+
+def _policy_evolution_figure(
+    path: Path,
+    grid: HexGrid,
+    blocks: dict[str, list[tuple[int, int, np.ndarray]]],
+    minutes: float,
+) -> None:
+    columns = max(len(v) for v in blocks.values())
+    fig = plots.new_figure(3.4 * columns + 1.2, 3.6 * len(blocks))
+    axes = fig.subplots(len(blocks), columns, squeeze=False, sharey=True)
+    image = None
+    for row, (p, parts) in enumerate(blocks.items()):
+        for col in range(columns):
+            ax = axes[row, col]
+            if col >= len(parts):
+                ax.set_visible(False)
+                continue
+            first, last, mean = parts[col]
+            image = plots.action_heatmap(
+                ax,
+                grid,
+                mean,
+                minutes,
+                title=f"{p}: episode{'s' if last > first else ''} {first + 1}"
+                + (f"-{last + 1}" if last > first else ""),
+                colorbar=False,
+            )
+            if col:
+                ax.set_ylabel("")
+    if image is not None:
+        fig.colorbar(image, ax=axes, label="discount ratio", shrink=0.9)
+    plots.save_figure(fig, path)
+
+
+def _signed(value: float, unit: str = "") -> str:
+    if value is None or math.isnan(value):
+        return "–"
+    text = _num(abs(value))
+    return f"{'+' if value >= 0 else '−'}{text}{unit}"
+
+
+def _interval(low: float, high: float) -> str:
+    if math.isnan(low) or math.isnan(high):
+        return "– (one day)"
+    return f"[{_signed(low)}, {_signed(high)}]"
+
+
+def _float(value: Any) -> float:
+    return float(value) if isinstance(value, int | float) else math.nan
 
 
 # --------------------------------------------------------------------------- text
@@ -312,7 +661,8 @@ def _stat_columns(rows: list[dict[str, Any]]) -> list[str]:
     seen: dict[str, None] = {}
     for row in rows:
         for key, value in row.items():
-            if key not in METRIC_COLUMNS and isinstance(value, int | float):
+            runner_column = key in METRIC_COLUMNS or key == REFERENCE_COLUMN
+            if not runner_column and isinstance(value, int | float):
                 seen[key] = None
     return list(seen)
 

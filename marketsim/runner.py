@@ -17,8 +17,25 @@ gets ``SeedSequence(seed, spawn_key=(1, k))``. Episode e therefore shows the sam
 arrivals to every scenario with the same root seed, whatever its policies (common random
 numbers), and a platform's generators do not depend on what the others draw.
 
+Learning platforms (``learn: true``) explore and learn: ``act(obs, explore=True)``, then one
+``observe`` per interval, each one update (Algorithm 1). For them the folder also holds:
+
+- ``actions/<platform>.npy``: float16 (episodes, T, cells), the actions played, rewritten after
+  each episode (the report's policy-evolution figure);
+- the column ``always_accept_revenue`` of ``metrics.csv``: what the platform earns on the same
+  episode seed when every learning platform plays ``always_accept`` instead (one rule-based day
+  per episode, ~0.1 s), the level the learning curve is compared with;
+- ``evaluation.csv``: the greedy evaluation at the end (``marketsim.evaluation``).
+
+Checkpoints (``marketsim.checkpoints``, ``docs/training.md``): every ``checkpoint_every``
+episodes, at the end, and on SIGINT or SIGTERM (after the episode in flight), every platform's
+agent (its own ``save``) and the runner's state go to ``checkpoints/ep-<E>/``. ``resume_run``
+restores the newest complete one, cuts ``metrics.csv``, ``traces.npz`` and the action logs
+back to it and plays on; env seeds derive from (seed, episode), so the continuation equals an
+uninterrupted run byte for byte.
+
 The run is a ``Runner`` with one method per step of an episode (``play_episode``,
-``record``), so checkpointing and resuming can hook in between episodes.
+``record``, ``checkpoint``), and ``prepare`` / ``restore`` to start fresh or from a checkpoint.
 """
 
 from __future__ import annotations
@@ -28,15 +45,26 @@ import dataclasses
 import io
 import math
 import os
-from collections.abc import Iterable, Mapping
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterable, Mapping
 from datetime import datetime
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import numpy as np
 import yaml
 from tqdm import tqdm
 
+from marketsim.checkpoints import (
+    CHECKPOINTS_DIR,
+    Checkpoint,
+    newest_checkpoint,
+    prune,
+    write_checkpoint,
+)
 from marketsim.scenario import (
     Scenario,
     agent_seed,
@@ -50,7 +78,27 @@ CONFIG_FILE = "config.yaml"
 METRICS_FILE = "metrics.csv"
 TRACES_FILE = "traces.npz"
 REPORT_FILE = "report.md"
-RUN_FILES = (CONFIG_FILE, METRICS_FILE, TRACES_FILE, REPORT_FILE)
+EVALUATION_FILE = "evaluation.csv"
+ACTIONS_DIR = "actions"
+RUN_FILES = (
+    CONFIG_FILE,
+    METRICS_FILE,
+    TRACES_FILE,
+    REPORT_FILE,
+    EVALUATION_FILE,
+    ACTIONS_DIR,
+    CHECKPOINTS_DIR,
+)
+RUNNER_ARRAYS = "runner.npz"  # in a checkpoint: the running sums of traces.npz
+RUNNER_STATE_VERSION = 1
+# metrics.csv column of learning platforms: revenue of always_accept in the seat, same seed.
+REFERENCE_COLUMN = "always_accept_revenue"
+REFERENCE_AGENT = "always_accept"
+# torch threads unless --threads says otherwise. One, not the core count: a training interval
+# is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: ~60 against
+# ~82 ms), but two threads run 2.5-7x slower than one when other processes hold the cores
+# (OpenMP threads wait for each other); docs/training.md has the measurements.
+DEFAULT_THREADS = 1
 
 # Columns every row has, in order; agents' statistics follow, in the order they first appear.
 METRIC_COLUMNS = (
@@ -99,18 +147,54 @@ class RunDirError(ValueError):
     """The output folder cannot take a new run (it already holds one, or is a file)."""
 
 
+class ResumeError(ValueError):
+    """A run folder cannot be resumed (no checkpoint, a different scenario, a shorter budget)."""
+
+
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C during a run, after the finished episodes were written.
+    """SIGINT or SIGTERM during a run, after the finished episodes were written.
 
     Attributes:
         run_dir: the run folder.
         episodes_done: episodes fully written to ``metrics.csv``.
+        checkpoint: episodes of the newest complete checkpoint (where ``--resume`` continues),
+            or None if there is none yet.
+        during: ``"training"`` or ``"evaluation"`` (the end-of-run greedy evaluation).
     """
 
-    def __init__(self, run_dir: Path, episodes_done: int) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        episodes_done: int,
+        checkpoint: int | None = None,
+        during: str = "training",
+    ) -> None:
         super().__init__(f"interrupted after {episodes_done} episode(s); results in {run_dir}")
         self.run_dir = run_dir
         self.episodes_done = episodes_done
+        self.checkpoint = checkpoint
+        self.during = during
+
+
+@dataclasses.dataclass(frozen=True)
+class ResumeOutcome:
+    """What ``resume_run`` did.
+
+    Attributes:
+        run_dir: the run folder.
+        resumed_from: episodes of the checkpoint it continued from.
+        episodes: episodes the run now has (its total budget).
+        played: episodes played by this call (0 if it only evaluated or found it complete).
+        evaluated: whether this call ran the greedy evaluation.
+        was_complete: the run had its whole budget and evaluation before this call.
+    """
+
+    run_dir: Path
+    resumed_from: int
+    episodes: int
+    played: int
+    evaluated: bool
+    was_complete: bool
 
 
 @dataclasses.dataclass
@@ -122,12 +206,14 @@ class EpisodeResult:
         env_seed: the seed the env was reset with.
         rows: one ``metrics.csv`` row per platform, in platform order.
         traces: per-interval arrays of this episode (see ``TraceAccumulator``).
+        actions: (T, N) actions of each learning platform (see ``ActionLog``).
     """
 
     episode: int
     env_seed: int
     rows: list[dict[str, Any]]
     traces: dict[str, np.ndarray]
+    actions: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 class MetricsWriter:
@@ -158,10 +244,45 @@ class MetricsWriter:
             self._rewrite(old + [_formatted(r) for r in rows])
             return
         with open(self.path, "a", newline="", encoding="utf-8") as fh:
-            writer = csv.DictWriter(fh, fieldnames=self.columns, restval="")
+            # The same line ending as _rewrite: a file cut back on resume and rewritten must
+            # equal, byte for byte, one that was only appended to.
+            writer = csv.DictWriter(fh, fieldnames=self.columns, restval="", lineterminator="\n")
             writer.writerows(_formatted(r) for r in rows)
             fh.flush()
             os.fsync(fh.fileno())
+
+    def truncate(self, episodes: int, rows_per_episode: int, columns: Iterable[str]) -> None:
+        """Cut the file back to its first ``episodes`` episodes, with the header ``columns``.
+
+        Used on resume: rows written after the checkpoint are dropped, and the header is the
+        one the checkpoint recorded (columns that first appeared later are dropped too, and
+        reappear when their statistics do), so the file equals the one at checkpoint time.
+
+        Raises:
+            ResumeError: the file holds fewer rows than the checkpoint's episodes.
+        """
+        with open(self.path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        keep = episodes * rows_per_episode
+        kept = rows[:keep]
+        try:
+            held = [int(r["episode"]) for r in kept]
+        except (TypeError, ValueError):
+            held = []
+        expected = [e for e in range(episodes) for _ in range(rows_per_episode)]
+        if held != expected:
+            raise ResumeError(
+                f"{self.path} holds {len(rows)} row(s), fewer than the {keep} of the "
+                f"checkpoint's {episodes} episode(s); it was edited or truncated"
+            )
+        self.columns = list(columns)
+        buffer = io.StringIO()
+        writer = csv.DictWriter(
+            buffer, fieldnames=self.columns, restval="", extrasaction="ignore", lineterminator="\n"
+        )
+        writer.writeheader()
+        writer.writerows(kept)
+        _write_atomic(self.path, buffer.getvalue())
 
     def _rewrite(self, rows: list[dict[str, Any]]) -> None:
         buffer = io.StringIO()
@@ -226,6 +347,78 @@ class TraceAccumulator:
             np.savez_compressed(fh, **self.arrays())
         tmp.replace(path)
 
+    def save_state(self, path: Path) -> None:
+        """Write the running sums (float64, exact) for ``load_state``, into a checkpoint."""
+        state = {f"sum_{name}": total for name, total in self.sums.items()}
+        if self.last_focal_action is not None:
+            state["last_focal_action"] = self.last_focal_action
+        with open(path, "wb") as fh:
+            np.savez(fh, episodes=np.array(self.episodes), **state)
+
+    def load_state(self, path: Path) -> None:
+        """Restore the running sums written by ``save_state``."""
+        with np.load(path, allow_pickle=False) as data:
+            self.sums = {k[4:]: np.array(data[k]) for k in data.files if k.startswith("sum_")}
+            last = data["last_focal_action"] if "last_focal_action" in data.files else None
+            self.last_focal_action = None if last is None else np.array(last)
+            self.episodes = int(data["episodes"])
+
+
+class ActionLog:
+    """The actions learning platforms played, per episode, interval and cell.
+
+    One file per platform, ``actions/<platform>.npy``: float16 (episodes, T, N), N cells in
+    action order (as ``traces.npz``'s ``cells``). float16 keeps 1,000 days of 96 intervals and
+    37 cells at 7 MB and resolves a ratio in [0, 1] to better than 0.0005. Rewritten
+    atomically after each episode, so the file always holds whole episodes.
+
+    Args:
+        folder: the ``actions`` folder of the run.
+        platforms: the learning platforms.
+        shape: (T, N) of one episode.
+    """
+
+    def __init__(self, folder: Path, platforms: Iterable[str], shape: tuple[int, int]) -> None:
+        self.folder = folder
+        self.shape = shape
+        self.actions: dict[str, list[np.ndarray]] = {p: [] for p in platforms}
+
+    def path(self, platform: str) -> Path:
+        return self.folder / f"{platform}.npy"
+
+    def add(self, actions: Mapping[str, np.ndarray]) -> None:
+        """Add one episode's (T, N) actions of every tracked platform."""
+        for platform, log in self.actions.items():
+            log.append(np.asarray(actions[platform], dtype=np.float16))
+
+    def save(self) -> None:
+        if not self.actions:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for platform, log in self.actions.items():
+            stacked = np.stack(log) if log else np.zeros((0, *self.shape), dtype=np.float16)
+            path = self.path(platform)
+            tmp = path.with_name(f".{path.name}.tmp")
+            with open(tmp, "wb") as fh:
+                np.save(fh, stacked)
+            tmp.replace(path)
+
+    def truncate(self, episodes: int) -> None:
+        """Keep the first ``episodes`` episodes of the files on disk (resume).
+
+        Raises:
+            ResumeError: a file holds fewer episodes.
+        """
+        for platform in self.actions:
+            path = self.path(platform)
+            held = np.load(path) if path.exists() else np.zeros((0, *self.shape), np.float16)
+            if len(held) < episodes:
+                raise ResumeError(
+                    f"{path} holds {len(held)} episode(s), fewer than the checkpoint's {episodes}"
+                )
+            self.actions[platform] = list(held[:episodes])
+        self.save()
+
 
 class DayLog:
     """The per-interval figures of one episode, and the day totals made from them.
@@ -235,9 +428,17 @@ class DayLog:
         horizon: intervals in the day.
         n_cells: cells of the grid.
         focal: the platform whose action is traced per cell.
+        tracked: platforms whose actions are kept per interval and cell (``actions``).
     """
 
-    def __init__(self, platforms: list[str], horizon: int, n_cells: int, focal: str) -> None:
+    def __init__(
+        self,
+        platforms: list[str],
+        horizon: int,
+        n_cells: int,
+        focal: str,
+        tracked: Iterable[str] = (),
+    ) -> None:
         self.platforms = platforms
         self.horizon = horizon
         self.focal = focal
@@ -246,6 +447,7 @@ class DayLog:
         self.orders = np.zeros((horizon, 3))
         self.served = np.zeros((horizon, 3))
         self.focal_action = np.zeros((horizon, n_cells), dtype=np.float32)
+        self.actions = {p: np.zeros((horizon, n_cells), dtype=np.float32) for p in tracked}
         self.gini = math.nan
         self.steps = 0
         self.stats: dict[str, dict[str, list[float]]] = {p: {} for p in platforms}
@@ -274,6 +476,9 @@ class DayLog:
         if self.focal in actions:
             action = np.asarray(actions[self.focal], dtype=np.float32)
             self.focal_action[t] = np.clip(action, 0.0, 1.0)
+        for p, log in self.actions.items():
+            if p in actions:
+                log[t] = np.clip(np.asarray(actions[p], dtype=np.float32), 0.0, 1.0)
         self.steps += 1
 
     def add_stats(self, platform: str, stats: Mapping[str, float] | None) -> None:
@@ -339,19 +544,53 @@ class Runner:
 
     Args:
         scenario: the validated scenario (its ``training.episodes`` is the default budget).
-        run_dir: the run folder; must not already hold a run.
+        run_dir: the run folder; must not already hold a run (unless restored with
+            ``restore``).
         progress: show a tqdm progress bar on stderr.
+        threads: torch threads for the learners (default: ``DEFAULT_THREADS``, or on
+            ``restore`` the number the checkpoint was written with). Set once here, never by
+            agents: results are bit-for-bit reproducible only at one thread count.
+        checkpoint_every: episodes between checkpoints (default: the scenario's
+            ``training.checkpoint_every``; 0 = only at the end and on a signal).
+        handle_signals: on SIGINT / SIGTERM finish the episode, checkpoint and raise
+            ``RunInterrupted``; a second signal stops at once. Only in the main thread.
     """
 
-    def __init__(self, scenario: Scenario, run_dir: str | Path, *, progress: bool = True) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        run_dir: str | Path,
+        *,
+        progress: bool = True,
+        threads: int | None = None,
+        checkpoint_every: int | None = None,
+        handle_signals: bool = True,
+    ) -> None:
         self.scenario = scenario
         self.run_dir = Path(run_dir)
         self.progress = progress
+        self.threads = threads
+        every = scenario.training.checkpoint_every if checkpoint_every is None else checkpoint_every
+        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
+            raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
+        self.checkpoint_every = every
+        self.handle_signals = handle_signals
         self.episodes_done = 0
+        self.last_checkpoint: int | None = None  # episodes of the newest checkpoint written
         self.env: Any = None
         self.agents: dict[str, Any] = {}
         self.metrics: MetricsWriter | None = None
         self.traces: TraceAccumulator | None = None
+        self.actions: ActionLog | None = None
+        # The always-accept reference day of learning runs: its own env and agents, so it
+        # neither draws from nor changes the state of the lineup that trains.
+        self.reference_env: Any = None
+        self.reference_agents: dict[str, Any] = {}
+
+    @property
+    def learners(self) -> tuple[str, ...]:
+        """The learning platforms."""
+        return self.scenario.learners
 
     # --- set-up -----------------------------------------------------------------------------
 
@@ -360,30 +599,111 @@ class Runner:
         check_run_dir(self.run_dir)
         # Env and agents first: if one fails (a checkpoint of the wrong kind), no folder is left
         # behind to block the next attempt.
+        self._set_threads(self.threads)
         self.env = make_env(self.scenario)
         for index, platform in enumerate(self.env.possible_agents):
             cfg = self.scenario.platforms[platform]
             seed = agent_seed(self.scenario.seed, index)
             self.agents[platform] = build_agent(self.env, platform, cfg, seed)
+        self._build_reference()
 
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        header = (
-            f"# Resolved scenario of the run in this folder ({datetime.now():%Y-%m-%d %H:%M:%S}).\n"
-            "# `marketsim run config.yaml --out NEW_DIR` repeats it.\n"
+        write_config(self.run_dir, self.scenario)
+        columns = (*METRIC_COLUMNS, REFERENCE_COLUMN) if self.learners else METRIC_COLUMNS
+        self.metrics = MetricsWriter(self.run_dir / METRICS_FILE, columns)
+        self.traces = TraceAccumulator(self._trace_meta())
+        self.actions = ActionLog(
+            self.run_dir / ACTIONS_DIR, self.learners, (int(self.env.horizon), self._n_cells())
         )
-        _write_atomic(self.run_dir / CONFIG_FILE, header + self.scenario.to_yaml())
-        self.metrics = MetricsWriter(self.run_dir / METRICS_FILE)
+        self.actions.save()
+
+    def restore(self, checkpoint: Checkpoint) -> None:
+        """Continue from ``checkpoint`` in the existing run folder.
+
+        Loads every platform's agent from the checkpoint, cuts ``metrics.csv`` and the action
+        logs back to its episodes, restores the traces' running sums (and rewrites
+        ``traces.npz``), and removes newer, incomplete or temporary checkpoint folders.
+
+        Raises:
+            ResumeError: the checkpoint does not fit the scenario or the run folder.
+        """
+        import agents
+
+        state = checkpoint.state
+        if state.get("version") != RUNNER_STATE_VERSION:
+            raise ResumeError(
+                f"{checkpoint.path}: runner state version {state.get('version')!r}, "
+                f"this version reads {RUNNER_STATE_VERSION}"
+            )
+        recorded = state.get("platforms", {})
+        if list(recorded) != list(self.scenario.platforms):
+            raise ResumeError(
+                f"{checkpoint.path}: holds platforms {', '.join(recorded)}, "
+                f"the scenario has {', '.join(self.scenario.platforms)}"
+            )
+        self._set_threads(self.threads if self.threads is not None else state.get("threads"))
+        self.env = make_env(self.scenario)
+        for platform, cfg in self.scenario.platforms.items():
+            entry = recorded[platform]
+            if entry["agent"] != cfg.agent or entry["learn"] != cfg.learn:
+                raise ResumeError(
+                    f"{checkpoint.path}: {platform} was {entry['agent']} (learn: "
+                    f"{entry['learn']}), the scenario says {cfg.agent} (learn: {cfg.learn})"
+                )
+            agent = agents.load(checkpoint.path / entry["file"])
+            if agent.kind != cfg.agent:
+                raise ResumeError(f"{checkpoint.path / entry['file']}: holds a {agent.kind!r}")
+            self.agents[platform] = agent
+        self._build_reference()
+
+        episodes = checkpoint.episodes
+        self.metrics = MetricsWriter(self.run_dir / METRICS_FILE, state["metrics_columns"])
+        self.metrics.truncate(episodes, len(self.scenario.platforms), state["metrics_columns"])
+        self.traces = TraceAccumulator(self._trace_meta())
+        self.traces.load_state(checkpoint.path / RUNNER_ARRAYS)
+        self.traces.save(self.run_dir / TRACES_FILE)
+        self.actions = ActionLog(
+            self.run_dir / ACTIONS_DIR, self.learners, (int(self.env.horizon), self._n_cells())
+        )
+        self.actions.truncate(episodes)
+        prune(self.run_dir, newer_than=episodes)
+        self.episodes_done = episodes
+        self.last_checkpoint = episodes
+
+    def _set_threads(self, threads: int | None) -> None:
+        self.threads = set_torch_threads(self.scenario, threads)
+
+    def _n_cells(self) -> int:
+        return int(self.env.grid.n_cells)
+
+    def _trace_meta(self) -> dict[str, np.ndarray]:
         grid = self.env.grid
-        self.traces = TraceAccumulator(
-            {
-                "platforms": np.array(self.env.possible_agents),
-                "focal": np.array(self.scenario.focal),
-                "cells": np.array(grid.cells),
-                "ring": np.asarray(grid.ring),
-                "interval_minutes": np.array(self.env.interval_minutes),
-                "hours": np.arange(self.env.horizon) * self.env.interval_minutes / 60.0,
-            }
-        )
+        return {
+            "platforms": np.array(self.env.possible_agents),
+            "focal": np.array(self.scenario.focal),
+            "cells": np.array(grid.cells),
+            "ring": np.asarray(grid.ring),
+            "interval_minutes": np.array(self.env.interval_minutes),
+            "hours": np.arange(self.env.horizon) * self.env.interval_minutes / 60.0,
+        }
+
+    def _build_reference(self) -> None:
+        """The reference lineup: every learner on always_accept, the rest as configured."""
+        if not self.learners:
+            return
+        import agents
+
+        self.reference_env = make_env(self.scenario)
+        env = self.reference_env
+        for index, platform in enumerate(env.possible_agents):
+            cfg = self.scenario.platforms[platform]
+            if cfg.learn:
+                agent = agents.make(
+                    REFERENCE_AGENT, env.observation_space(platform), env.action_space(platform)
+                )
+            else:  # a copy of the platform's own (non-learning) agent: it never changes
+                agent = build_agent(env, platform, cfg, agent_seed(self.scenario.seed, index))
+            self.reference_agents[platform] = agent
 
     # --- one episode ------------------------------------------------------------------------
 
@@ -395,13 +715,20 @@ class Runner:
         obs, _ = env.reset(seed=seed)
         for agent in self.agents.values():
             agent.begin_episode()
-        log = DayLog(list(env.possible_agents), int(env.horizon), env.grid.n_cells, scenario.focal)
+        log = DayLog(
+            list(env.possible_agents),
+            int(env.horizon),
+            env.grid.n_cells,
+            scenario.focal,
+            tracked=self.learners,
+        )
         while env.agents:
             live = list(env.agents)
             actions = {p: self.agents[p].act(obs[p], explore=learn[p]) for p in live}
             next_obs, rewards, terms, truncs, infos = env.step(actions)
             for p in live:
                 if learn[p]:
+                    # Algorithm 1: store the transition and run one update per interval.
                     stats = self.agents[p].observe(
                         obs[p],
                         actions[p],
@@ -414,61 +741,179 @@ class Runner:
             log.add_step(actions, rewards, infos)
             obs = next_obs
 
+        reference = self.play_reference(episode) if self.learners else {}
         rows = []
         for p, row in zip(env.possible_agents, log.day_rows(), strict=True):
             cfg = scenario.platforms[p]
             head = {"episode": episode, "platform": p, "agent": cfg.agent, "learn": cfg.learn}
             row = {**head, "env_seed": seed, **row}
+            if cfg.learn:
+                row[REFERENCE_COLUMN] = reference[p]
             stats = log.mean_stats(p)
             stats.update(self.agents[p].end_episode() or {})
             for key, value in stats.items():
-                # An agent's statistic never overwrites a market column.
-                row[key if key not in METRIC_COLUMNS else f"agent_{key}"] = _scalar(value)
+                # An agent's statistic never overwrites a market or runner column.
+                taken = key in METRIC_COLUMNS or key == REFERENCE_COLUMN
+                row[f"agent_{key}" if taken else key] = _scalar(value)
             rows.append(row)
-        return EpisodeResult(episode=episode, env_seed=seed, rows=rows, traces=log.traces())
+        return EpisodeResult(
+            episode=episode,
+            env_seed=seed,
+            rows=rows,
+            traces=log.traces(),
+            actions=dict(log.actions),
+        )
+
+    def play_reference(self, episode: int) -> dict[str, float]:
+        """Revenue per platform on episode ``episode``'s seed with every learning platform on
+        always_accept (the others as configured): the level a learning curve is compared with.
+        The day is rule-based where the scenario is, so it costs ~0.1 s."""
+        env = self.reference_env
+        obs, _ = env.reset(seed=episode_seed(self.scenario.seed, episode))
+        for agent in self.reference_agents.values():
+            agent.begin_episode()
+        revenue = dict.fromkeys(env.possible_agents, 0.0)
+        while env.agents:
+            live = list(env.agents)
+            actions = {p: self.reference_agents[p].act(obs[p], explore=False) for p in live}
+            obs, _, _, _, infos = env.step(actions)
+            for p in live:
+                revenue[p] += float(infos[p]["revenue"])
+        return revenue
 
     def record(self, result: EpisodeResult) -> None:
-        """Append the episode's rows to ``metrics.csv`` and refresh ``traces.npz``."""
-        assert self.metrics is not None and self.traces is not None
+        """Append the episode's rows to ``metrics.csv``, refresh ``traces.npz`` and the
+        action logs."""
+        assert self.metrics is not None and self.traces is not None and self.actions is not None
         self.metrics.append(result.rows)
         self.traces.add(result.traces)
         self.traces.save(self.run_dir / TRACES_FILE)
+        if result.actions:
+            self.actions.add(result.actions)
+            self.actions.save()
         self.episodes_done += 1
+
+    def checkpoint(self) -> Checkpoint:
+        """Save everything a continuation needs to ``checkpoints/ep-<episodes done>/``.
+
+        Every platform's agent through its own ``save`` (a learner's networks, optimisers,
+        replay buffer, noise schedule, counters and generators), then the runner's arrays and
+        state. Written atomically; the last two complete checkpoints are kept.
+        """
+        assert self.metrics is not None and self.traces is not None
+        traces = self.traces
+
+        def fill(folder: Path) -> None:
+            for platform, agent in self.agents.items():
+                agent.save(folder / platform)
+            traces.save_state(folder / RUNNER_ARRAYS)
+
+        state = {
+            "version": RUNNER_STATE_VERSION,
+            "metrics_columns": list(self.metrics.columns),
+            "threads": self.threads,
+            "platforms": {
+                p: {"agent": cfg.agent, "learn": cfg.learn, "file": p}
+                for p, cfg in self.scenario.platforms.items()
+            },
+            "written": datetime.now().isoformat(timespec="seconds"),
+        }
+        saved = write_checkpoint(self.run_dir, self.episodes_done, fill, state)
+        self.last_checkpoint = saved.episodes
+        return saved
 
     # --- the loop ---------------------------------------------------------------------------
 
-    def run(self, episodes: int, start: int = 0) -> Path:
-        """Play and record episodes ``start`` .. ``start + episodes - 1``.
+    def run(self, episodes: int, start: int | None = None) -> Path:
+        """Play and record ``episodes`` episodes from ``start`` (default: the episodes done).
+
+        Checkpoints every ``checkpoint_every`` episodes and after the last one.
 
         Raises:
-            RunInterrupted: on Ctrl-C; the episodes finished before it are written.
+            RunInterrupted: on SIGINT / SIGTERM. The first signal lets the episode in flight
+                finish, then checkpoints; a second one stops at once (the episode in flight
+                is lost, and ``--resume`` continues from the newest checkpoint).
         """
         if self.env is None:
             self.prepare()
+        start = self.episodes_done if start is None else start
         focal = self.scenario.focal
         bar = tqdm(
-            total=episodes,
+            total=start + episodes,
+            initial=start,
             desc=self.scenario.name,
             unit="episode",
             disable=not self.progress,
             dynamic_ncols=True,
         )
         revenues: list[float] = []
+        # tqdm.write keeps the bar intact; stderr, where the bar and the final message go.
+        stop = _StopRequests(self.handle_signals, notice=lambda m: tqdm.write(m, file=sys.stderr))
         try:
-            for episode in range(start, start + episodes):
-                result = self.play_episode(episode)
-                self.record(result)
-                revenue = next(r["revenue"] for r in result.rows if r["platform"] == focal)
-                revenues.append(revenue)
-                bar.set_postfix_str(
-                    f"{focal} revenue {revenue:.1f} (mean {np.mean(revenues):.1f})", refresh=False
-                )
-                bar.update()
+            with stop:
+                for episode in range(start, start + episodes):
+                    result = self.play_episode(episode)
+                    self.record(result)
+                    revenue = next(r["revenue"] for r in result.rows if r["platform"] == focal)
+                    revenues.append(revenue)
+                    bar.set_postfix_str(
+                        f"{focal} revenue {revenue:.1f} (mean {np.mean(revenues):.1f})",
+                        refresh=False,
+                    )
+                    bar.update()
+                    every = self.checkpoint_every
+                    if stop.requested or (every and self.episodes_done % every == 0):
+                        self.checkpoint()
+                    if stop.requested:
+                        raise RunInterrupted(self.run_dir, self.episodes_done, self.last_checkpoint)
+                if self.last_checkpoint != self.episodes_done:
+                    self.checkpoint()  # the end of the run
+                if stop.requested:  # a signal while the last checkpoint was being written
+                    raise RunInterrupted(self.run_dir, self.episodes_done, self.last_checkpoint)
+        except RunInterrupted:
+            raise
         except KeyboardInterrupt:
-            raise RunInterrupted(self.run_dir, self.episodes_done) from None
+            raise RunInterrupted(self.run_dir, self.episodes_done, self.last_checkpoint) from None
         finally:
             bar.close()
         return self.run_dir
+
+
+class _StopRequests:
+    """SIGINT / SIGTERM handling of a run: the first signal asks the loop to stop after the
+    episode in flight (``requested``); a second raises KeyboardInterrupt at once.
+
+    Installed only in the main thread (Python delivers signals there), and the previous
+    handlers come back on exit.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, enabled: bool, notice: Callable[[str], Any]) -> None:
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.notice = notice
+        self.requested: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopRequests:
+        if self.enabled:
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.requested is not None:
+            raise KeyboardInterrupt
+        self.requested = signum
+        self.notice(
+            f"marketsim: {signal.Signals(signum).name}: finishing the episode in flight, then "
+            "saving a checkpoint (Ctrl-C again stops at once)"
+        )
 
 
 def run_scenario(
@@ -479,6 +924,9 @@ def run_scenario(
     out_dir: str | Path | None = None,
     progress: bool = True,
     report: bool = True,
+    checkpoint_every: int | None = None,
+    threads: int | None = None,
+    evaluate: bool = True,
 ) -> Path:
     """Play a scenario and write its run folder.
 
@@ -489,6 +937,11 @@ def run_scenario(
         out_dir: the run folder; default ``<output.dir>/<name>/<YYYYmmdd-HHMMSS>``.
         progress: show a progress bar.
         report: write ``report.md`` and its figures at the end.
+        checkpoint_every: episodes between checkpoints, replacing ``training.checkpoint_every``
+            (recorded in config.yaml).
+        threads: torch threads (default: ``DEFAULT_THREADS``).
+        evaluate: after training, run the greedy evaluation (``evaluation.episodes`` days) if
+            the scenario has learning platforms.
 
     Returns:
         The run folder.
@@ -496,32 +949,235 @@ def run_scenario(
     Raises:
         ScenarioError: invalid scenario.
         RunDirError: ``out_dir`` already holds a run (nothing in it is touched).
-        RunInterrupted: Ctrl-C; finished episodes are written, and reported if ``report``.
+        RunInterrupted: SIGINT / SIGTERM; finished episodes are written and checkpointed, and
+            reported if ``report``.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    scenario = _with_overrides(scenario, episodes=episodes, seed=seed, every=checkpoint_every)
+    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
+
+    runner = Runner(scenario, run_dir, progress=progress, threads=threads)
+    runner.prepare()
+    _train(runner, scenario.training.episodes, report=report)
+    _conclude(runner, report=report, evaluate=evaluate)
+    return run_dir
+
+
+def resume_run(
+    run_dir: str | Path,
+    *,
+    scenario: Scenario | str | Path | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+    checkpoint_every: int | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    report: bool = True,
+    evaluate: bool = True,
+) -> ResumeOutcome:
+    """Continue a run from the newest complete checkpoint in its folder.
+
+    The run's scenario is ``run_dir/config.yaml``. A ``scenario`` given as well must equal it
+    except for ``training.episodes``, ``training.checkpoint_every`` and ``output`` (the seed
+    compared is ``seed`` if given); ``seed`` alone must equal the recorded one. Rows of
+    ``metrics.csv`` and action logs written after the checkpoint are replaced, so the result
+    equals an uninterrupted run's.
+
+    Args:
+        run_dir: the run folder.
+        scenario: the scenario the run was started with, to check (optional).
+        episodes: the run's total budget (default: the recorded ``training.episodes``);
+            larger than the recorded one extends the run.
+        seed: the root seed, to check.
+        checkpoint_every: replaces ``training.checkpoint_every`` (recorded in config.yaml).
+        threads: torch threads (default: the checkpoint's).
+        progress: show a progress bar.
+        report: rewrite ``report.md`` at the end.
+        evaluate: run the greedy evaluation after training if the run has learners.
+
+    Raises:
+        ResumeError: no run or no checkpoint in ``run_dir``, a different scenario or seed,
+            or a budget below the episodes already checkpointed.
+        RunInterrupted: SIGINT / SIGTERM, as in ``run_scenario``.
+    """
+    run_dir = Path(run_dir)
+    config = run_dir / CONFIG_FILE
+    if not config.is_file():
+        raise ResumeError(f"{run_dir} holds no run to resume (no {CONFIG_FILE})")
+    recorded = load_scenario(config)
+    if scenario is not None:
+        given = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if seed is not None:
+            given = dataclasses.replace(given, seed=seed)
+        differences = scenario_differences(recorded, given)
+        if differences:
+            where, mine, theirs = differences[0]
+            others = [path for path, _, _ in differences[1:]]
+            more = f" (also {', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
+            more = more if others else ""
+            raise ResumeError(
+                f"the scenario differs from {config} at {where}: {theirs!r} given, "
+                f"{mine!r} recorded{more}; --resume continues the recorded run "
+                f"(pass {config} or omit SCENARIO)"
+            )
+    elif seed is not None and seed != recorded.seed:
+        raise ResumeError(f"--seed {seed} differs from the run's seed {recorded.seed} ({config})")
+    checkpoint = newest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise ResumeError(
+            f"no checkpoint in {run_dir / CHECKPOINTS_DIR} to resume from "
+            "(the run stopped before its first one); start it again in a new folder"
+        )
+    total = recorded.training.episodes if episodes is None else episodes
+    if isinstance(total, bool) or not isinstance(total, int) or total < checkpoint.episodes:
+        raise ResumeError(
+            f"--episodes {total}: the run already has {checkpoint.episodes} checkpointed "
+            "episode(s); give at least that many"
+        )
+    scenario = _with_overrides(recorded, episodes=total, seed=None, every=checkpoint_every)
+    wants_evaluation = evaluate and bool(scenario.learners) and scenario.evaluation.episodes > 0
+    evaluated = evaluated_checkpoint(run_dir) == checkpoint.episodes
+    if total == checkpoint.episodes and (evaluated or not wants_evaluation):
+        if report and not (run_dir / REPORT_FILE).exists():
+            _report(run_dir)
+        return ResumeOutcome(run_dir, checkpoint.episodes, total, 0, False, True)
+    if scenario != recorded:
+        write_config(run_dir, scenario)
+
+    runner = Runner(scenario, run_dir, progress=progress, threads=threads)
+    runner.restore(checkpoint)
+    _train(runner, total - checkpoint.episodes, report=report)
+    did_evaluate = _conclude(runner, report=report, evaluate=evaluate)
+    return ResumeOutcome(
+        run_dir, checkpoint.episodes, total, total - checkpoint.episodes, did_evaluate, False
+    )
+
+
+def _with_overrides(
+    scenario: Scenario, *, episodes: int | None, seed: int | None, every: int | None
+) -> Scenario:
+    training = scenario.training
     if episodes is not None:
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
             raise ValueError(f"episodes must be an integer >= 0, got {episodes!r}")
-        training = dataclasses.replace(scenario.training, episodes=episodes)
-        scenario = dataclasses.replace(scenario, training=training)
+        training = dataclasses.replace(training, episodes=episodes)
+    if every is not None:
+        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
+            raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
+        training = dataclasses.replace(training, checkpoint_every=every)
     if seed is not None:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
         scenario = dataclasses.replace(scenario, seed=seed)
-    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
+    return dataclasses.replace(scenario, training=training)
 
-    runner = Runner(scenario, run_dir, progress=progress)
-    runner.prepare()
+
+def _train(runner: Runner, episodes: int, *, report: bool) -> None:
     try:
-        runner.run(scenario.training.episodes)
+        runner.run(episodes)
     except RunInterrupted:
         if report and runner.episodes_done:
-            _report(run_dir)
+            _report(runner.run_dir)
         raise
+
+
+def _conclude(runner: Runner, *, report: bool, evaluate: bool) -> bool:
+    """The end of a run: the greedy evaluation (learning runs), then the report.
+
+    Returns:
+        Whether the evaluation ran.
+    """
+    scenario = runner.scenario
+    days = scenario.evaluation.episodes
+    evaluated = False
+    if evaluate and scenario.learners and days > 0:
+        from marketsim.evaluation import evaluate_run
+
+        try:
+            # From the checkpoint just written, into fresh agents: the training lineup's state
+            # (e.g. a learner's statistics) is left as it is.
+            evaluate_run(runner.run_dir, episodes=days, progress=runner.progress)
+        except KeyboardInterrupt:
+            if report:
+                _report(runner.run_dir)
+            raise RunInterrupted(
+                runner.run_dir, runner.episodes_done, runner.last_checkpoint, "evaluation"
+            ) from None
+        evaluated = True
     if report:
-        _report(run_dir)
-    return run_dir
+        _report(runner.run_dir)
+    return evaluated
+
+
+def scenario_differences(a: Scenario, b: Scenario) -> list[tuple[str, Any, Any]]:
+    """Fields where two scenarios differ, as (dotted path, value in a, value in b), ignoring
+    what does not change a run's results: ``training.episodes`` (the budget),
+    ``training.checkpoint_every`` and ``output``."""
+    ignored = {"training.episodes", "training.checkpoint_every", "output"}
+    found: list[tuple[str, Any, Any]] = []
+
+    def walk(x: Any, y: Any, path: str) -> None:
+        if path in ignored:
+            return
+        if isinstance(x, dict) and isinstance(y, dict):
+            for key in dict.fromkeys([*x, *y]):
+                walk(x.get(key), y.get(key), f"{path}.{key}" if path else str(key))
+        elif x != y:
+            found.append((path, x, y))
+
+    walk(a.to_dict(), b.to_dict(), "")
+    return found
+
+
+def evaluated_checkpoint(run_dir: str | Path) -> int | None:
+    """Episodes of the checkpoint ``evaluation.csv`` evaluated, or None if there is none."""
+    path = Path(run_dir) / EVALUATION_FILE
+    if not path.exists():
+        return None
+    with open(path, newline="", encoding="utf-8") as fh:
+        first = next(csv.DictReader(fh), None)
+    try:
+        return int(first["checkpoint_episodes"]) if first else None
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | None:
+    """Set torch's intra-op threads once for a run, if its lineup uses torch.
+
+    Args:
+        scenario: the run's scenario; nothing is imported or set for a rule-only lineup.
+        threads: threads (>= 1); default ``DEFAULT_THREADS``.
+
+    Returns:
+        The threads set, or None if the lineup does not use torch.
+    """
+    import agents
+
+    uses_torch = "torch" in sys.modules or any(
+        agents.agent_class(cfg.agent).learns for cfg in scenario.platforms.values()
+    )
+    if not uses_torch:
+        return None
+    if threads is None:
+        threads = DEFAULT_THREADS
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    import torch
+
+    torch.set_num_threads(threads)
+    return threads
+
+
+def write_config(run_dir: Path, scenario: Scenario) -> None:
+    """Write ``config.yaml``: the resolved scenario, with a header saying how to repeat it."""
+    header = (
+        f"# Resolved scenario of the run in this folder ({datetime.now():%Y-%m-%d %H:%M:%S}).\n"
+        "# `marketsim run config.yaml --out NEW_DIR` repeats it; "
+        "`marketsim run --out THIS_DIR --resume` continues it.\n"
+    )
+    _write_atomic(run_dir / CONFIG_FILE, header + scenario.to_yaml())
 
 
 def default_run_dir(scenario: Scenario, now: datetime | None = None) -> Path:

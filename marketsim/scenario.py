@@ -303,6 +303,15 @@ def episode_seed(root_seed: int, episode: int) -> int:
     return int(seq.generate_state(1, dtype=np.uint32)[0])
 
 
+def evaluation_seed(root_seed: int, day: int) -> int:
+    """Env seed of evaluation day ``day`` (0-based): ``SeedSequence(root_seed,
+    spawn_key=(2, day))``. Spawn key 2 keeps evaluation days apart from the training episodes
+    (key 0) and the agents' streams (key 1), so a policy is never scored on a day it trained on;
+    every policy evaluated with one root seed faces the same days (common random numbers)."""
+    seq = np.random.SeedSequence(root_seed, spawn_key=(2, day))
+    return int(seq.generate_state(1, dtype=np.uint32)[0])
+
+
 def agent_layout(env: Any) -> Any:
     """The ``agents.ObservationLayout`` of a ``MarketEnv``'s grid observations."""
     from agents import ObservationLayout

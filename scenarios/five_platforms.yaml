@@ -1,11 +1,17 @@
 # The paper's setting: five platforms sell through one integrator in central Beijing.
-# Platform 1 (the focal platform, the one the report centres on) turns the Discount Express
-# option on for all its idle drivers; its four rivals turn it on for 30% of theirs.
+# Platform 1 (the focal platform, the one the report centres on) learns its discount policy
+# with pi-DDPG; its four rivals turn the Discount Express option on for 30% of their idle
+# drivers. At the end the trained policy is evaluated greedily against always_accept,
+# fixed_ratio 0.3 and threshold in its seat, on fresh days (report.md, first screen).
 #
-#   marketsim run scenarios/five_platforms.yaml               # 3 days, report in runs/
-#   marketsim run scenarios/five_platforms.yaml --episodes 20 --out runs/mine
+#   make run                                                  # = the line below
+#   marketsim run scenarios/five_platforms.yaml               # ~15 min on 2 cores
+#   marketsim run scenarios/five_platforms.yaml --episodes 5 --out runs/quick
+#   marketsim run --out runs/quick --resume                   # after Ctrl-C or a crash
 #
-# Every key is documented in docs/scenarios.md; the run folder in docs/outputs.md.
+# Every key is documented in docs/scenarios.md; training and resume in docs/training.md;
+# the run folder in docs/outputs.md. scenarios/paper_training.yaml trains for the paper's
+# 1,000 episodes; scenarios/ddpg.yaml is this scenario with plain DDPG.
 
 name: five_platforms
 seed: 0                       # root seed: episode e of every run with this seed sees the same orders
@@ -25,17 +31,26 @@ focal: platform_1
 
 platforms:                    # one entry per platform; `default:` covers any platform not listed
   platform_1:
-    agent: always_accept      # discount ratio 1 in every cell and interval
+    agent: pi_ddpg            # DDPG + the refiner (paper section 5); parameters in agents/ddpg.py
+    learn: true               # explore and learn during the run: one update per interval
+    params:
+      # Section 6.3 values are the defaults (learning rates, tau, batch 128, sigma 0.1,
+      # K_max 10, eta 0.1). The schedules are fitted to this run's budget of 100 episodes
+      # instead of the paper's 1,000, so exploration still ends and beta still reaches 1:
+      noise_decay_episodes: 100  # sigma falls linearly from 0.1 to 0 over the 100 episodes
+      per_beta_steps: 9600      # importance-sampling beta reaches 1 after 100 x 96 updates
   default:                    # platforms 2 to 5
     agent: fixed_ratio
     params: {ratio: 0.3}      # 30% of idle drivers accept Discount Express orders
 
 training:
-  episodes: 3                 # days played by `marketsim run` (small: a first look takes seconds)
-  checkpoint_every: 10        # episodes between checkpoints of learning agents
+  # Measured 7-10 s per training episode of the whole day (one torch thread, 2-core machine;
+  # docs/training.md), so 100 episodes plus the evaluation take 12-17 minutes.
+  episodes: 100               # days played by `marketsim run`
+  checkpoint_every: 10        # episodes between checkpoints (also at the end and on Ctrl-C)
 
 evaluation:
-  episodes: 5
+  episodes: 5                 # greedy evaluation days at the end of the run (0 = skip)
 
 output:
   dir: runs                   # run folders go to runs/<name>/<date-time>/ (relative to where you run)

@@ -23,6 +23,8 @@ def tiny_scenario(folder: Path, name: str = "tiny", **extra: object) -> Path:
     data = yaml.safe_load((ROOT / "scenarios" / "five_platforms.yaml").read_text())
     data["name"] = name
     data["market"]["horizon"] = HORIZON
+    # The CLI's own behaviour, on a rule-based lineup (training has tests/test_resume.py).
+    data["platforms"]["platform_1"] = {"agent": "always_accept"}
     data.update(extra)
     path = folder / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -83,12 +85,12 @@ def test_run_writes_a_complete_run_folder_and_never_overwrites_it(tmp_path: Path
     assert sum(float(r["share"]) for r in rows) == pytest.approx(1.0)
 
     # A second run into the same folder is refused, and the first run's files are untouched.
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}  # checkpoints/ too
     again = marketsim(
         "run", scenario, "--episodes", "1", "--no-progress", "--out", out, cwd=tmp_path
     )
     assert_one_line_error(again, "already holds a run")
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 def test_typo_is_one_line_exit_2(tmp_path: Path) -> None:

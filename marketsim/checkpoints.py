@@ -1,0 +1,185 @@
+"""Checkpoints of a run folder: written atomically, found by episode, the last two kept.
+
+A checkpoint after E finished episodes is the folder ``RUN_DIR/checkpoints/ep-<E:06d>/``::
+
+    platform_1/ or platform_1     each platform's agent, as its ``save`` writes it (a learner
+    ...                           writes a folder, a rule a pickle file)
+    runner.npz                    the runner's arrays (running sums of traces.npz)
+    runner.json                   the runner's state; written last, it marks the folder complete
+
+Writing (``write_checkpoint``): everything goes into ``ep-<E>.tmp-<pid>/``; every file and the
+folder are fsynced; the folder is renamed to ``ep-<E>/`` (atomic on POSIX) and the parent
+fsynced. A crash at any point leaves either the previous checkpoints untouched beside a
+``.tmp-*`` folder, or the new one complete. ``newest_checkpoint`` takes the highest ``ep-*``
+folder whose ``runner.json`` parses, so even a half-copied folder (no ``runner.json``) is never
+picked. After a successful write, older complete checkpoints beyond the last two, incomplete
+folders and leftover ``.tmp-*`` folders are removed.
+
+The module knows nothing of what a runner or an agent stores: ``write_checkpoint`` takes a
+function that fills the folder, and the runner's state as a JSON-ready mapping.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+CHECKPOINTS_DIR = "checkpoints"
+STATE_FILE = "runner.json"
+KEEP = 2  # complete checkpoints kept: the newest, and one to fall back on
+_NAME = re.compile(r"^ep-(\d{6,})$")
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A complete checkpoint.
+
+    Attributes:
+        path: its folder.
+        episodes: episodes finished when it was written (the next episode's index).
+        state: the runner's state (``runner.json``).
+    """
+
+    path: Path
+    episodes: int
+    state: dict[str, Any]
+
+
+def checkpoint_dir(run_dir: str | Path) -> Path:
+    """``RUN_DIR/checkpoints``."""
+    return Path(run_dir) / CHECKPOINTS_DIR
+
+
+def checkpoint_name(episodes: int) -> str:
+    """Folder name of the checkpoint after ``episodes`` episodes (``ep-000010``)."""
+    return f"ep-{episodes:06d}"
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Checkpoint]:
+    """The complete checkpoints of a run folder, oldest first (empty if there are none)."""
+    folder = checkpoint_dir(run_dir)
+    if not folder.is_dir():
+        return []
+    found = []
+    for path in folder.iterdir():
+        match = _NAME.match(path.name)
+        if match is None or not path.is_dir():
+            continue
+        state = _read_state(path)
+        if state is None or state.get("episodes_done") != int(match.group(1)):
+            continue  # incomplete, or not written by this module
+        found.append(Checkpoint(path, int(match.group(1)), state))
+    return sorted(found, key=lambda c: c.episodes)
+
+
+def newest_checkpoint(run_dir: str | Path) -> Checkpoint | None:
+    """The complete checkpoint with the most episodes, or None."""
+    found = list_checkpoints(run_dir)
+    return found[-1] if found else None
+
+
+def write_checkpoint(
+    run_dir: str | Path,
+    episodes: int,
+    fill: Callable[[Path], None],
+    state: Mapping[str, Any],
+) -> Checkpoint:
+    """Write the checkpoint after ``episodes`` episodes, atomically, and prune old ones.
+
+    Args:
+        run_dir: the run folder.
+        episodes: episodes finished; names the folder and is stored as ``episodes_done``.
+        fill: writes the checkpoint's files into the (temporary) folder it is given.
+        state: the runner's state, JSON-ready; ``runner.json`` is written after ``fill``.
+
+    Returns:
+        The new checkpoint.
+    """
+    folder = checkpoint_dir(run_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    final = folder / checkpoint_name(episodes)
+    tmp = folder / f"{final.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    fill(tmp)
+    full_state = {**state, "episodes_done": episodes}
+    (tmp / STATE_FILE).write_text(json.dumps(full_state, indent=1, sort_keys=True) + "\n")
+    _fsync_tree(tmp)
+    if final.exists():  # a checkpoint of the same episode (a rerun after resume): replace it
+        old = folder / f"{final.name}.old-{os.getpid()}"
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, final)
+    _fsync_dir(folder)
+    prune(run_dir)
+    return Checkpoint(final, episodes, full_state)
+
+
+def prune(run_dir: str | Path, keep: int = KEEP, *, newer_than: int | None = None) -> None:
+    """Remove all but the ``keep`` newest complete checkpoints, and every other entry of
+    ``checkpoints/`` that looks like ours (incomplete ``ep-*`` folders, ``.tmp-*`` and
+    ``.old-*`` leftovers of a crash).
+
+    Args:
+        run_dir: the run folder.
+        keep: complete checkpoints to keep.
+        newer_than: also remove complete checkpoints with more episodes than this (a resume
+            from an older one makes them stale).
+    """
+    folder = checkpoint_dir(run_dir)
+    if not folder.is_dir():
+        return
+    complete = list_checkpoints(run_dir)
+    if newer_than is not None:
+        complete = [c for c in complete if c.episodes <= newer_than]
+    kept = {c.path.name for c in complete[-keep:]} if keep > 0 else set()
+    for path in folder.iterdir():
+        ours = _NAME.match(path.name) or re.match(r"^ep-\d{6,}\.(tmp|old)-\d+$", path.name)
+        if ours and path.name not in kept:
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+
+
+def _read_state(path: Path) -> dict[str, Any] | None:
+    try:
+        state = json.loads((path / STATE_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return state if isinstance(state, dict) else None
+
+
+def _fsync_tree(root: Path) -> None:
+    """fsync every file and folder under ``root`` (the data must be on disk before the rename
+    that makes the checkpoint visible, or a power cut could expose empty files)."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            fd = os.open(os.path.join(folder, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        _fsync_dir(Path(folder))
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # some platforms cannot open folders; the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

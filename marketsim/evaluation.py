@@ -1,0 +1,304 @@
+"""Greedy evaluation of a run's policies against rule-based policies in the same seat.
+
+``evaluate_run(run_dir)`` restores every platform's agent from the run's newest checkpoint and,
+for each evaluated seat (every learning platform; the focal platform if none learns), plays
+the seat's own policy and three rules in its place, on the same fresh days:
+
+- ``trained`` (or ``scenario`` for a platform that did not learn): the checkpointed agent,
+  greedy: ``act(obs, explore=False)``, no ``observe``, no ``end_episode`` (so a pi-DDPG keeps
+  the refinement steps training left it with);
+- ``always_accept``: ratio 1 everywhere (the baseline the others are compared with);
+- ``fixed_ratio_0.3``: ratio 0.3 everywhere (the rivals' policy in the paper);
+- ``threshold``: the state-dependent rule of ``agents.rules.Threshold`` at its defaults.
+
+The other platforms play their checkpointed agents greedily (rules as configured, other
+learners as trained). Day d is reset with ``evaluation_seed(seed, d)`` (spawn key 2: never a
+training day), the same for every policy and seat, so the market's orders are identical across
+policies and a policy's daily revenue minus always_accept's on the same day is a paired
+difference (common random numbers; ``marketsim.stats``).
+
+``evaluation.csv`` has one row per day, seat and policy; the columns are documented in
+``docs/outputs.md`` (``EVALUATION_COLUMNS``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
+from marketsim.runner import (
+    CONFIG_FILE,
+    EVALUATION_FILE,
+    DayLog,
+    _formatted,
+    _write_atomic,
+    set_torch_threads,
+)
+from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
+from marketsim.stats import PairedDifference, paired_difference
+
+BASELINE = "always_accept"
+# (policy label, agent kind, parameters) of the rules every seat is compared with.
+COMPARATORS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    (BASELINE, "always_accept", {}),
+    ("fixed_ratio_0.3", "fixed_ratio", {"ratio": 0.3}),
+    ("threshold", "threshold", {}),
+)
+OWN_POLICY = {True: "trained", False: "scenario"}  # label of the seat's own agent, by `learn`
+# The seat's day figures, as metrics.csv's columns of the same names.
+DAY_COLUMNS = (
+    "revenue",
+    "revenue_standard",
+    "revenue_discount",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "idle_drivers",
+    "option_on",
+    "online_drivers",
+    "match_rate",
+    "share",
+    "orders_1",
+    "orders_2",
+    "orders_3",
+    "served_1",
+    "served_2",
+    "served_3",
+    "service_rate",
+    "gini",
+)
+EVALUATION_COLUMNS = (
+    "seat",
+    "policy",
+    "agent",
+    "day",
+    "env_seed",
+    "checkpoint_episodes",
+    *DAY_COLUMNS,
+    "market_revenue",
+)
+
+
+class EvaluationError(ValueError):
+    """A run folder cannot be evaluated (not a run, or no checkpoint)."""
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    progress: bool = True,
+    threads: int | None = None,
+) -> Path:
+    """Evaluate a run's newest checkpoint greedily and write ``run_dir/evaluation.csv``.
+
+    Args:
+        run_dir: the run folder.
+        episodes: evaluation days (default: the scenario's ``evaluation.episodes``), >= 1.
+        seed: root seed of the evaluation days (default: the scenario's seed).
+        progress: show a progress bar.
+        threads: torch threads (default: the checkpoint's).
+
+    Returns:
+        The path of ``evaluation.csv`` (written atomically, once every day is played).
+
+    Raises:
+        EvaluationError: ``run_dir`` is not a run folder or has no checkpoint.
+        ValueError: ``episodes`` or ``seed`` out of range.
+    """
+    import agents
+
+    run_dir = Path(run_dir)
+    if not (run_dir / CONFIG_FILE).is_file():
+        raise EvaluationError(f"{run_dir} is not a run folder (no {CONFIG_FILE})")
+    scenario = load_scenario(run_dir / CONFIG_FILE)
+    checkpoint = newest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise EvaluationError(f"no checkpoint in {run_dir / CHECKPOINTS_DIR} to evaluate")
+    days = scenario.evaluation.episodes if episodes is None else episodes
+    if isinstance(days, bool) or not isinstance(days, int) or days < 1:
+        raise ValueError(f"evaluation episodes must be an integer >= 1, got {days!r}")
+    root = scenario.seed if seed is None else seed
+    if isinstance(root, bool) or not isinstance(root, int) or root < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {root!r}")
+    set_torch_threads(scenario, threads if threads is not None else checkpoint.state.get("threads"))
+
+    env = make_env(scenario)
+    platforms = list(env.possible_agents)
+    lineup = {p: agents.load(checkpoint.path / p) for p in platforms}
+    seats = scenario.learners or (scenario.focal,)
+    policies: dict[str, list[tuple[str, Any]]] = {}
+    for seat in seats:
+        own = (OWN_POLICY[scenario.platforms[seat].learn], lineup[seat])
+        rules = [
+            (
+                label,
+                agents.make(
+                    kind,
+                    env.observation_space(seat),
+                    env.action_space(seat),
+                    layout=agent_layout(env),
+                    **params,
+                ),
+            )
+            for label, kind, params in COMPARATORS
+        ]
+        policies[seat] = [own, *rules]
+
+    rows: list[dict[str, Any]] = []
+    total = days * sum(len(v) for v in policies.values())
+    with tqdm(total=total, desc="evaluation", unit="day", disable=not progress) as bar:
+        for day in range(days):
+            env_seed = evaluation_seed(root, day)
+            for seat in seats:
+                for label, agent in policies[seat]:
+                    players = {**lineup, seat: agent}
+                    day_rows = play_greedy_day(env, players, env_seed, scenario.focal)
+                    mine = day_rows[platforms.index(seat)]
+                    rows.append(
+                        {
+                            "seat": seat,
+                            "policy": label,
+                            "agent": agent.kind,
+                            "day": day,
+                            "env_seed": env_seed,
+                            "checkpoint_episodes": checkpoint.episodes,
+                            **{k: mine[k] for k in DAY_COLUMNS},
+                            "market_revenue": float(sum(r["revenue"] for r in day_rows)),
+                        }
+                    )
+                    bar.update()
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=EVALUATION_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(_formatted(r) for r in rows)
+    path = run_dir / EVALUATION_FILE
+    _write_atomic(path, buffer.getvalue())
+    return path
+
+
+def play_greedy_day(
+    env: Any, players: dict[str, Any], env_seed: int, focal: str
+) -> list[dict[str, Any]]:
+    """One day with every agent greedy (no exploration, no learning).
+
+    Returns:
+        Per platform, in the env's order, the day's figures (``DayLog.day_rows``).
+    """
+    obs, _ = env.reset(seed=env_seed)
+    for agent in players.values():
+        agent.begin_episode()
+    log = DayLog(list(env.possible_agents), int(env.horizon), env.grid.n_cells, focal)
+    while env.agents:
+        live = list(env.agents)
+        actions = {p: players[p].act(obs[p], explore=False) for p in live}
+        obs, rewards, _, _, infos = env.step(actions)
+        log.add_step(actions, rewards, infos)
+    return log.day_rows()
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class PolicySummary:
+    """One policy in one seat over the evaluation days.
+
+    Attributes:
+        seat: the platform whose seat the policy took.
+        policy: the policy label (``trained``, ``always_accept``, ...).
+        agent: its agent kind.
+        days: evaluation days.
+        mean_revenue: mean daily revenue of the seat (fare units).
+        std_revenue: its standard deviation over days (NaN for one day).
+        match_rate: mean day match rate of the seat.
+        service_rate: mean market service rate.
+        vs_baseline: the paired difference of daily revenue to always_accept on the same
+            days (None for always_accept itself).
+    """
+
+    seat: str
+    policy: str
+    agent: str
+    days: int
+    mean_revenue: float
+    std_revenue: float
+    match_rate: float
+    service_rate: float
+    vs_baseline: PairedDifference | None
+
+
+def read_evaluation(run_dir: str | Path) -> list[dict[str, Any]]:
+    """The rows of ``evaluation.csv`` with numbers parsed, or [] if there is none."""
+    path = Path(run_dir) / EVALUATION_FILE
+    if not path.exists():
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        return [{k: _cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def summarize(rows: Sequence[dict[str, Any]]) -> list[PolicySummary]:
+    """Per seat and policy (in the order they appear), the mean revenue and the paired
+    difference to always_accept on the same days.
+
+    Raises:
+        ValueError: a policy's days are not the baseline's (they would not pair).
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["seat"], row["policy"]), []).append(row)
+    out = []
+    for (seat, policy), mine in groups.items():
+        mine = sorted(mine, key=lambda r: r["day"])
+        revenue = [float(r["revenue"]) for r in mine]
+        baseline = sorted(groups.get((seat, BASELINE), []), key=lambda r: r["day"])
+        vs = None
+        if policy != BASELINE and baseline:
+            if [r["env_seed"] for r in baseline] != [r["env_seed"] for r in mine]:
+                raise ValueError(f"{seat}: {policy} and {BASELINE} played on different days")
+            vs = paired_difference(revenue, [float(r["revenue"]) for r in baseline])
+        n = len(revenue)
+        mean = sum(revenue) / n
+        std = math.sqrt(sum((v - mean) ** 2 for v in revenue) / (n - 1)) if n > 1 else float("nan")
+        out.append(
+            PolicySummary(
+                seat=seat,
+                policy=policy,
+                agent=str(mine[0]["agent"]),
+                days=n,
+                mean_revenue=mean,
+                std_revenue=std,
+                match_rate=_mean([r["match_rate"] for r in mine]),
+                service_rate=_mean([r["service_rate"] for r in mine]),
+                vs_baseline=vs,
+            )
+        )
+    return out
+
+
+def _mean(values: Sequence[Any]) -> float:
+    numbers = [float(v) for v in values if isinstance(v, int | float)]
+    return sum(numbers) / len(numbers) if numbers else float("nan")
+
+
+def _cell(text: str | None) -> Any:
+    if text is None or text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text

@@ -1,0 +1,50 @@
+# scenarios/five_platforms.yaml with plain DDPG instead of pi-DDPG on platform 1: the same
+# market, rivals, seeds and budget, so the two runs compare episode by episode (the same
+# order arrivals in episode e) and their greedy evaluations day by day.
+#
+#   marketsim run scenarios/ddpg.yaml
+#   marketsim run --out runs/ddpg/<date-time> --resume        # after Ctrl-C or a crash
+#
+# Every key is documented in docs/scenarios.md; training and resume in docs/training.md.
+
+name: ddpg
+seed: 0                       # root seed: episode e of every run with this seed sees the same orders
+
+market:
+  profile: beijing            # built-in synthetic profile (37 H3 cells), or a path to a profile .npz
+  horizon: null               # intervals of 15 minutes per episode; null = the whole day (96)
+  matching: priority          # the integrator's rule (SPEC section 4)
+  patience: 1                 # intervals an unmatched order waits before it expires
+  fares:                      # normalised: a Standard trip over grid distance d pays base + per_distance * d
+    base: 0.6
+    per_distance: 0.4
+    discount_factor: 0.7      # a Discount trip pays 70% of the Standard fare
+    type3_on_billing: discount  # an "either" order served by an option-on driver is billed as Discount
+
+focal: platform_1
+
+platforms:                    # one entry per platform; `default:` covers any platform not listed
+  platform_1:
+    agent: ddpg               # DDPG with spatio-temporal memory (paper section 4, Algorithm 1)
+    learn: true               # explore and learn during the run: one update per interval
+    params:
+      # Section 6.3 values are the defaults (learning rates, tau, batch 128, sigma 0.1;
+      # no refiner). The schedules are fitted to this run's budget of 100 episodes
+      # instead of the paper's 1,000, so exploration still ends and beta still reaches 1:
+      noise_decay_episodes: 100  # sigma falls linearly from 0.1 to 0 over the 100 episodes
+      per_beta_steps: 9600      # importance-sampling beta reaches 1 after 100 x 96 updates
+  default:                    # platforms 2 to 5
+    agent: fixed_ratio
+    params: {ratio: 0.3}      # 30% of idle drivers accept Discount Express orders
+
+training:
+  # Measured 7-10 s per training episode of the whole day (one torch thread, 2-core machine;
+  # docs/training.md), so 100 episodes plus the evaluation take 12-17 minutes.
+  episodes: 100               # days played by `marketsim run`
+  checkpoint_every: 10        # episodes between checkpoints (also at the end and on Ctrl-C)
+
+evaluation:
+  episodes: 5                 # greedy evaluation days at the end of the run (0 = skip)
+
+output:
+  dir: runs                   # run folders go to runs/<name>/<date-time>/ (relative to where you run)

@@ -1,0 +1,47 @@
+# The paper's training budget: pi-DDPG on platform 1 for 1,000 episodes (days) against four
+# rivals at a discount ratio of 0.3 (section 6), with every learner parameter at its section
+# 6.3 value (the defaults: sigma 0.1 declining to 0 over the 1,000 episodes, K_max = 10,
+# eta = 0.1, batch 128, tau 0.005, learning rates 1e-4 / 3e-4).
+#
+# About 2-3 h on 2 cores (7-10 s per episode, one torch thread; docs/training.md).
+# Checkpoints every 10 episodes; stop at any time with Ctrl-C (or let it be killed) and
+# continue with
+#
+#   marketsim run scenarios/paper_training.yaml --out runs/paper
+#   marketsim run --out runs/paper --resume
+#
+# The result equals an uninterrupted run's, byte for byte, at the same --threads.
+
+name: paper_training
+seed: 0
+
+market:
+  profile: beijing
+  horizon: null               # the whole day: 96 intervals of 15 minutes
+  matching: priority
+  patience: 1
+  fares:
+    base: 0.6
+    per_distance: 0.4
+    discount_factor: 0.7
+    type3_on_billing: discount
+
+focal: platform_1
+
+platforms:
+  platform_1:
+    agent: pi_ddpg
+    learn: true               # all parameters at their defaults (agents/ddpg.py, agents/pi_ddpg.py)
+  default:
+    agent: fixed_ratio
+    params: {ratio: 0.3}
+
+training:
+  episodes: 1000              # the paper's training budget
+  checkpoint_every: 10
+
+evaluation:
+  episodes: 20                # greedy evaluation days: a tighter interval than the default 5
+
+output:
+  dir: runs
