@@ -74,7 +74,8 @@ def _positive(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (verbs as subcommands: ``run``, ``evaluate``)."""
+    """The argument parser (verbs as subcommands: ``run``, ``evaluate``, ``calibrate``,
+    ``synth-logs``)."""
     parser = _Parser(
         prog="marketsim",
         description="Ride-hailing platforms competing through one integrator: run scenarios.",
@@ -155,12 +156,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--threads", type=_positive, metavar="N", help="torch threads")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    # Verbs that bring their own parser and handler (set as ``args.handler``).
+    from marketsim import calibrate, synthlogs
+
+    calibrate.add_cli(verbs)
+    synthlogs.add_cli(verbs)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``marketsim`` and ``python -m marketsim``. Returns the exit code."""
     args = build_parser().parse_args(argv)
+    handler = getattr(args, "handler", None)
+    if handler is not None:
+        from marketsim.logs import CalibrationError
+
+        try:
+            return handler(args)
+        except CalibrationError as err:
+            _fail(str(err))
+        except KeyboardInterrupt:
+            print("marketsim: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
     try:
         if args.command == "run":
             return _resume(args) if args.resume else _run(args)
