@@ -1,0 +1,700 @@
+"""DDPG with spatio-temporal memory and prioritised replay (paper section 4, Algorithm 1).
+
+Per interval (``act`` then ``observe``): the actor's action for the last L observations of the
+day, plus Gaussian noise whose sigma declines linearly over episodes; the transition goes into a
+rank-based prioritised replay buffer; then ONE update: a minibatch of N = min(|R|, batch_size)
+transitions, TD targets y = r + gamma (1 - terminated) Q'(s', mu'(s')) from the target networks
+(no bootstrap past the day's last interval), the critic minimises mean(w_j delta_j^2) with the
+importance weights w_j, the sampled transitions get |delta_j| as their new priority, the actor
+follows the deterministic policy gradient, and the target networks move by tau.
+
+Design choices beyond the paper, each for the training budget (96,000 intervals in an hour
+needs ~35 ms per interval on two cores; ``benchmarks/bench_train.py`` measures it):
+
+* ``shared_encoder=True`` (default): the actor reads the critic's ConvLSTM encoding, detached,
+  instead of running a ConvLSTM of its own (as DrQ and SAC-AE do for image observations). The
+  encoder then learns from the critic's TD loss only, and an update runs two ConvLSTM passes
+  over the batch (the target's over s', the critic's over s with its backward pass) instead of
+  four. ``shared_encoder=False`` gives the actor its own encoder, as the paper draws it. The
+  price: the actor's input moves as the critic learns. On the one-step test problem
+  (``tests/test_learners.py``, critic_lr 1e-3) one run in nine saturated the actor's tanh at a
+  bound early with the shared encoder, none in nine without; prefer ``False`` when time allows.
+* The actor's and the critic's gradients are both taken at the critic's parameters as they are
+  at the start of the update, then both optimisers step (as OpenAI Baselines' DDPG does).
+  Algorithm 1 lists the critic step first; taking the actor's gradient after it would cost one
+  more pass of the ConvLSTM over the batch for a critic that has moved by one Adam step.
+* Rewards are multiplied by ``reward_scale`` (default 0.01) before learning: the market pays
+  5-60 per interval, so Q would otherwise reach ~2,000 and the refiner's step eta = 0.1 on
+  dQ/da would throw actions straight to a bound. Reported Q values (``q_actor``,
+  ``q_refined``) are divided back, in reward units.
+* Actions are learned and stored normalised to [0, 1] (the paper's proportions); ``act``
+  maps them affinely onto the action space's bounds, ``observe`` maps them back.
+
+Observations are checked and scaled (``agents.networks.ObservationScaler``) once, as they enter
+``act`` or ``observe``; histories and stored frames hold scaled observations.
+
+Memory. The replay buffer holds no histories: each transition stores the serial number of its
+observation s_t in a ring of frames (one float32 observation per interval, plus each day's final
+next observation) and how many earlier frames of the same day precede it; the L-frame histories
+of s_t and s_{t+1} are gathered from the ring at sampling time. Per transition: a frame (4 * C *
+H * W bytes; 2,352 B for the 12 x 7 x 7 market observation, times 97/96 for the day's last
+frame), and in the replay 8 (frame) + 1 (depth) + 4 * n_actions (action; 148 B for 37 cells)
++ 4 (reward) + 1 (terminated) bytes, plus 16 B of priority and rank and 8 B here: ~2.56 kB.
+The default ``buffer_size`` of 50,000 transitions (520 days) thus takes ~131 MB (the frame ring
+has 3% spare frames: 121 MB; the replay's fields and ranks: 9 MB). Storing both histories per
+transition would take 2 L = 8 frames, 19 kB, ~0.95 GB.
+
+Randomness: one ``numpy.random.SeedSequence(seed)`` spawns the network initialisation's
+``torch.Generator``, the exploration noise's and the replay buffer's numpy generators. Nothing
+else draws random numbers (no dropout), so the same seed gives the same actions and weights bit
+for bit, given the same torch build and number of threads (which the runner fixes).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import pickle
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from agents.base import Agent, ObservationLayout, register
+from agents.networks import (
+    Actor,
+    Critic,
+    GridEncoder,
+    MLPEncoder,
+    ObservationScaler,
+    init_parameters,
+)
+from agents.noise import DecayingGaussianNoise
+from agents.replay import RankPrioritizedReplay
+
+_CHECKPOINT_VERSION = 1
+
+
+class FrameStore:
+    """A ring of observations addressed by serial number, shared by overlapping histories.
+
+    Transitions refer to frames by serial; the ring grows (never silently overwrites) when a
+    frame still referenced by a stored transition would be overwritten, which happens only with
+    episodes much shorter than 32 intervals.
+
+    Args:
+        obs_shape: shape of one observation.
+        capacity: initial number of frames.
+        slots: number of replay slots whose references are tracked.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], capacity: int, slots: int) -> None:
+        self.frames = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.count = 0  # serial of the next frame
+        # Earliest frame each replay slot refers to (int64 max: free slot).
+        self._first = np.full(slots, np.iinfo(np.int64).max, dtype=np.int64)
+        self._floor = 0  # lower bound of self._first.min(): it never decreases
+
+    def append(self, obs: np.ndarray) -> int:
+        """Store ``obs`` and return its serial."""
+        victim = self.count - len(self.frames)
+        if victim >= self._floor:
+            self._floor = int(self._first.min())
+            if victim >= self._floor:
+                self._grow()
+        self.frames[self.count % len(self.frames)] = obs
+        self.count += 1
+        return self.count - 1
+
+    def get(self, serial: int) -> np.ndarray:
+        return self.frames[serial % len(self.frames)]
+
+    def reference(self, slot: int, first: int) -> None:
+        """Replay slot ``slot`` now holds a transition whose history starts at frame ``first``."""
+        self._first[slot] = first
+
+    def windows(self, serial: np.ndarray, depth: np.ndarray, length: int) -> np.ndarray:
+        """Frames serial-L+1 .. serial+1 per transition, (B, L+1, *obs), zero before the day.
+
+        ``[:, :L]`` is the history of s_t, ``[:, 1:]`` that of s_{t+1}.
+        """
+        offsets = np.arange(-length + 1, 2)
+        wanted = serial[:, None] + offsets
+        out = self.frames[wanted % len(self.frames)]
+        # Frames before the day's first (offset < -depth) are zero padding (section 4.3).
+        out[offsets[None, :] < -depth[:, None].astype(np.int64)] = 0.0
+        return out
+
+    def _grow(self) -> None:
+        old = self.frames
+        size = len(old)
+        serials = np.arange(self.count - size, self.count)
+        self.frames = np.zeros((size + max(size // 2, 1), *old.shape[1:]), dtype=np.float32)
+        self.frames[serials % len(self.frames)] = old[serials % size]
+
+    def state_dict(self) -> dict[str, Any]:
+        size = len(self.frames)
+        serials = np.arange(max(0, self.count - size), self.count)
+        return {
+            "capacity": size,
+            "count": self.count,
+            "frames": self.frames[serials % size].copy(),
+            "first": self._first.copy(),
+            "floor": self._floor,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        size = int(state["capacity"])
+        self.frames = np.zeros((size, *self.frames.shape[1:]), dtype=np.float32)
+        self.count = int(state["count"])
+        serials = np.arange(self.count - len(state["frames"]), self.count)
+        self.frames[serials % size] = state["frames"]
+        self._first[:] = state["first"]
+        self._floor = int(state["floor"])
+
+
+@register("ddpg")
+class DDPG(Agent):
+    """DDPG (Algorithm 1) with a hex ConvLSTM encoder (grid) or an MLP (flat observations).
+
+    Args:
+        observation_space: a Box; (C, H, W) with ``layout`` for the grid encoder, else flat.
+        action_space: a Box with finite bounds.
+        seed: seed of the agent's generators (None: fresh entropy).
+        layout: the grid layout of a (C, H, W) observation, or None.
+        actor_lr: Adam step size of the actor (section 6.3: 1e-4).
+        critic_lr: Adam step size of the critic (section 6.3: 3e-4).
+        gamma: discount factor.
+        tau: soft target update rate (section 6.3: 0.005).
+        batch_size: minibatch size N; batches hold min(N, |R|) transitions (section 6.3: 128).
+        buffer_size: replay capacity in transitions (memory: module docstring).
+        learning_starts: updates begin once the buffer holds this many transitions. The
+            default, one full batch, avoids fitting the first few transitions hundreds of times.
+        noise_sigma: initial exploration sigma on the [0, 1] action (section 6.3: 0.1).
+        noise_decay_episodes: episodes over which sigma declines linearly to zero.
+        per_alpha: priority exponent of rank-based replay.
+        per_beta0: initial importance-sampling exponent, annealed to 1.
+        per_beta_steps: updates over which beta reaches 1 (default: 1,000 days of 96).
+        history_length: L, observations of the day that the encoder reads (current included).
+        hidden_channels: ConvLSTM and head channels of the grid networks.
+        hidden_sizes: MLP widths for flat observations; the first is the encoder's.
+        reward_scale: rewards are multiplied by this before learning (module docstring).
+        shared_encoder: the actor reads the critic's encoding instead of its own.
+    """
+
+    learns = True
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        seed: int | None = None,
+        layout: ObservationLayout | None = None,
+        actor_lr: float = 1e-4,
+        critic_lr: float = 3e-4,
+        gamma: float = 0.99,
+        tau: float = 0.005,
+        batch_size: int = 128,
+        buffer_size: int = 50_000,
+        learning_starts: int = 128,
+        noise_sigma: float = 0.1,
+        noise_decay_episodes: int = 1000,
+        per_alpha: float = 0.7,
+        per_beta0: float = 0.5,
+        per_beta_steps: int = 96_000,
+        history_length: int = 4,
+        hidden_channels: int = 16,
+        hidden_sizes: Sequence[int] = (256, 256),
+        reward_scale: float = 0.01,
+        shared_encoder: bool = True,
+    ) -> None:
+        super().__init__(observation_space, action_space, seed, layout)
+        if not isinstance(observation_space, spaces.Box):
+            raise TypeError(
+                f"{self.kind}: observation space must be a Box, got {observation_space}"
+            )
+        self.params = _validated(
+            self.kind,
+            actor_lr=actor_lr,
+            critic_lr=critic_lr,
+            gamma=gamma,
+            tau=tau,
+            batch_size=batch_size,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            noise_sigma=noise_sigma,
+            noise_decay_episodes=noise_decay_episodes,
+            per_alpha=per_alpha,
+            per_beta0=per_beta0,
+            per_beta_steps=per_beta_steps,
+            history_length=history_length,
+            hidden_channels=hidden_channels,
+            hidden_sizes=hidden_sizes,
+            reward_scale=reward_scale,
+            shared_encoder=shared_encoder,
+        )
+        low = np.asarray(action_space.low, dtype=np.float32)
+        high = np.asarray(action_space.high, dtype=np.float32)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
+            raise ValueError(f"{self.kind}: action space needs finite bounds with high > low")
+        self._low = low.ravel()
+        self._span = (high - low).ravel()
+        self.obs_shape = tuple(int(d) for d in observation_space.shape)
+        self.n_actions = int(np.prod(action_space.shape))
+        self.grid = layout is not None and len(self.obs_shape) == 3
+        if self.grid:
+            _check_layout(self.kind, layout, self.obs_shape, self.n_actions)
+            self.scaler = ObservationScaler.for_grid(layout.channels, layout.shape)
+        else:
+            self.scaler = ObservationScaler.for_box(observation_space.low, observation_space.high)
+
+        seeds = np.random.SeedSequence(seed).spawn(3)
+        self._init_generator = torch.Generator().manual_seed(
+            int(seeds[0].generate_state(1, np.uint64)[0])
+        )
+        self.actor, self.critic = self._build_networks()
+        init_parameters(self.critic, self._init_generator)
+        init_parameters(self.actor, self._init_generator)
+        self.actor_target = _frozen_copy(self.actor)
+        self.critic_target = _frozen_copy(self.critic)
+        p = self.params
+        # Each optimiser owns exactly its network's parameters (a shared encoder is the critic's);
+        # fused: one CPU kernel updates all of them, instead of a dozen small ops per tensor.
+        self.actor_optimizer = torch.optim.Adam(
+            self.actor.parameters(), lr=p["actor_lr"], fused=True
+        )
+        self.critic_optimizer = torch.optim.Adam(
+            self.critic.parameters(), lr=p["critic_lr"], fused=True
+        )
+
+        self.noise = DecayingGaussianNoise(
+            p["noise_sigma"], p["noise_decay_episodes"], np.random.default_rng(seeds[1])
+        )
+        fields = {
+            "frame": ((), np.int64),
+            "depth": ((), np.uint8),
+            "action": ((self.n_actions,), np.float32),
+            "reward": ((), np.float32),
+            "terminated": ((), np.bool_),
+        }
+        self.replay = RankPrioritizedReplay(
+            p["buffer_size"],
+            fields,
+            np.random.default_rng(seeds[2]),
+            alpha=p["per_alpha"],
+            beta0=p["per_beta0"],
+            beta_steps=p["per_beta_steps"],
+        )
+        # 3% spare frames: one extra frame per episode fits without growing for episodes of
+        # 32 or more intervals (the market's have 96).
+        length = p["history_length"]
+        frames = p["buffer_size"] + p["buffer_size"] // 32 + 2 * length + 2
+        self.frames = FrameStore(self.obs_shape, frames, p["buffer_size"])
+
+        self.episode = 0  # episodes completed
+        self.updates = 0
+        self._history = np.zeros((length, *self.obs_shape), dtype=np.float32)
+        self._last_frame: int | None = None  # serial of the last next_obs of the running day
+        self._last_depth = 0  # earlier frames of the day before that one
+        self._stats: dict[str, list[float]] = {}
+        self._reset_stats()
+
+    # --- networks -------------------------------------------------------------------------
+
+    def _build_networks(self) -> tuple[Actor, Critic]:
+        p = self.params
+        if self.grid:
+            lay = self.layout
+            assert lay is not None
+            mask = np.zeros(lay.shape, dtype=bool)
+            mask[lay.cell_ij[:, 0], lay.cell_ij[:, 1]] = True
+            hidden = p["hidden_channels"]
+
+            def encoder() -> GridEncoder:
+                return GridEncoder(len(lay.channels), mask, hidden)
+
+            critic = Critic.for_grid(encoder(), hidden, lay.cell_ij, lay.shape)
+            own = None if p["shared_encoder"] else encoder()
+            actor = Actor.for_grid(own, hidden, lay.cell_ij, lay.shape)
+        else:
+            space = self.observation_space
+            sizes = p["hidden_sizes"]
+
+            def encoder() -> MLPEncoder:
+                return MLPEncoder(int(np.prod(space.shape)), p["history_length"], sizes[0])
+
+            critic = Critic.for_flat(encoder(), sizes, self.n_actions)
+            own = None if p["shared_encoder"] else encoder()
+            actor = Actor.for_flat(own, sizes, self.n_actions)
+        return actor, critic
+
+    def _actor_action(self, history: torch.Tensor, encoding: torch.Tensor) -> torch.Tensor:
+        """mu(s, h^L) in [0, 1]; ``encoding`` is the critic's (used if the encoder is shared)."""
+        if self.actor.encoder is None:
+            return self.actor.head(encoding)
+        return self.actor(history)
+
+    # --- acting ---------------------------------------------------------------------------
+
+    def begin_episode(self) -> None:
+        self._history[:] = 0.0  # section 4.3: zero padding before the day's first interval
+        self._last_frame = None
+
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        obs = self._scaled_obs(obs)
+        # The last L observations of the day, oldest first.
+        self._history[:-1] = self._history[1:]
+        self._history[-1] = obs
+        # Training statistics come from training decisions only (explore=True), so a greedy
+        # evaluation between episodes does not mix into them.
+        action = self._decide(torch.from_numpy(self._history[None]), record=explore)
+        if explore:
+            action = self.noise(action)  # Algorithm 1: a_t + N(0, sigma^2), clipped
+        return (
+            (self._low + self._span * action)
+            .reshape(self.action_space.shape)
+            .astype(self.action_space.dtype)
+        )
+
+    def _decide(self, history: torch.Tensor, record: bool) -> np.ndarray:
+        """The normalised action for a (1, L, ...) history; if ``record``, notes ``q_actor``."""
+        with torch.no_grad():
+            encoding = self.critic.encode(history)
+            action = self._actor_action(history, encoding)
+            if record:
+                q = self.critic.head(encoding, action)
+                self._stats["q_actor"].append(float(q[0]) / self.params["reward_scale"])
+        return action[0].numpy()
+
+    # --- learning -------------------------------------------------------------------------
+
+    def observe(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> dict[str, float]:
+        obs = self._scaled_obs(obs)
+        next_obs = self._scaled_obs(next_obs)
+        norm = (np.asarray(action, dtype=np.float32).ravel() - self._low) / self._span
+        norm = np.clip(norm, 0.0, 1.0)
+        length = self.params["history_length"]
+        last = self._last_frame
+        if last is not None and np.array_equal(obs, self.frames.get(last)):
+            frame, depth = last, self._last_depth
+        else:
+            # A new day (or a break in the trajectory): the history starts here.
+            frame, depth = self.frames.append(obs), 0
+        self.frames.append(next_obs)
+        slot = self.replay.add(
+            frame=np.int64(frame),
+            depth=np.uint8(min(depth, length - 1)),
+            action=norm,
+            reward=np.float32(reward),
+            terminated=bool(terminated),
+        )
+        self.frames.reference(slot, frame - min(depth, length - 1))
+        if terminated or truncated:
+            # The day is over: the next act starts a new history even without begin_episode,
+            # as the next stored transition will.
+            self._last_frame = None
+            self._history[:] = 0.0
+        else:
+            self._last_frame, self._last_depth = frame + 1, depth + 1
+        if len(self.replay) < self.params["learning_starts"]:
+            return {}
+        return self._update()
+
+    def _update(self) -> dict[str, float]:
+        """One update of Algorithm 1 on a prioritised minibatch."""
+        p = self.params
+        length = p["history_length"]
+        batch = self.replay.sample(p["batch_size"])
+        f = batch.fields
+        window = torch.from_numpy(self.frames.windows(f["frame"], f["depth"], length))
+        history, next_history = window[:, :length], window[:, 1:]
+        action = torch.from_numpy(f["action"])
+        reward = torch.from_numpy(f["reward"]) * p["reward_scale"]
+        not_done = torch.from_numpy(~f["terminated"]).to(torch.float32)
+        weights = torch.from_numpy(batch.weights)
+
+        with torch.no_grad():
+            # eq. (target Q value with memory): no bootstrap past the day's last interval.
+            next_encoding = self.critic_target.encode(next_history)
+            if self.actor_target.encoder is None:
+                next_action = self.actor_target.head(next_encoding)
+            else:
+                next_action = self.actor_target(next_history)
+            target = reward + p["gamma"] * not_done * self.critic_target.head(
+                next_encoding, next_action
+            )
+
+        encoding = self.critic.encode(history)
+        td = target - self.critic.head(encoding, action)
+        critic_loss = (weights * td.square()).mean()  # eq. (weighted loss)
+        # eq. (policy gradient with memory), through the critic's head only (detached encoding).
+        fixed = encoding.detach()
+        actor_loss = -self.critic.head(fixed, self._actor_action(history, fixed)).mean()
+
+        critic_params = list(self.critic.parameters())
+        actor_params = list(self.actor.parameters())
+        critic_grads = torch.autograd.grad(critic_loss, critic_params)
+        actor_grads = torch.autograd.grad(actor_loss, actor_params)
+        for param, grad in zip(critic_params, critic_grads, strict=True):
+            param.grad = grad
+        for param, grad in zip(actor_params, actor_grads, strict=True):
+            param.grad = grad
+        self.critic_optimizer.step()
+        self.actor_optimizer.step()
+        self._soft_update()
+        self.replay.update_priorities(batch.indices, td.detach().numpy())
+        self.updates += 1
+
+        stats = {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item()}
+        self._stats["critic_loss"].append(stats["critic_loss"])
+        return stats
+
+    @torch.no_grad()
+    def _soft_update(self) -> None:
+        """eq. (soft update): theta' <- tau theta + (1 - tau) theta'."""
+        tau = self.params["tau"]
+        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            for p_target, p_online in zip(target.parameters(), online.parameters(), strict=True):
+                p_target.lerp_(p_online, tau)
+
+    def end_episode(self) -> dict[str, float]:
+        """Decline sigma, count the episode; return its statistics.
+
+        Returns:
+            ``critic_loss``: mean critic loss of the episode's updates (NaN if none);
+            ``q_actor``: mean Q (reward units) of the actor's action at the episode's training
+            decisions (``act`` with explore=True); ``noise_sigma``: the sigma they used.
+        """
+        stats = {name: _mean(values) for name, values in self._stats.items()}
+        stats["noise_sigma"] = self.noise.sigma
+        self.noise.end_episode()
+        self.episode += 1
+        self._last_frame = None
+        self._reset_stats()
+        return stats
+
+    def _reset_stats(self) -> None:
+        self._stats = {"critic_loss": [], "q_actor": []}
+
+    # --- checks ---------------------------------------------------------------------------
+
+    def _scaled_obs(self, obs: np.ndarray) -> np.ndarray:
+        """The observation checked and scaled (``ObservationScaler``); frames are kept scaled."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape != self.obs_shape:
+            raise ValueError(
+                f"{self.kind}: observation of shape {obs.shape}, expected {self.obs_shape}"
+            )
+        return self.scaler(obs)
+
+    # --- save and restore -----------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that changes while the agent acts and learns (not its configuration)."""
+        return {
+            "version": _CHECKPOINT_VERSION,
+            "networks": {
+                "actor": self.actor.state_dict(),
+                "critic": self.critic.state_dict(),
+                "actor_target": self.actor_target.state_dict(),
+                "critic_target": self.critic_target.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict(),
+                "critic_optimizer": self.critic_optimizer.state_dict(),
+                "init_generator": self._init_generator.get_state(),
+            },
+            "replay": self.replay.state_dict(),
+            "frames": self.frames.state_dict(),
+            "noise": self.noise.state_dict(),
+            "progress": {
+                "episode": self.episode,
+                "updates": self.updates,
+                "history": self._history.copy(),
+                "last_frame": self._last_frame,
+                "last_depth": self._last_depth,
+                "stats": copy.deepcopy(self._stats),
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("version") != _CHECKPOINT_VERSION:
+            raise ValueError(f"{self.kind}: unsupported checkpoint version {state.get('version')}")
+        nets = state["networks"]
+        self.actor.load_state_dict(nets["actor"])
+        self.critic.load_state_dict(nets["critic"])
+        self.actor_target.load_state_dict(nets["actor_target"])
+        self.critic_target.load_state_dict(nets["critic_target"])
+        self.actor_optimizer.load_state_dict(nets["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(nets["critic_optimizer"])
+        self._init_generator.set_state(nets["init_generator"])
+        self.replay.load_state_dict(state["replay"])
+        self.frames.load_state_dict(state["frames"])
+        self.noise.load_state_dict(state["noise"])
+        prog = state["progress"]
+        self.episode = int(prog["episode"])
+        self.updates = int(prog["updates"])
+        self._history[:] = prog["history"]
+        self._last_frame = prog["last_frame"]
+        self._last_depth = int(prog["last_depth"])
+        self._stats = copy.deepcopy(prog["stats"])
+
+    def save(self, path: str | Path) -> None:
+        """Write a checkpoint directory for ``agents.load``.
+
+        Layout: ``kind.txt``; ``params.json`` (readable copy of the parameters);
+        ``config.pkl`` (spaces, layout, seed, parameters: what the constructor needs);
+        ``networks.pt`` (actor, critic, their targets, both optimisers, the initialisation
+        generator); ``state.pkl`` (replay buffer with priorities and generator, frame ring,
+        noise schedule and generator, episode and update counters, the running day's history).
+        The directory is written next to ``path`` and moved into place with ``os.replace``; an
+        existing checkpoint at ``path`` is replaced.
+        """
+        path = Path(path)
+        tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        state = self.state_dict()
+        (tmp / "kind.txt").write_text(self.kind + "\n")
+        (tmp / "params.json").write_text(json.dumps(self.params, indent=2, sort_keys=True) + "\n")
+        config = {
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+            "seed": self.seed,
+            "layout": self.layout,
+            "params": self.params,
+        }
+        with open(tmp / "config.pkl", "wb") as fh:
+            pickle.dump(config, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        torch.save(state.pop("networks"), tmp / "networks.pt")
+        with open(tmp / "state.pkl", "wb") as fh:
+            pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        if path.exists():
+            # os.replace cannot overwrite a non-empty directory: move the old one aside first.
+            old = path.with_name(f"{path.name}.old-{os.getpid()}")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, path)
+
+    @classmethod
+    def load_dir(cls, path: str | Path) -> DDPG:
+        """Restore an agent written by ``save``."""
+        path = Path(path)
+        with open(path / "config.pkl", "rb") as fh:
+            config = pickle.load(fh)
+        agent = cls(
+            config["observation_space"],
+            config["action_space"],
+            seed=config["seed"],
+            layout=config["layout"],
+            **config["params"],
+        )
+        with open(path / "state.pkl", "rb") as fh:
+            state = pickle.load(fh)
+        state["networks"] = torch.load(path / "networks.pt", weights_only=True)
+        agent.load_state_dict(state)
+        return agent
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+
+def _frozen_copy(network: torch.nn.Module) -> Any:
+    target = copy.deepcopy(network)
+    target.requires_grad_(False)
+    return target
+
+
+def _mean(values: list[float]) -> float:
+    return float(np.mean(values)) if values else float("nan")
+
+
+def _check_layout(kind: str, layout: ObservationLayout, obs_shape: tuple[int, ...], n: int) -> None:
+    c, h, w = obs_shape
+    if len(layout.channels) != c or tuple(layout.shape) != (h, w):
+        raise ValueError(
+            f"{kind}: layout has {len(layout.channels)} channels on {tuple(layout.shape)}, "
+            f"observation is {obs_shape}"
+        )
+    ij = np.asarray(layout.cell_ij)
+    if ij.shape != (n, 2):
+        raise ValueError(f"{kind}: layout.cell_ij has shape {ij.shape}, expected ({n}, 2)")
+    if ij.min() < 0 or np.any(ij.max(axis=0) >= (h, w)):
+        raise ValueError(f"{kind}: layout.cell_ij lies outside the {h} x {w} matrix")
+    if len({(int(a), int(b)) for a, b in ij}) != n:
+        raise ValueError(f"{kind}: layout.cell_ij repeats a cell")
+
+
+def _validated(kind: str, **params: Any) -> dict[str, Any]:
+    """Check each parameter's type and range; return them normalised (plain Python values)."""
+    out: dict[str, Any] = {}
+
+    def number(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False):
+        value = params[name]
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+            raise ValueError(f"{kind}: {name} must be a number, got {value!r}")
+        value = float(value)
+        below = value <= lo if lo_open else value < lo
+        above = value >= hi if hi_open else value > hi
+        if not np.isfinite(value) or below or above:
+            left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+            raise ValueError(f"{kind}: {name} must lie in {left}{lo}, {hi}{right}, got {value}")
+        out[name] = value
+
+    def integer(name: str, lo: int):
+        value = params[name]
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise ValueError(f"{kind}: {name} must be an integer, got {value!r}")
+        if value < lo:
+            raise ValueError(f"{kind}: {name} must be >= {lo}, got {value}")
+        out[name] = int(value)
+
+    inf = float("inf")
+    number("actor_lr", 0.0, inf, lo_open=True)
+    number("critic_lr", 0.0, inf, lo_open=True)
+    number("gamma", 0.0, 1.0)
+    number("tau", 0.0, 1.0, lo_open=True)
+    integer("batch_size", 1)
+    integer("buffer_size", 1)
+    integer("learning_starts", 1)
+    number("noise_sigma", 0.0, inf)
+    integer("noise_decay_episodes", 1)
+    number("per_alpha", 0.0, inf)
+    number("per_beta0", 0.0, 1.0)
+    integer("per_beta_steps", 0)
+    integer("history_length", 1)
+    integer("hidden_channels", 1)
+    number("reward_scale", 0.0, inf, lo_open=True)
+    if out["history_length"] > 255:
+        raise ValueError(f"{kind}: history_length must be <= 255, got {out['history_length']}")
+    sizes = params["hidden_sizes"]
+    if (
+        isinstance(sizes, str | bytes)
+        or not isinstance(sizes, Sequence)
+        or not sizes
+        or any(isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 1 for s in sizes)
+    ):
+        raise ValueError(
+            f"{kind}: hidden_sizes must be a non-empty list of integers >= 1, got {sizes!r}"
+        )
+    out["hidden_sizes"] = [int(s) for s in sizes]
+    if not isinstance(params["shared_encoder"], bool | np.bool_):
+        raise ValueError(
+            f"{kind}: shared_encoder must be true or false, got {params['shared_encoder']!r}"
+        )
+    out["shared_encoder"] = bool(params["shared_encoder"])
+    return out

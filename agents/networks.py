@@ -1,0 +1,420 @@
+"""Actor and critic networks of DDPG and pi-DDPG (paper sections 4.3 and 6.3).
+
+Two encoders turn an agent's recent observations into features:
+
+* ``GridEncoder`` for grid observations (C, H, W): a ConvLSTM (Shi et al. 2015) whose 3x3
+  kernels are multiplied by ``HEX_KERNEL_MASK`` on every forward pass, so one step moves
+  information only between a cell and its six H3 neighbours. It reads the last L observations
+  of the day (B, L, C, H, W) and returns the last hidden state (B, hidden, H, W), zero outside
+  the grid's cells.
+* ``MLPEncoder`` for flat observations (anything that is not a grid with a layout): one ReLU
+  layer on the flattened (B, L, D) history.
+
+The actor maps features to one value per action dimension in [0, 1] (the paper's tanh output,
+as (tanh + 1) / 2); the caller maps [0, 1] onto the action space's bounds. The critic joins the
+action AFTER its encoder, as an extra channel on the grid (or an extra input of the MLP's second
+layer, as in Lillicrap et al. 2015), so ``critic.encode(history)`` runs once per decision and
+``critic.head(encoding, action)`` is the cheap part that the refiner calls K times.
+
+Observation scaling (``ObservationScaler``: fixed and deterministic, rebuilt from the layout or
+the observation space that the checkpoint stores; the agent applies it once per observation):
+
+* grid: channels holding counts (every channel except ``last_action``, ``time_sin``,
+  ``time_cos`` and ``mask``) become log1p(x), which maps the market's 0-60 drivers or orders
+  per cell onto 0-4.1 and keeps one driver distinguishable from none (computed as
+  sign(x) log1p(|x|), so a stray negative value gives no NaN); the other channels are already
+  in [-1, 1] and pass unchanged.
+* flat: each dimension with finite Box bounds is mapped affinely onto [-1, 1]; a dimension with
+  an infinite bound gets sign(x) * log1p(|x|).
+
+Initialisation (paper section 6.3): He normal for the ReLU layers, Glorot normal for the actor's
+tanh output layer, U(-0.03, 0.03) for the critic's output layer, zero biases. The ConvLSTM gates
+are sigmoid/tanh, not ReLU, so their kernels get Glorot normal too. For hex kernels the fan-in
+counts the 7 live taps, not 9, so the variance is the one the rule intends. All draws come from
+the ``torch.Generator`` passed to ``init_parameters``.
+
+The ConvLSTM omits the peephole terms of Shi et al. (W_c o C in the gates): Greff et al. (2017,
+"LSTM: a search space odyssey") found they make no measurable difference, and they cost three
+element-wise products per step in the training hot path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from marketsim.grid import HEX_KERNEL_MASK
+
+# Channels of the market observation that are not counts (already in [-1, 1] or {0, 1}).
+UNSCALED_CHANNELS = frozenset({"last_action", "time_sin", "time_cos", "mask"})
+
+_HEX_TAPS = int(HEX_KERNEL_MASK.sum())
+
+
+class HexConv2d(nn.Conv2d):
+    """A 3x3 convolution over the hex matrix whose kernel is masked by ``HEX_KERNEL_MASK``.
+
+    The mask is applied on every forward pass (not only at initialisation), so no optimiser
+    step can open a path between the non-adjacent (+1, -1) and (-1, +1) corners. Padding 1
+    keeps the (H, W) shape.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, bias: bool = True) -> None:
+        super().__init__(in_channels, out_channels, kernel_size=3, padding=1, bias=bias)
+        mask = torch.tensor(HEX_KERNEL_MASK.tolist(), dtype=torch.float32)
+        self.register_buffer("hex_mask", mask.view(1, 1, 3, 3), persistent=False)
+
+    @property
+    def fan_in(self) -> int:
+        """Inputs that reach one output: live taps times input channels."""
+        return self.in_channels * _HEX_TAPS
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # channels_last: oneDNN's convolutions on these small (7 x 7) planes run 1.2-2x faster
+        # in NHWC than in NCHW (benchmarks/bench_train.py); a no-op if x already is.
+        x = x.contiguous(memory_format=torch.channels_last)
+        return F.conv2d(x, self.weight * self.hex_mask, self.bias, padding=1)
+
+
+class HexConvLSTMCell(nn.Module):
+    """One ConvLSTM step (Shi et al. 2015, eq. 3 without peepholes) with hex kernels.
+
+    The input-to-state and state-to-state convolutions are separate modules so the first step
+    of a sequence, whose hidden state is zero, can skip the second one.
+
+    Args:
+        in_channels: channels of the input x_t.
+        hidden_channels: channels of the hidden and cell states.
+    """
+
+    def __init__(self, in_channels: int, hidden_channels: int) -> None:
+        super().__init__()
+        self.hidden_channels = hidden_channels
+        self.input_conv = HexConv2d(in_channels, 4 * hidden_channels, bias=True)
+        self.state_conv = HexConv2d(hidden_channels, 4 * hidden_channels, bias=False)
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        state: tuple[torch.Tensor, torch.Tensor] | None,
+        mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Advance one step.
+
+        Args:
+            x: (B, in_channels, H, W).
+            state: (h, c), each (B, hidden, H, W), or None for a zero state.
+            mask: (H, W) 0/1; the hidden state is zeroed outside it.
+
+        Returns:
+            The new (h, c).
+        """
+        n = self.hidden_channels
+        gates = self.input_conv(x)
+        if state is not None:
+            gates = gates + self.state_conv(state[0])
+        # One sigmoid call for the input, forget and output gates: fewer kernels per step.
+        # (split, not slicing: the backward of a slice allocates and zero-fills the whole
+        # gates tensor once per slice, that of a split concatenates once.)
+        ifo, candidate = gates.split([3 * n, n], dim=1)
+        i, f, o = torch.sigmoid(ifo).split(n, dim=1)
+        candidate = torch.tanh(candidate)
+        c = i * candidate if state is None else f * state[1] + i * candidate
+        h = o * torch.tanh(c)
+        if mask is not None:
+            # Cells off the grid carry no state; only h needs it, c reaches others through h.
+            h = h * mask
+        return h, c
+
+
+class HexConvLSTM(nn.Module):
+    """A single-layer hex ConvLSTM run over a sequence, returning the last hidden state.
+
+    Args:
+        in_channels: channels of each input frame.
+        hidden_channels: channels of the hidden state.
+    """
+
+    def __init__(self, in_channels: int, hidden_channels: int) -> None:
+        super().__init__()
+        self.cell = HexConvLSTMCell(in_channels, hidden_channels)
+
+    def forward(self, frames: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, L, C, H, W) -> (B, hidden, H, W), starting from a zero state."""
+        state = None
+        for t in range(frames.shape[1]):  # L steps (4 by default), not a per-element loop
+            state = self.cell(frames[:, t], state, mask)
+        assert state is not None, "empty history"
+        return state[0]
+
+
+class ObservationScaler:
+    """The fixed observation scaling of the module docstring, applied once to each observation
+    as it enters the agent (so stored frames are scaled once, not once per replay sample).
+
+    Per element: ``(x - centre) / half_range`` where ``symlog`` is False, else
+    sign(x) * log1p(|x|) (= log1p(x) for the non-negative counts). Build it with ``for_grid``
+    or ``for_box``.
+    """
+
+    def __init__(self, symlog: np.ndarray, centre: np.ndarray, half_range: np.ndarray) -> None:
+        self.symlog = np.asarray(symlog, dtype=bool)
+        self.centre = np.asarray(centre, dtype=np.float32)
+        self.half_range = np.asarray(half_range, dtype=np.float32)
+
+    @classmethod
+    def for_grid(cls, channels: Sequence[str], shape: tuple[int, int]) -> ObservationScaler:
+        """log1p on the count channels; the others (already in [-1, 1]) unchanged."""
+        counts = np.array([name not in UNSCALED_CHANNELS for name in channels])
+        symlog = np.broadcast_to(counts[:, None, None], (len(channels), *shape))
+        return cls(symlog, np.zeros(symlog.shape), np.ones(symlog.shape))
+
+    @classmethod
+    def for_box(cls, low: np.ndarray, high: np.ndarray) -> ObservationScaler:
+        """Finite bounds mapped onto [-1, 1]; sign(x) log1p(|x|) where a bound is infinite."""
+        low = np.asarray(low, dtype=np.float64)
+        high = np.asarray(high, dtype=np.float64)
+        finite = np.isfinite(low) & np.isfinite(high) & (high > low)
+        lo, hi = np.where(finite, low, -1.0), np.where(finite, high, 1.0)  # no inf arithmetic
+        return cls(~finite, (lo + hi) / 2, (hi - lo) / 2)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        affine = (obs - self.centre) / self.half_range
+        return np.where(self.symlog, np.sign(obs) * np.log1p(np.abs(obs)), affine).astype(
+            np.float32
+        )
+
+
+class GridEncoder(nn.Module):
+    """Encode a (B, L, C, H, W) history of scaled grid observations with a hex ConvLSTM.
+
+    Args:
+        in_channels: C.
+        cell_mask: (H, W) bool, True at the grid's cells.
+        hidden_channels: channels of the ConvLSTM state and of the output.
+    """
+
+    def __init__(self, in_channels: int, cell_mask: np.ndarray, hidden_channels: int):
+        super().__init__()
+        self.register_buffer("cell_mask", torch.tensor(np.array(cell_mask, dtype=np.float32)))
+        self.out_channels = hidden_channels
+        self.lstm = HexConvLSTM(in_channels, hidden_channels)
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        return self.lstm(history, self.cell_mask) * self.cell_mask
+
+
+class MLPEncoder(nn.Module):
+    """One ReLU layer on a flattened (B, L, *obs_shape) history of scaled flat observations.
+
+    Args:
+        n_inputs: number of elements of one observation.
+        history_length: L.
+        hidden_size: width of the output.
+    """
+
+    def __init__(self, n_inputs: int, history_length: int, hidden_size: int):
+        super().__init__()
+        self.out_features = hidden_size
+        self.layer = nn.Linear(n_inputs * history_length, hidden_size)
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.layer(history.flatten(1)))
+
+
+def _mlp(sizes: Sequence[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [nn.Linear(n_in, n_out), nn.ReLU()]
+    return nn.Sequential(*layers)
+
+
+class _GridCells(nn.Module):
+    """Scatter per-cell values onto the matrix and gather them back (``layout.cell_ij``)."""
+
+    def __init__(self, cell_ij: np.ndarray, shape: tuple[int, int]) -> None:
+        super().__init__()
+        ij = np.asarray(cell_ij, dtype=np.int64)
+        self.shape = (int(shape[0]), int(shape[1]))
+        flat = ij[:, 0] * self.shape[1] + ij[:, 1]
+        self.register_buffer("flat_index", torch.as_tensor(flat))
+        # One-hot (n_cells, H * W): scattering is one matrix product, whose backward is one
+        # more; the refiner runs it K times per decision, where each op's overhead counts.
+        onehot = np.zeros((len(flat), self.shape[0] * self.shape[1]), dtype=np.float32)
+        onehot[np.arange(len(flat)), flat] = 1.0
+        self.register_buffer("onehot", torch.as_tensor(onehot))
+
+    def gather(self, plane: torch.Tensor) -> torch.Tensor:
+        """(B, H, W) -> (B, n_cells)."""
+        return plane.flatten(1)[:, self.flat_index]
+
+    def scatter(self, values: torch.Tensor) -> torch.Tensor:
+        """(B, n_cells) -> (B, 1, H, W), zero off the grid."""
+        return (values @ self.onehot).view(-1, 1, *self.shape)
+
+
+class Actor(nn.Module):
+    """mu(s, h^L): the deterministic policy, one output in [0, 1] per action dimension.
+
+    Build it with ``Actor.for_grid`` or ``Actor.for_flat``. With ``encoder=None`` the actor
+    has no encoder of its own and ``head`` takes the critic's encoding (shared encoder).
+    """
+
+    def __init__(self, encoder: nn.Module | None, body: nn.Module, output: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.body = body
+        self.output = output
+        self.cells: _GridCells | None = None
+
+    @classmethod
+    def for_grid(
+        cls,
+        encoder: GridEncoder | None,
+        hidden_channels: int,
+        cell_ij: np.ndarray,
+        shape: tuple[int, int],
+    ) -> Actor:
+        """Hex conv + ReLU on the encoding, then a 1x1 conv with tanh, read at each cell."""
+        body = nn.Sequential(HexConv2d(hidden_channels, hidden_channels), nn.ReLU())
+        actor = cls(encoder, body, nn.Conv2d(hidden_channels, 1, kernel_size=1))
+        actor.cells = _GridCells(cell_ij, shape)
+        return actor
+
+    @classmethod
+    def for_flat(
+        cls, encoder: MLPEncoder | None, hidden_sizes: Sequence[int], n_actions: int
+    ) -> Actor:
+        """The MLP layers after the encoder's first, then a linear layer with tanh."""
+        sizes = list(hidden_sizes)
+        return cls(encoder, _mlp(sizes), nn.Linear(sizes[-1], n_actions))
+
+    def head(self, encoding: torch.Tensor) -> torch.Tensor:
+        """Encoding -> (B, n_actions) in [0, 1]."""
+        pre = self.output(self.body(encoding))
+        if self.cells is not None:
+            pre = self.cells.gather(pre[:, 0])
+        # Section 6.3: tanh output layer, mapped from [-1, 1] onto the [0, 1] ratio.
+        return 0.5 * (torch.tanh(pre) + 1.0)
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        if self.encoder is None:
+            raise RuntimeError("this actor shares the critic's encoder: call head(encoding)")
+        return self.head(self.encoder(history))
+
+    def output_layers(self) -> Iterator[nn.Module]:
+        yield self.output
+
+
+class Critic(nn.Module):
+    """Q(s, h^L, a): the action joins after the spatio-temporal encoder.
+
+    Grid: the action (mapped to [-1, 1]) is scattered onto the matrix as one more channel of
+    the encoding; a hex conv lets each cell's value see its neighbours' actions (matching
+    spills over into adjacent cells); Q is the sum over the grid's cells of a per-cell value,
+    since the reward is a sum of fares collected cell by cell. Flat: the action is concatenated
+    to the encoder's output.
+    """
+
+    def __init__(self, encoder: nn.Module, body: nn.Module, output: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.body = body
+        self.output = output
+        self.cells: _GridCells | None = None
+
+    @classmethod
+    def for_grid(
+        cls, encoder: GridEncoder, hidden_channels: int, cell_ij: np.ndarray, shape: tuple[int, int]
+    ) -> Critic:
+        """Hex conv on (encoding, action plane), a 1x1 ReLU layer, a 1x1 output per cell."""
+        body = nn.Sequential(
+            HexConv2d(hidden_channels + 1, hidden_channels),
+            nn.ReLU(),
+            nn.Conv2d(hidden_channels, hidden_channels, kernel_size=1),
+            nn.ReLU(),
+        )
+        critic = cls(encoder, body, nn.Conv2d(hidden_channels, 1, kernel_size=1))
+        critic.cells = _GridCells(cell_ij, shape)
+        return critic
+
+    @classmethod
+    def for_flat(cls, encoder: MLPEncoder, hidden_sizes: Sequence[int], n_actions: int) -> Critic:
+        """The action enters at the second layer, as in Lillicrap et al. (2015)."""
+        rest = list(hidden_sizes[1:]) or [hidden_sizes[0]]
+        body = _mlp([hidden_sizes[0] + n_actions, *rest])
+        return cls(encoder, body, nn.Linear(rest[-1], 1))
+
+    def encode(self, history: torch.Tensor) -> torch.Tensor:
+        """The action-independent part, computed once per decision."""
+        return self.encoder(history)
+
+    def head(self, encoding: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """(encoding, action (B, n_actions) in [0, 1]) -> Q (B,)."""
+        centred = 2.0 * action - 1.0
+        if self.cells is None:
+            return self.output(self.body(torch.cat([encoding, centred], dim=1)))[:, 0]
+        joint = torch.cat([encoding, self.cells.scatter(centred)], dim=1)
+        per_cell = self.cells.gather(self.output(self.body(joint))[:, 0])
+        return per_cell.sum(dim=1)
+
+    def forward(self, history: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(history), action)
+
+    def output_layers(self) -> Iterator[nn.Module]:
+        yield self.output
+
+
+def _fan_in(module: nn.Module) -> int:
+    if isinstance(module, HexConv2d):
+        return module.fan_in
+    if isinstance(module, nn.Conv2d):
+        return module.in_channels * module.kernel_size[0] * module.kernel_size[1]
+    assert isinstance(module, nn.Linear)
+    return module.in_features
+
+
+def _fan_out(module: nn.Module) -> int:
+    if isinstance(module, HexConv2d):
+        return module.out_channels * _HEX_TAPS
+    if isinstance(module, nn.Conv2d):
+        return module.out_channels * module.kernel_size[0] * module.kernel_size[1]
+    assert isinstance(module, nn.Linear)
+    return module.out_features
+
+
+@torch.no_grad()
+def init_parameters(network: Actor | Critic, generator: torch.Generator) -> None:
+    """Section 6.3 initialisation of every layer of ``network`` (see the module docstring).
+
+    Layers are visited in ``named_modules`` order, so the draws, and hence the weights, depend
+    only on the generator's state.
+    """
+    outputs = {id(m) for m in network.output_layers()}
+    gate_convs = {
+        id(m)
+        for cell in network.modules()
+        if isinstance(cell, HexConvLSTMCell)
+        for m in (cell.input_conv, cell.state_conv)
+    }
+    for _, module in network.named_modules():
+        if not isinstance(module, nn.Linear | nn.Conv2d):
+            continue
+        if id(module) in outputs and isinstance(network, Critic):
+            module.weight.uniform_(-0.03, 0.03, generator=generator)
+        elif id(module) in outputs or id(module) in gate_convs:
+            std = math.sqrt(2.0 / (_fan_in(module) + _fan_out(module)))  # Glorot normal
+            module.weight.normal_(0.0, std, generator=generator)
+        else:
+            std = math.sqrt(2.0 / _fan_in(module))  # He normal (ReLU)
+            module.weight.normal_(0.0, std, generator=generator)
+        if isinstance(module, HexConv2d):
+            module.weight.mul_(module.hex_mask)  # masked taps never matter; keep them zero
+        if module.bias is not None:
+            module.bias.zero_()

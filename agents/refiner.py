@@ -1,0 +1,89 @@
+"""The refiner of pi-DDPG (paper section 5, Algorithm 2): critic-guided action refinement.
+
+Per decision an affine layer a' = clip(w * a + b, 0, 1) is put between the actor's action a and
+a frozen critic, starting from the identity (w = 1, b = 0), and K plain gradient-descent steps
+of size eta are taken on L = -Q(s, h, a'). Following the paper's update equations, the gradient
+with respect to w_i and b_i is zero wherever the pre-clip value w_i a_i + b_i is not strictly
+inside (0, 1), so a dimension that reaches a bound stops moving.
+
+``refine`` only needs a callable ``q(action) -> Q``; pi-DDPG passes
+``lambda a: critic.head(encoding, a)`` with the encoding computed once, so each step costs one
+pass of the critic's head and no gradient reaches the critic's parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import torch
+
+
+class Refinement(NamedTuple):
+    """What one call of ``refine`` returns.
+
+    Attributes:
+        action: the refined action a' (same shape as the input), detached.
+        q_before: Q of the actor's action (w = 1, b = 0).
+        q_after: Q of the refined action.
+        w: the final scale of the optimisation layer.
+        b: the final shift.
+    """
+
+    action: torch.Tensor
+    q_before: torch.Tensor
+    q_after: torch.Tensor
+    w: torch.Tensor
+    b: torch.Tensor
+
+
+def refine_steps(episode: int, max_steps: int) -> int:
+    """K_refine = min(ep, K_max) for the 1-based training episode ``episode`` (section 5.2)."""
+    if episode < 0 or max_steps < 0:
+        raise ValueError(f"episode and max_steps must be >= 0, got {episode}, {max_steps}")
+    return min(episode, max_steps)
+
+
+def refine(
+    q: Callable[[torch.Tensor], torch.Tensor],
+    action: torch.Tensor,
+    steps: int,
+    lr: float,
+) -> Refinement:
+    """Algorithm 2: K gradient steps on the optimisation layer (w, b) against a frozen critic.
+
+    Args:
+        q: maps an action (shape of ``action``) to Q values; summed if not a scalar, so a
+            batch of independent decisions refines each one on its own Q.
+        action: the actor's action a in [0, 1], e.g. (n_cells,) or (B, n_cells).
+        steps: K, the number of gradient steps (>= 0).
+        lr: eta, the step size.
+
+    Returns:
+        The refined action and Q before and after (``Refinement``).
+    """
+    if steps < 0:
+        raise ValueError(f"refine steps must be >= 0, got {steps}")
+    base = action.detach()
+    # Algorithm 2, line 1: the layer starts as the identity.
+    w = torch.ones_like(base)
+    b = torch.zeros_like(base)
+    q_before = None
+    for _ in range(steps):
+        pre = w * base + b
+        refined = pre.clamp(0.0, 1.0).requires_grad_(True)  # eq. (refined action)
+        value = q(refined)
+        if q_before is None:
+            q_before = value.detach()
+        (dq,) = torch.autograd.grad(value.sum(), refined)
+        # Paper: da'/dw = a, da'/db = 1 only strictly inside (0, 1); zero where clipped.
+        inside = ((pre > 0.0) & (pre < 1.0)).to(base.dtype)
+        # Gradient descent on L = -Q: w <- w + eta dQ/da' da'/dw, b <- b + eta dQ/da' da'/db.
+        w = w + lr * dq * base * inside
+        b = b + lr * dq * inside
+    final = (w * base + b).clamp(0.0, 1.0)
+    with torch.no_grad():
+        q_after = q(final).detach()
+    if q_before is None:
+        q_before = q_after
+    return Refinement(final, q_before, q_after, w, b)

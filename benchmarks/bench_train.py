@@ -1,0 +1,181 @@
+"""Time one training interval of DDPG and pi-DDPG on the market's grid observation.
+
+One interval = ``act(obs, explore=True)`` (for pi-DDPG including K_max = 10 refinement steps)
++ ``observe(...)`` (store the transition and one update on a batch of 128). The observation is
+the default market's (12, 7, 7) grid with 37 cells, history L = 4, 16 hidden channels, two
+threads. Observations are synthetic (Poisson counts), which costs the networks the same.
+
+Both agents run in the same process, alternating repetitions so that drift in the machine's
+speed affects both alike; the script prints each repetition's median, the overall medians and
+the ratio pi-DDPG / DDPG, and counts the floating-point work of one interval with
+``torch.utils.flop_counter.FlopCounterMode`` (convolutions and matrix products; element-wise
+work is not counted) to give the FLOP rate achieved.
+
+Usage: ``.venv/bin/python benchmarks/bench_train.py [--intervals 40] [--repeats 5]
+[--threads 2] [--separate-encoders] [--hidden-channels 16] [--batch-size 128]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch.utils.flop_counter import FlopCounterMode
+
+import agents
+from agents.base import ObservationLayout
+from marketsim.grid import HexGrid
+
+CHANNELS = (
+    "idle_on",
+    "idle_off",
+    "orders_1",
+    "orders_2",
+    "orders_3",
+    "last_action",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "time_sin",
+    "time_cos",
+    "mask",
+)
+PREFILL = 1_000  # transitions in the buffer before timing (sampling cost barely depends on it)
+
+
+def market_like(seed: int = 0) -> tuple[spaces.Box, spaces.Box, ObservationLayout, np.ndarray]:
+    """Spaces, layout and a pool of synthetic observations shaped like the default market's."""
+    grid = HexGrid.disk()
+    h, w = grid.shape
+    layout = ObservationLayout(CHANNELS, np.asarray(grid.ij), (h, w))
+    obs_space = spaces.Box(0.0, np.inf, shape=(len(CHANNELS), h, w), dtype=np.float32)
+    act_space = spaces.Box(0.0, 1.0, shape=(grid.n_cells,), dtype=np.float32)
+    rng = np.random.default_rng(seed)
+    pool = rng.poisson(8.0, size=(128, len(CHANNELS), h, w)).astype(np.float32)
+    pool[:, CHANNELS.index("last_action")] = rng.random((128, h, w))
+    t = rng.random(128) * 2 * np.pi
+    pool[:, CHANNELS.index("time_sin")] = np.sin(t)[:, None, None]
+    pool[:, CHANNELS.index("time_cos")] = np.cos(t)[:, None, None]
+    pool[:, CHANNELS.index("mask")] = grid.mask
+    pool *= grid.mask  # nothing off the grid
+    return obs_space, act_space, layout, pool
+
+
+def make_agent(kind: str, obs_space, act_space, layout, pool: np.ndarray, **params) -> agents.Agent:
+    # learning_starts is set past the prefill so that filling the buffer runs no updates.
+    agent = agents.make(
+        kind, obs_space, act_space, seed=1, layout=layout, learning_starts=PREFILL + 1, **params
+    )
+    agent.begin_episode()
+    for k in range(PREFILL):
+        obs, nxt = pool[k % len(pool)], pool[(k + 1) % len(pool)]
+        action = agent.act(obs, explore=True)
+        agent.observe(obs, action, 20.0, nxt, terminated=False, truncated=False)
+    agent.params["learning_starts"] = 1
+    if kind == "pi_ddpg":
+        agent.episode = 9  # episode 10: K_refine = min(10, K_max) = K_max = 10 steps
+    return agent
+
+
+def interval(agent: agents.Agent, pool: np.ndarray, k: int) -> None:
+    obs, nxt = pool[k % len(pool)], pool[(k + 1) % len(pool)]
+    action = agent.act(obs, explore=True)
+    agent.observe(obs, action, 20.0, nxt, terminated=False, truncated=False)
+
+
+def time_intervals(agent: agents.Agent, pool: np.ndarray, n: int, start: int) -> list[float]:
+    times = []
+    for k in range(start, start + n):
+        t0 = time.perf_counter()
+        interval(agent, pool, k)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def time_act(agent: agents.Agent, pool: np.ndarray, n: int) -> float:
+    times = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        agent.act(pool[k % len(pool)], explore=True)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def flops_per_interval(agent: agents.Agent, pool: np.ndarray) -> int:
+    counter = FlopCounterMode(display=False)
+    with counter:
+        interval(agent, pool, 0)
+    return counter.get_total_flops()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--intervals", type=int, default=40, help="intervals per repetition")
+    parser.add_argument("--repeats", type=int, default=5, help="repetitions per agent")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--separate-encoders",
+        action="store_true",
+        help="shared_encoder=False: the actor runs a ConvLSTM of its own (the paper's layout)",
+    )
+    parser.add_argument("--hidden-channels", type=int, default=16)
+    parser.add_argument("--batch-size", type=int, default=128)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    obs_space, act_space, layout, pool = market_like()
+    kinds = ("ddpg", "pi_ddpg")
+    params = {"hidden_channels": args.hidden_channels, "batch_size": args.batch_size}
+    if args.separate_encoders:
+        params["shared_encoder"] = False
+    learners = {
+        kind: make_agent(kind, obs_space, act_space, layout, pool, **params) for kind in kinds
+    }
+    for kind in kinds:  # warm-up: first calls allocate and pick kernels
+        time_intervals(learners[kind], pool, 10, 0)
+
+    medians: dict[str, list[float]] = {kind: [] for kind in kinds}
+    cpu: dict[str, float] = {kind: 0.0 for kind in kinds}
+    load_before = os.getloadavg()[0]
+    for rep in range(args.repeats):
+        for kind in kinds:
+            c0 = time.process_time()
+            times = time_intervals(learners[kind], pool, args.intervals, rep * args.intervals)
+            cpu[kind] += (time.process_time() - c0) / (args.intervals * args.repeats)
+            medians[kind].append(statistics.median(times))
+    load_after = os.getloadavg()[0]
+
+    p = learners["ddpg"].params
+    print(
+        f"one training interval, grid {obs_space.shape}, {act_space.shape[0]} cells, "
+        f"batch {p['batch_size']}, L = {p['history_length']}, "
+        f"{p['hidden_channels']} hidden channels, shared_encoder = {p['shared_encoder']}, "
+        f"{torch.get_num_threads()} threads, {args.repeats} x {args.intervals} intervals; "
+        f"1-min load average {load_before:.2f} before, {load_after:.2f} after "
+        f"(other processes on the {os.cpu_count()} cores slow small parallel ops a lot)"
+    )
+    overall = {}
+    for kind in kinds:
+        overall[kind] = statistics.median(medians[kind])
+        per_rep = " ".join(f"{m * 1e3:.1f}" for m in medians[kind])
+        act = time_act(learners[kind], pool, 50)
+        flops = flops_per_interval(learners[kind], pool)
+        print(
+            f"  {kind:8s} median {overall[kind] * 1e3:6.1f} ms per interval "
+            f"(repetitions: {per_rep} ms); CPU {cpu[kind] * 1e3:.1f} ms; "
+            f"act alone {act * 1e3:.2f} ms; "
+            f"{flops / 1e9:.2f} GFLOP per interval, {flops / overall[kind] / 1e9:.1f} GFLOP/s"
+        )
+    ratio = overall["pi_ddpg"] / overall["ddpg"]
+    hours = 96_000 * overall["ddpg"] / 3600
+    print(f"  ratio pi-DDPG / DDPG = {ratio:.3f} (goal <= 1.15)")
+    print(f"  96,000 DDPG intervals (1,000 days) would take {hours:.2f} h of learner time")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,396 @@
+"""Tests of the learners ``ddpg`` and ``pi_ddpg`` (agents.ddpg, agents.pi_ddpg, agents.noise).
+
+The learning tests use a one-step problem with a known optimum: every episode is a single
+interval, reward = 1 - sum_i |a_i - a*_i|, terminated after it. The V-shaped reward (rather
+than a quadratic) gives the critic an argmax it can locate to +-0.01 within ~1,500 updates, so
+the threshold tests the learner, not the critic's curve fitting. Since every episode ends after
+one interval, Q of the optimum is 1; a learner that bootstrapped past ``terminated`` would
+drift towards 1 / (1 - gamma) = 100 instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import agents
+from agents.base import ObservationLayout
+from agents.ddpg import DDPG
+from agents.noise import DecayingGaussianNoise
+from agents.pi_ddpg import PiDDPG
+from marketsim.grid import HexGrid
+
+CHANNELS = (
+    "idle_on",
+    "idle_off",
+    "orders_1",
+    "orders_2",
+    "orders_3",
+    "last_action",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "time_sin",
+    "time_cos",
+    "mask",
+)
+LEARNERS = ("ddpg", "pi_ddpg")
+SMALL_GRID = dict(hidden_channels=4, batch_size=8, learning_starts=4, buffer_size=64)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread: these tests run tiny tensors, where a second thread only adds
+    synchronisation (and, on a busy machine, waits for a descheduled thread)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def market():
+    """Spaces, layout and a pool of synthetic observations shaped like the default market's."""
+    grid = HexGrid.disk()
+    h, w = grid.shape
+    layout = ObservationLayout(CHANNELS, np.asarray(grid.ij), (h, w))
+    obs_space = spaces.Box(0.0, np.inf, shape=(len(CHANNELS), h, w), dtype=np.float32)
+    act_space = spaces.Box(0.0, 1.0, shape=(grid.n_cells,), dtype=np.float32)
+    rng = np.random.default_rng(0)
+    pool = rng.poisson(6.0, size=(16, len(CHANNELS), h, w)).astype(np.float32)
+    pool[:, CHANNELS.index("last_action")] = rng.random((16, h, w))
+    pool[:, CHANNELS.index("mask")] = 1.0
+    pool *= grid.mask
+    return obs_space, act_space, layout, pool
+
+
+def run_grid(agent: agents.Agent, pool: np.ndarray, steps: int, start: int = 0, day: int = 6):
+    """``steps`` intervals of days of ``day`` intervals; returns the executed actions."""
+    actions = []
+    for k in range(start, start + steps):
+        t = k % day
+        if t == 0:
+            agent.begin_episode()
+        obs, nxt = pool[k % len(pool)], pool[(k + 1) % len(pool)]
+        action = agent.act(obs, explore=True)
+        reward = float(action[:5].sum() + obs[0].sum() * 0.01)
+        agent.observe(obs, action, reward, nxt, terminated=t == day - 1, truncated=False)
+        if t == day - 1:
+            agent.end_episode()
+        actions.append(action)
+    return np.array(actions)
+
+
+def parameters(agent: DDPG) -> list[torch.Tensor]:
+    nets = (agent.actor, agent.critic, agent.actor_target, agent.critic_target)
+    return [p.detach().clone() for net in nets for p in net.parameters()]
+
+
+# --- construction and parameters ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", LEARNERS)
+def test_unknown_parameter_is_a_value_error_naming_it(kind: str):
+    obs, act = spaces.Box(-1, 1, (3,)), spaces.Box(0, 1, (2,))
+    with pytest.raises(ValueError, match="actr_lr"):
+        agents.make(kind, obs, act, actr_lr=1e-3)
+
+
+@pytest.mark.parametrize(
+    "param, value",
+    [("gamma", 1.5), ("tau", 0.0), ("batch_size", 0), ("hidden_sizes", []), ("noise_sigma", -1)],
+)
+def test_bad_parameter_values_are_value_errors_naming_them(param: str, value):
+    obs, act = spaces.Box(-1, 1, (3,)), spaces.Box(0, 1, (2,))
+    with pytest.raises(ValueError, match=param):
+        agents.make("ddpg", obs, act, **{param: value})
+    with pytest.raises(ValueError, match="refine_lr"):
+        agents.make("pi_ddpg", obs, act, refine_lr=-0.1)
+
+
+def test_kinds_are_registered_with_their_parameters():
+    assert {"ddpg", "pi_ddpg"} <= set(agents.kinds())
+    assert agents.agent_class("pi_ddpg") is PiDDPG and issubclass(PiDDPG, DDPG)
+    names = agents.param_names("pi_ddpg")
+    assert set(agents.param_names("ddpg")) | {"refine_steps_max", "refine_lr"} == set(names)
+
+
+# --- the grid observation -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", LEARNERS)
+def test_grid_observation_smoke(kind: str, market):
+    obs_space, act_space, layout, pool = market
+    agent = agents.make(kind, obs_space, act_space, seed=0, layout=layout, **SMALL_GRID)
+    assert agent.grid
+    agent.begin_episode()
+    action = agent.act(pool[0], explore=True)
+    assert action.shape == (37,) and action.dtype == np.float32
+    assert np.all((action >= 0) & (action <= 1))
+    stats = {}
+    for k in range(6):
+        a = agent.act(pool[k], explore=True)
+        stats = agent.observe(pool[k], a, 10.0, pool[k + 1], terminated=k == 5, truncated=False)
+    assert np.isfinite(stats["critic_loss"]) and agent.updates == 6 - 4 + 1
+    episode = agent.end_episode()
+    assert {"critic_loss", "noise_sigma", "q_actor"} <= set(episode)
+    assert ("q_refined" in episode) == (kind == "pi_ddpg")
+    assert np.isfinite(episode["q_actor"])
+    agent.begin_episode()
+    agent.act(pool[0], explore=False)  # greedy decisions are not training statistics
+    assert np.isnan(agent.end_episode()["q_actor"])
+    with pytest.raises(ValueError, match="shape"):
+        agent.act(pool[0][:5])
+
+
+def test_layout_must_match_the_observation(market):
+    obs_space, act_space, layout, _ = market
+    wrong = ObservationLayout(CHANNELS[:-1], layout.cell_ij, layout.shape)
+    with pytest.raises(ValueError, match="channels"):
+        agents.make("ddpg", obs_space, act_space, layout=wrong)
+
+
+def test_actions_map_onto_the_action_space_bounds():
+    obs, act = spaces.Box(-1, 1, (3,)), spaces.Box(-2.0, 2.0, (2,))
+    agent = agents.make("ddpg", obs, act, seed=0, hidden_sizes=(8,), learning_starts=100)
+    agent.begin_episode()
+    x = np.array([0.3, -0.8, 0.5], np.float32)
+    greedy = agent.act(x)
+    with torch.no_grad():
+        history = torch.from_numpy(agent._history[None])  # [0, 0, 0, x]: zero-padded day start
+        unit = agent.actor.head(agent.critic.encode(history))[0].numpy()
+    np.testing.assert_allclose(greedy, -2.0 + 4.0 * unit, rtol=1e-6)
+    agent.observe(x, np.array([2.0, -2.0], np.float32), 0.0, x, terminated=True, truncated=False)
+    np.testing.assert_array_equal(agent.replay.state_dict()["data"]["action"][0], [1.0, 0.0])
+
+
+# --- memory: histories rebuilt from the frame ring ----------------------------------------
+
+
+def test_stored_histories_are_the_ones_act_saw():
+    """For every stored transition, the L-frame histories of s_t and s_{t+1} gathered from the
+    frame ring equal the history ``act`` used (zero-padded at the start of each day)."""
+    L = 3
+    obs_space = spaces.Box(-np.inf, np.inf, (2,))
+    agent = agents.make(
+        "ddpg", obs_space, spaces.Box(0, 1, (1,)), history_length=L, learning_starts=10**6
+    )
+    seen, slots = [], []
+    serial = 0
+    for day, length in enumerate([5, 2, 4]):
+        agent.begin_episode()
+        obs = np.array([day, 0], np.float32)
+        for t in range(length):
+            agent.act(obs)
+            seen.append(agent._history.copy())
+            nxt = np.array([day, t + 1], np.float32)
+            agent.observe(obs, np.zeros(1, np.float32), 0.0, nxt, t == length - 1, False)
+            slots.append(serial)
+            serial += 1
+            obs = nxt
+        # the history act would see for the day's final next observation
+        final = np.concatenate([seen[-1][1:], agent.scaler(obs)[None]])
+        seen.append(final)
+    fields = agent.replay.state_dict()["data"]
+    window = agent.frames.windows(fields["frame"], fields["depth"], L)
+    expected_now = [h for d, h in enumerate(seen) if d not in (5, 8, 13)]
+    expected_next = [h for d, h in enumerate(seen) if d not in (0, 6, 9)]
+    np.testing.assert_array_equal(window[:, :L], np.array(expected_now))
+    np.testing.assert_array_equal(window[:, 1:], np.array(expected_next))
+    assert not np.any(window[0, :2])  # zero padding before the first interval of a day
+
+
+def test_frame_ring_grows_instead_of_overwriting_live_frames():
+    """One-step episodes need two frames per transition; the ring (sized for long days)
+    grows, and the newest transitions still find their frames after many wraps."""
+    agent = agents.make(
+        "ddpg",
+        spaces.Box(-np.inf, np.inf, (1,)),
+        spaces.Box(0, 1, (1,)),
+        history_length=2,
+        buffer_size=16,
+        learning_starts=10**6,
+    )
+    initial = len(agent.frames.frames)
+    for k in range(100):
+        agent.begin_episode()
+        obs, nxt = np.array([2 * k], np.float32), np.array([2 * k + 1], np.float32)
+        agent.act(obs)
+        agent.observe(obs, np.zeros(1, np.float32), 0.0, nxt, terminated=True, truncated=False)
+    assert len(agent.frames.frames) > initial
+    fields = agent.replay.state_dict()["data"]
+    window = agent.frames.windows(fields["frame"], fields["depth"], 2)[..., 0]
+    raw = np.sign(window) * np.expm1(np.abs(window))  # undo the symlog scaling (no bounds)
+    first = np.round(raw[:, 1])  # s_t of each stored transition, zero padding before it
+    np.testing.assert_array_equal(np.round(raw[:, 2]), first + 1)
+    np.testing.assert_array_equal(window[:, 0], 0.0)
+    assert sorted(first.astype(int)) == [2 * k for k in range(84, 100)]
+
+
+# --- exploration noise --------------------------------------------------------------------
+
+
+def test_noise_sigma_declines_linearly_to_zero_and_actions_stay_in_bounds():
+    noise = DecayingGaussianNoise(0.1, 4, np.random.default_rng(0))
+    sigmas = []
+    for _ in range(6):
+        sigmas.append(noise.sigma)
+        noisy = noise(np.array([0.0, 0.5, 1.0] * 100, np.float32))
+        assert noisy.min() >= 0.0 and noisy.max() <= 1.0
+        noise.end_episode()
+    np.testing.assert_allclose(sigmas, [0.1, 0.075, 0.05, 0.025, 0.0, 0.0])
+    same = DecayingGaussianNoise(0.1, 4, np.random.default_rng(0))
+    other = DecayingGaussianNoise(0.1, 4, np.random.default_rng(0))
+    np.testing.assert_array_equal(same(np.full(5, 0.5)), other(np.full(5, 0.5)))
+    np.testing.assert_array_equal(noise(np.full(5, 0.5)), np.full(5, 0.5))  # sigma 0: no noise
+
+
+def test_agent_reports_the_sigma_each_episode_used():
+    agent = agents.make(
+        "ddpg", spaces.Box(-1, 1, (1,)), spaces.Box(0, 1, (1,)), noise_decay_episodes=2
+    )
+    assert [agent.end_episode()["noise_sigma"] for _ in range(3)] == [0.1, 0.05, 0.0]
+
+
+def test_pi_ddpg_refines_with_k_equal_min_of_episode_and_k_max():
+    agent = agents.make(
+        "pi_ddpg", spaces.Box(-1, 1, (1,)), spaces.Box(0, 1, (1,)), refine_steps_max=3
+    )
+    steps = []
+    for _ in range(5):
+        steps.append(agent.refine_steps)
+        agent.end_episode()
+    assert steps == [1, 2, 3, 3, 3]
+
+
+# --- learning a known optimum -------------------------------------------------------------
+
+OPTIMUM = np.array([0.7, 0.3, 0.55], np.float32)
+
+
+def train_bandit(kind: str, episodes: int, seed: int) -> tuple[agents.Agent, dict[str, float]]:
+    agent = agents.make(
+        kind,
+        spaces.Box(-1.0, 1.0, (2,)),
+        spaces.Box(0.0, 1.0, (3,)),
+        seed=seed,
+        hidden_sizes=(32, 32),
+        batch_size=64,
+        learning_starts=64,
+        critic_lr=1e-3,
+        noise_sigma=0.2,
+        noise_decay_episodes=episodes,
+        history_length=1,
+        buffer_size=2_000,
+        reward_scale=0.1,  # dQ/da ~ 0.1: the refiner's eta = 0.1 moves by ~0.015 a step
+    )
+    obs = np.array([0.5, -0.5], np.float32)
+    stats: dict[str, float] = {}
+    for _ in range(episodes):
+        agent.begin_episode()
+        action = agent.act(obs, explore=True)
+        reward = 1.0 - float(np.abs(action - OPTIMUM).sum())
+        agent.observe(obs, action, reward, obs, terminated=True, truncated=False)
+        stats = agent.end_episode()
+    agent.begin_episode()
+    return agent, stats
+
+
+@pytest.mark.parametrize("kind", LEARNERS)
+def test_learns_the_optimum_of_a_one_step_problem(kind: str):
+    agent, last = train_bandit(kind, episodes=1_500, seed=2)
+    greedy = agent.act(np.array([0.5, -0.5], np.float32))
+    assert np.abs(greedy - OPTIMUM).max() < 0.05, greedy
+    # terminated transitions are not bootstrapped: Q of the optimum is its reward, 1
+    assert last["q_actor"] == pytest.approx(1.0, abs=0.1)
+
+
+# --- determinism and checkpoints ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", LEARNERS)
+def test_same_seed_gives_identical_actions_and_parameters(kind: str, market):
+    obs_space, act_space, layout, pool = market
+
+    def trained(seed: int):
+        agent = agents.make(kind, obs_space, act_space, seed=seed, layout=layout, **SMALL_GRID)
+        return agent, run_grid(agent, pool, 14)
+
+    (a1, acts1), (a2, acts2), (_, acts3) = trained(5), trained(5), trained(6)
+    np.testing.assert_array_equal(acts1, acts2)
+    assert all(torch.equal(p, q) for p, q in zip(parameters(a1), parameters(a2), strict=True))
+    assert not np.array_equal(acts1, acts3)
+
+
+@pytest.mark.parametrize("kind, shared", [("ddpg", True), ("pi_ddpg", False)])
+def test_save_then_load_continues_bit_for_bit(kind: str, shared: bool, market, tmp_path):
+    obs_space, act_space, layout, pool = market
+    params = dict(SMALL_GRID, shared_encoder=shared)
+    agent = agents.make(kind, obs_space, act_space, seed=3, layout=layout, **params)
+    run_grid(agent, pool, 9)  # stops in the middle of a day: the running history matters
+    path = tmp_path / "ckpt"
+    agent.save(path)
+    agent.save(path)  # overwriting an existing checkpoint works
+    assert (path / "kind.txt").read_text().strip() == kind
+    restored = agents.load(path)
+    assert type(restored) is type(agent) and restored.params == agent.params
+    assert all(
+        torch.equal(p, q) for p, q in zip(parameters(agent), parameters(restored), strict=True)
+    )
+    np.testing.assert_array_equal(run_grid(agent, pool, 9, 9), run_grid(restored, pool, 9, 9))
+    assert all(
+        torch.equal(p, q) for p, q in zip(parameters(agent), parameters(restored), strict=True)
+    )
+    s1, s2 = agent.replay.state_dict(), restored.replay.state_dict()
+    np.testing.assert_array_equal(s1["priority"], s2["priority"])
+    assert agent.episode == restored.episode and agent.noise.sigma == restored.noise.sigma
+    assert list(tmp_path.iterdir()) == [path]  # no temporary directories left behind
+
+
+# --- a standard continuous-control task ---------------------------------------------------
+
+
+@pytest.mark.slow
+def test_ddpg_learns_pendulum():
+    """Pendulum-v1 with the MLP encoder: a random policy scores about -1,200 per episode,
+    a good one about -150; after 60 episodes (12,000 updates) the greedy policy must average
+    better than -400 over 5 evaluation episodes."""
+    gym = pytest.importorskip("gymnasium")
+    env = gym.make("Pendulum-v1")
+    agent = agents.make(
+        "ddpg",
+        env.observation_space,
+        env.action_space,
+        seed=0,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        history_length=1,
+        learning_starts=1_000,
+        noise_decay_episodes=200,
+        buffer_size=100_000,
+        reward_scale=0.1,
+        shared_encoder=False,
+    )
+    for episode in range(60):
+        obs, _ = env.reset(seed=episode)
+        agent.begin_episode()
+        done = False
+        while not done:
+            action = agent.act(obs, explore=True)
+            nxt, reward, terminated, truncated, _ = env.step(action)
+            agent.observe(obs, action, reward, nxt, terminated, truncated)
+            obs, done = nxt, terminated or truncated
+        agent.end_episode()
+    returns = []
+    for k in range(5):
+        obs, _ = env.reset(seed=10_000 + k)
+        agent.begin_episode()
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(agent.act(obs))
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    assert np.mean(returns) > -400, returns
