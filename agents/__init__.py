@@ -5,6 +5,24 @@
 """
 
 from agents import rules  # noqa: F401  (registers the rule kinds; learners load on first use)
-from agents.base import Agent, ObservationLayout, agent_class, kinds, load, make, param_names
+from agents.base import (
+    Agent,
+    ObservationLayout,
+    agent_class,
+    kinds,
+    load,
+    make,
+    param_defaults,
+    param_names,
+)
 
-__all__ = ["Agent", "ObservationLayout", "agent_class", "kinds", "load", "make", "param_names"]
+__all__ = [
+    "Agent",
+    "ObservationLayout",
+    "agent_class",
+    "kinds",
+    "load",
+    "make",
+    "param_defaults",
+    "param_names",
+]

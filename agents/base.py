@@ -148,11 +148,34 @@ def agent_class(kind: str) -> type[Agent]:
         ) from None
 
 
+_COMMON = frozenset({"self", "observation_space", "action_space", "seed", "layout"})
+
+
+def param_defaults(kind: str) -> dict[str, Any]:
+    """The parameters ``agents.make(kind, ...)`` accepts beyond the common ones, with their
+    defaults (``inspect.Parameter.empty`` for a required one).
+
+    A constructor that ends in ``**kwargs`` passes them to its base class (pi-DDPG adds the
+    refiner's parameters to DDPG's), so the base classes' parameters count too.
+    """
+    defaults: dict[str, Any] = {}
+    for cls in agent_class(kind).__mro__:
+        init = cls.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters
+        for name, p in params.items():
+            if name in _COMMON or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+                continue
+            defaults.setdefault(name, p.default)
+        if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+            break
+    return defaults
+
+
 def param_names(kind: str) -> tuple[str, ...]:
     """The parameters ``agents.make(kind, ...)`` accepts beyond the common ones."""
-    sig = inspect.signature(agent_class(kind).__init__)
-    common = {"self", "observation_space", "action_space", "seed", "layout"}
-    return tuple(p for p in sig.parameters if p not in common)
+    return tuple(param_defaults(kind))
 
 
 def make(

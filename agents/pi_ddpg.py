@@ -8,7 +8,7 @@ is what is executed and stored. Learning is DDPG's, unchanged.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,49 +34,12 @@ class PiDDPG(DDPG):
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
-        actor_lr: float = 1e-4,
-        critic_lr: float = 3e-4,
-        gamma: float = 0.99,
-        tau: float = 0.005,
-        batch_size: int = 128,
-        buffer_size: int = 50_000,
-        learning_starts: int = 128,
-        noise_sigma: float = 0.1,
-        noise_decay_episodes: int = 1000,
-        per_alpha: float = 0.7,
-        per_beta0: float = 0.5,
-        per_beta_steps: int = 96_000,
-        history_length: int = 4,
-        hidden_channels: int = 16,
-        hidden_sizes: Sequence[int] = (256, 256),
-        reward_scale: float = 0.01,
-        shared_encoder: bool = True,
         refine_steps_max: int = 10,
         refine_lr: float = 0.1,
+        **ddpg_params: Any,
     ) -> None:
-        super().__init__(
-            observation_space,
-            action_space,
-            seed,
-            layout,
-            actor_lr=actor_lr,
-            critic_lr=critic_lr,
-            gamma=gamma,
-            tau=tau,
-            batch_size=batch_size,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            noise_sigma=noise_sigma,
-            noise_decay_episodes=noise_decay_episodes,
-            per_alpha=per_alpha,
-            per_beta0=per_beta0,
-            per_beta_steps=per_beta_steps,
-            history_length=history_length,
-            hidden_channels=hidden_channels,
-            hidden_sizes=hidden_sizes,
-            reward_scale=reward_scale,
-            shared_encoder=shared_encoder,
-        )
+        # Every DDPG parameter passes through unchanged (agents.param_defaults follows **).
+        super().__init__(observation_space, action_space, seed, layout, **ddpg_params)
         if isinstance(refine_steps_max, bool) or not isinstance(refine_steps_max, int | np.integer):
             raise ValueError(
                 f"{self.kind}: refine_steps_max must be an integer, got {refine_steps_max!r}"

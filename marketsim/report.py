@@ -555,12 +555,12 @@ def _non_default_params(kind: str, params: dict[str, Any]) -> dict[str, Any]:
     try:
         import agents
 
-        signature = inspect.signature(agents.agent_class(kind).__init__).parameters
+        defaults = agents.param_defaults(kind)
     except (ImportError, ValueError):  # an agent kind this install lacks: show everything
         return params
     shown = {}
     for name, value in params.items():
-        default = signature[name].default if name in signature else inspect.Parameter.empty
+        default = defaults.get(name, inspect.Parameter.empty)
         if isinstance(default, tuple):
             default = list(default)
         # A lone parameter is shown even at its default: "fixed_ratio(ratio=0.3)" says more.

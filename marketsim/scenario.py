@@ -675,12 +675,12 @@ _PARAM_CHECKS: tuple[tuple[type, Callable[[Any, str], Any]], ...] = (
 def _parse_params(value: Any, path: str, kind: str) -> dict[str, Any]:
     import agents
 
-    names = agents.param_names(kind)
+    defaults = agents.param_defaults(kind)
+    names = tuple(defaults)
     given = _mapping(value, path, names)
-    signature = inspect.signature(agents.agent_class(kind).__init__).parameters
     params: dict[str, Any] = {}
     for name in names:
-        default = signature[name].default
+        default = defaults[name]
         if name in given:
             params[name] = _check_param(given[name], f"{path}.{name}", default)
         elif _plain(default):
