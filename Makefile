@@ -14,7 +14,7 @@ $(BIN)/python:
 # torch is installed first, pinned, so pip takes the local CPU build instead of a CUDA one.
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/pip install -q -c constraints.txt torch
-	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray]'
 	@touch $(STAMP)
 
 run: $(STAMP)

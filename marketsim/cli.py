@@ -75,7 +75,7 @@ def _positive(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (verbs as subcommands: ``run``, ``evaluate``, ``calibrate``,
-    ``synth-logs``)."""
+    ``synth-logs``, ``tournament``)."""
     parser = _Parser(
         prog="marketsim",
         description="Ride-hailing platforms competing through one integrator: run scenarios.",
@@ -159,9 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Verbs that bring their own parser and handler (set as ``args.handler``).
     from marketsim import calibrate, synthlogs
+    from marketsim.tournament.cli import add_cli as add_tournament_cli
 
     calibrate.add_cli(verbs)
     synthlogs.add_cli(verbs)
+    add_tournament_cli(verbs)
     return parser
 
 
@@ -171,10 +173,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler = getattr(args, "handler", None)
     if handler is not None:
         from marketsim.logs import CalibrationError
+        from marketsim.tournament.config import TournamentError
 
         try:
             return handler(args)
-        except CalibrationError as err:
+        except (CalibrationError, TournamentError) as err:
             _fail(str(err))
         except KeyboardInterrupt:
             print("marketsim: interrupted", file=sys.stderr)

@@ -1,0 +1,99 @@
+"""Wall time of a small tournament with 1 and 2 workers on the local and the Ray backend.
+
+The tournament: 4 entrants (always_accept, threshold, fixed_ratio 0.3, and pi-DDPG trained
+for ``--train-episodes`` days in each match) x 2 seats x 1 background x ``--seeds`` seeds,
+3 greedy evaluation days per match, on the default market (the whole day unless
+``--horizon``). Each configuration runs into a fresh folder; the time includes starting the
+workers (the process pool's fork server, or ``ray.init`` and Ray's workers) and writing
+``results.csv``, not the report. The script checks that every configuration wrote the same
+``results.csv``, byte for byte, and prints a Markdown table for ``docs/performance.md``.
+
+Usage: ``.venv/bin/python benchmarks/bench_tournament.py [--horizon 96] [--train-episodes 3]
+[--seeds 2] [--backends local ray] [--workers 1 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from marketsim.tournament import Tournament, run_tournament
+from marketsim.tournament.backends import available_cores
+
+
+def tournament(horizon: int | None, train_episodes: int, seeds: int) -> Tournament:
+    return Tournament.from_dict(
+        {
+            "name": "bench_cup",
+            "market": {"profile": "beijing", "horizon": horizon},
+            "entrants": {
+                "always": {"agent": "always_accept"},
+                "threshold": {"agent": "threshold"},
+                "fixed_low": {"agent": "fixed_ratio", "params": {"ratio": 0.3}},
+                "pi": {
+                    "agent": "pi_ddpg",
+                    "train_episodes": train_episodes,
+                    "params": {"noise_decay_episodes": train_episodes},
+                },
+            },
+            "seats": ["platform_1", "platform_5"],
+            "backgrounds": {"fixed_low": "fixed_low"},
+            "seeds": list(range(seeds)),
+            "eval_episodes": 3,
+        }
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--horizon", type=int, default=None, help="intervals (default: 96)")
+    parser.add_argument("--train-episodes", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--backends", nargs="+", default=["local", "ray"])
+    parser.add_argument("--workers", nargs="+", type=int, default=[1, 2])
+    args = parser.parse_args()
+
+    cup = tournament(args.horizon, args.train_episodes, args.seeds)
+    backends = [b for b in args.backends if b != "ray" or importlib.util.find_spec("ray")]
+    if len(backends) < len(args.backends):
+        print("ray is not installed: skipping the ray backend (pip install 'marketsim[ray]')")
+    print(
+        f"{len(cup.matches())} matches ({len(cup.learners)} learning entrant, "
+        f"{args.train_episodes} training days of {args.horizon or 96} intervals); "
+        f"{available_cores()} cores, load {os.getloadavg()[0]:.1f}, "
+        f"{platform.processor() or platform.machine()}"
+    )
+    times: dict[tuple[str, int], float] = {}
+    texts: dict[tuple[str, int], str] = {}
+    with tempfile.TemporaryDirectory(prefix="bench-tournament-") as scratch:
+        for backend in backends:
+            for workers in args.workers:
+                out = Path(scratch) / f"{backend}-{workers}"
+                start = time.perf_counter()
+                run_tournament(
+                    cup, out, backend=backend, workers=workers, progress=False, report=False
+                )
+                times[(backend, workers)] = time.perf_counter() - start
+                texts[(backend, workers)] = (out / "results.csv").read_text()
+                print(f"  {backend:5s} {workers} worker(s): {times[(backend, workers)]:6.1f} s")
+    identical = len(set(texts.values())) == 1
+    print(f"results.csv identical across all runs: {identical}")
+
+    print("\n| backend | workers | wall time | speed-up vs 1 worker |")
+    print("|---|---:|---:|---:|")
+    for backend in backends:
+        one = times.get((backend, min(args.workers)))
+        for workers in args.workers:
+            t = times[(backend, workers)]
+            print(f"| {backend} | {workers} | {t:.1f} s | {one / t:.2f}x |")
+    if not identical:
+        raise SystemExit("results differ between backends or worker counts")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,83 @@
+# Resolved scenario of the run in this folder (2026-12-13 18:20:42).
+# `marketsim run config.yaml --out NEW_DIR` repeats it; `marketsim run --out THIS_DIR --resume` continues it.
+name: two_learn
+seed: 0
+market:
+  profile: beijing
+  horizon: null
+  matching: priority
+  patience: 1
+focal: platform_1
+platforms:
+  platform_1:
+    agent: pi_ddpg
+    params:
+      actor_lr: 0.0001
+      critic_lr: 0.0003
+      gamma: 0.99
+      tau: 0.005
+      batch_size: 128
+      buffer_size: 50000
+      learning_starts: 128
+      noise_sigma: 0.1
+      noise_decay_episodes: 40
+      per_alpha: 0.7
+      per_beta0: 0.5
+      per_beta_steps: 3840
+      history_length: 4
+      hidden_channels: 16
+      hidden_sizes:
+      - 256
+      - 256
+      reward_scale: 0.01
+      shared_encoder: true
+      refine_steps_max: 10
+      refine_lr: 0.1
+    learn: true
+  platform_2:
+    agent: pi_ddpg
+    params:
+      actor_lr: 0.0001
+      critic_lr: 0.0003
+      gamma: 0.99
+      tau: 0.005
+      batch_size: 128
+      buffer_size: 50000
+      learning_starts: 128
+      noise_sigma: 0.1
+      noise_decay_episodes: 40
+      per_alpha: 0.7
+      per_beta0: 0.5
+      per_beta_steps: 3840
+      history_length: 4
+      hidden_channels: 16
+      hidden_sizes:
+      - 256
+      - 256
+      reward_scale: 0.01
+      shared_encoder: true
+      refine_steps_max: 10
+      refine_lr: 0.1
+    learn: true
+  platform_3:
+    agent: fixed_ratio
+    params:
+      ratio: 0.3
+    learn: false
+  platform_4:
+    agent: fixed_ratio
+    params:
+      ratio: 0.3
+    learn: false
+  platform_5:
+    agent: fixed_ratio
+    params:
+      ratio: 0.3
+    learn: false
+training:
+  episodes: 40
+  checkpoint_every: 10
+evaluation:
+  episodes: 5
+output:
+  dir: runs

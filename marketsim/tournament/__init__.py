@@ -1,0 +1,43 @@
+"""Tournaments: entrants in seats against background populations, over seeds.
+
+A tournament file lists entrants (agent specs, learners with a training budget), the seats the
+focal entrant takes, the backgrounds the other platforms play, and the seeds. Each match
+(entrant, seat, background, seed) trains the entrant if it learns, then evaluates every
+entrant greedily on the same days (common random numbers); matches run in a local process
+pool or as Ray tasks, are recorded as they finish (resumable), and end in ``results.csv``
+(one row per evaluation day) and a report with the ranking, cross-play, seats, welfare and
+learning curves. See ``docs/tournaments.md``.
+
+- ``load_tournament(path)`` / ``Tournament.from_dict``: validation (``config``);
+- ``play_match(tournament, match)``: one match (``matches``);
+- ``run_tournament(tournament, out_dir, backend=..., workers=...)``: all of them (``play``);
+- ``add_cli(subparsers)`` / ``run_cli(args)``: the ``marketsim tournament`` verb (``cli``);
+- ``multi_learner_section(run_dir)``: the run report's section for several learners
+  (``multi``).
+"""
+
+from marketsim.tournament.cli import add_cli, main, run_cli
+from marketsim.tournament.config import (
+    Entrant,
+    Match,
+    Tournament,
+    TournamentError,
+    load_tournament,
+)
+from marketsim.tournament.matches import MatchRecord, play_match
+from marketsim.tournament.play import TournamentOutcome, run_tournament
+
+__all__ = [
+    "Entrant",
+    "Match",
+    "MatchRecord",
+    "Tournament",
+    "TournamentError",
+    "TournamentOutcome",
+    "add_cli",
+    "load_tournament",
+    "main",
+    "play_match",
+    "run_cli",
+    "run_tournament",
+]

@@ -1,0 +1,292 @@
+"""One match of a tournament: train the entrant in its seat if it learns, then evaluate it.
+
+``play_match(tournament, match)`` is a pure function of the tournament and the match's
+(entrant, seat, background, seed): a worker process, a Ray task or the main process all return
+the same record, in any order. Seeds (``marketsim.scenario``), all from the match seed s:
+
+- training day e: ``episode_seed(s, e)``; the agent of the k-th platform:
+  ``agent_seed(s, k)``;
+- evaluation day d: ``evaluation_seed(s, d)`` (spawn key 2, never a training day).
+
+None depends on the entrant, so every entrant of a seed is evaluated on the same days against
+the same order arrivals (common random numbers): the difference of two entrants' revenue on
+one (seat, background, seed, day) is a paired difference.
+
+Training reuses ``marketsim.runner.Runner.play_episode`` (explore, one update per interval,
+and the always-accept reference day), in a scratch folder that is deleted afterwards: a
+match's lasting output is its record. Evaluation is ``marketsim.evaluation.play_greedy_day``
+with every agent greedy, the trained entrant as training left it.
+
+A record (``MatchRecord``) holds one row per evaluation day (``RESULT_COLUMNS``, documented in
+``docs/tournaments.md``) and, for a learning entrant, one row per training day
+(``TRAINING_COLUMNS``). ``write_record`` stores it as ``matches/<key>.json``, atomically and
+fsynced; ``read_records`` reads back the finished matches.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from marketsim.tournament.config import Match, Tournament
+
+MATCHES_DIR = "matches"
+RECORD_VERSION = 1
+# Day figures of the focal platform (metrics.csv columns of the same name, prefixed focal_).
+FOCAL_COLUMNS = (
+    "revenue",
+    "revenue_standard",
+    "revenue_discount",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "idle_drivers",
+    "match_rate",
+    "share",
+    "option_on",
+    "online_drivers",
+)
+MARKET_TYPES = (1, 2, 3)
+RESULT_COLUMNS = (
+    "entrant",
+    "seat",
+    "background",
+    "seed",
+    "episode",
+    "env_seed",
+    "agent",
+    "background_agent",
+    "train_episodes",
+    *(f"focal_{c}" for c in FOCAL_COLUMNS),
+    "background_revenue",
+    "market_revenue",
+    *(f"market_orders_{j}" for j in MARKET_TYPES),
+    *(f"market_served_{j}" for j in MARKET_TYPES),
+    "market_service_rate",
+    "market_gini",
+)
+TRAINING_COLUMNS = (
+    "episode",
+    "env_seed",
+    "revenue",
+    "always_accept_revenue",
+    "mean_action",
+    "market_revenue",
+    "market_service_rate",
+)
+
+
+@dataclass
+class MatchRecord:
+    """What a match produced.
+
+    Attributes:
+        match: the match.
+        rows: one ``RESULT_COLUMNS`` row per evaluation day, in day order.
+        training: one ``TRAINING_COLUMNS`` row per training day (empty for a rule).
+        seconds: wall time of the match (not part of the results).
+    """
+
+    match: Match
+    rows: list[dict[str, Any]]
+    training: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def to_json(self) -> str:
+        return json.dumps(
+            {
+                "version": RECORD_VERSION,
+                "match": asdict(self.match),
+                "rows": self.rows,
+                "training": self.training,
+                "seconds": self.seconds,
+            },
+            indent=1,
+            allow_nan=True,
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> MatchRecord:
+        data = json.loads(text)
+        if data.get("version") != RECORD_VERSION:
+            raise ValueError(f"record version {data.get('version')!r}, not {RECORD_VERSION}")
+        return cls(
+            match=Match(**data["match"]),
+            rows=list(data["rows"]),
+            training=list(data.get("training", [])),
+            seconds=float(data.get("seconds", 0.0)),
+        )
+
+
+def play_match(tournament: Tournament, match: Match) -> MatchRecord:
+    """Play one match: the entrant trains in its seat if it learns, then every platform
+    plays ``tournament.eval_episodes`` greedy days.
+
+    The caller sets torch's threads (``backends.init_worker``); the result depends on them for
+    learners, so a tournament fixes them (``Tournament.threads``).
+    """
+    from marketsim.scenario import agent_seed, build_agent, evaluation_seed, make_env
+
+    start = time.perf_counter()
+    scenario = tournament.scenario(match)
+    entrant = tournament.entrants[match.entrant]
+    training: list[dict[str, Any]] = []
+    if entrant.learns:
+        players, training = _train(scenario, match.seat, tournament.threads)
+    else:
+        env = make_env(scenario)
+        players = {
+            p: build_agent(env, p, scenario.platforms[p], agent_seed(match.seed, k))
+            for k, p in enumerate(env.possible_agents)
+        }
+
+    from marketsim.evaluation import play_greedy_day
+
+    env = make_env(scenario)
+    platforms = list(env.possible_agents)
+    seat = platforms.index(match.seat)
+    background = tournament.backgrounds[match.background]
+    rows = []
+    for day in range(tournament.eval_episodes):
+        env_seed = evaluation_seed(match.seed, day)
+        day_rows = play_greedy_day(env, players, env_seed, match.seat)
+        rows.append(
+            {
+                "entrant": match.entrant,
+                "seat": match.seat,
+                "background": match.background,
+                "seed": match.seed,
+                "episode": day,
+                "env_seed": env_seed,
+                "agent": entrant.spec.agent,
+                "background_agent": background.agent,
+                "train_episodes": entrant.train_episodes,
+                **_market_row(day_rows, seat),
+            }
+        )
+    return MatchRecord(match, rows, training, time.perf_counter() - start)
+
+
+def _market_row(day_rows: list[dict[str, Any]], seat: int) -> dict[str, Any]:
+    """The focal platform's and the market's figures of one day (``DayLog.day_rows``)."""
+    mine = day_rows[seat]
+    others = [r for k, r in enumerate(day_rows) if k != seat]
+    first = day_rows[0]  # market-wide columns are the same in every platform's row
+    row: dict[str, Any] = {f"focal_{c}": mine[c] for c in FOCAL_COLUMNS}
+    row["background_revenue"] = float(sum(r["revenue"] for r in others) / max(len(others), 1))
+    row["market_revenue"] = float(sum(r["revenue"] for r in day_rows))
+    for j in MARKET_TYPES:
+        row[f"market_orders_{j}"] = first[f"orders_{j}"]
+    for j in MARKET_TYPES:
+        row[f"market_served_{j}"] = first[f"served_{j}"]
+    row["market_service_rate"] = first["service_rate"]
+    row["market_gini"] = first["gini"]
+    return row
+
+
+def _train(scenario: Any, seat: str, threads: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Train the seat's learner for ``scenario.training.episodes`` days; returns the trained
+    lineup and one training row per day."""
+    from marketsim.runner import REFERENCE_COLUMN, Runner
+
+    training = []
+    with tempfile.TemporaryDirectory(prefix="marketsim-match-") as scratch:
+        runner = Runner(
+            scenario,
+            Path(scratch) / "run",
+            progress=False,
+            threads=threads,
+            checkpoint_every=0,
+            handle_signals=False,
+        )
+        runner.prepare()
+        platforms = list(runner.env.possible_agents)
+        k = platforms.index(seat)
+        for episode in range(scenario.training.episodes):
+            result = runner.play_episode(episode)
+            mine = result.rows[k]
+            training.append(
+                {
+                    "episode": episode,
+                    "env_seed": result.env_seed,
+                    "revenue": mine["revenue"],
+                    "always_accept_revenue": mine[REFERENCE_COLUMN],
+                    "mean_action": float(result.actions[seat].mean()),
+                    "market_revenue": float(sum(r["revenue"] for r in result.rows)),
+                    "market_service_rate": mine["service_rate"],
+                }
+            )
+        return dict(runner.agents), training
+
+
+# --------------------------------------------------------------------------- records
+
+
+def record_path(out_dir: str | Path, match: Match) -> Path:
+    """``<out_dir>/matches/<key>.json``."""
+    return Path(out_dir) / MATCHES_DIR / f"{match.key}.json"
+
+
+def write_record(out_dir: str | Path, record: MatchRecord) -> Path:
+    """Store a finished match: written to a temporary file, fsynced, renamed, and the folder
+    fsynced, so after a crash the record is either whole or absent."""
+    path = record_path(out_dir, record.match)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(record.to_json())
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+    _fsync_dir(path.parent)
+    return path
+
+
+def read_records(out_dir: str | Path, tournament: Tournament) -> dict[Match, MatchRecord]:
+    """The finished matches of ``tournament`` recorded in ``out_dir``, by match.
+
+    A record whose file cannot be read (a half-written temporary file is never one; a file
+    edited by hand may be) is ignored, so its match is played again.
+    """
+    folder = Path(out_dir) / MATCHES_DIR
+    found: dict[Match, MatchRecord] = {}
+    if not folder.is_dir():
+        return found
+    for match in tournament.matches():
+        path = record_path(out_dir, match)
+        if not path.is_file():
+            continue
+        try:
+            record = MatchRecord.from_json(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if record.match == match and len(record.rows) == tournament.eval_episodes:
+            found[match] = record
+    return found
+
+
+def sorted_rows(tournament: Tournament, records: Mapping[Match, MatchRecord]) -> list[dict]:
+    """Every evaluation row, sorted by the matches' order in the file, then by day."""
+    rows = []
+    for match in sorted(records, key=tournament.order):
+        rows.extend(sorted(records[match].rows, key=lambda r: r["episode"]))
+    return rows
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # not possible on every platform (Windows)
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -1,0 +1,349 @@
+"""The run report's section for markets where several platforms learn at once.
+
+``multi_learner_section(run_dir)`` returns Markdown (and writes two PNGs into ``run_dir``)
+answering what the learners did to each other and to the market over training:
+
+- each platform's daily revenue per training episode, against what it earns on the same
+  episode seed in the **all-0.3 market** (every platform ``fixed_ratio`` 0.3, the paper's
+  rivals' policy): the baseline with nobody learning;
+- each platform's mean action (discount ratio) per episode: the learners' from
+  ``actions/<platform>.npy``, the rules' from their parameters;
+- the market's service rate per episode against the all-0.3 market on the same seeds.
+
+The all-0.3 days are played here, one rule-based day per training episode with the run's
+market and ``episode_seed(seed, e)`` (about 0.1 s a day on the full day), so nothing has to
+be added to the run folder. Hook, in ``marketsim.report.write_report`` after the learning
+sections::
+
+    if len(learners) >= 2:
+        from marketsim.tournament.multi import multi_learner_section
+
+        lines += ["", multi_learner_section(run_dir)]
+
+Until then ``python -m marketsim.tournament.multi RUN_DIR`` writes the section into the run's
+``report.md`` (between ``MARKER_BEGIN`` and ``MARKER_END``, replaced on a second call).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marketsim import plots
+
+BASELINE_RATIO = 0.3
+REVENUE_PNG = "multi_learner_revenue.png"
+ACTION_PNG = "multi_learner_action.png"
+MARKER_BEGIN = "<!-- multi-learner section -->"
+MARKER_END = "<!-- /multi-learner section -->"
+
+
+def baseline_days(run_dir: str | Path, episodes: Sequence[int]) -> dict[int, list[dict[str, Any]]]:
+    """Per episode, the day rows (``DayLog.day_rows``, platforms in order) of the all-0.3
+    market on that episode's seed."""
+    import agents
+    from marketsim.evaluation import play_greedy_day
+    from marketsim.runner import CONFIG_FILE
+    from marketsim.scenario import agent_layout, episode_seed, load_scenario, make_env
+
+    scenario = load_scenario(Path(run_dir) / CONFIG_FILE)
+    env = make_env(scenario)
+    players = {
+        p: agents.make(
+            "fixed_ratio",
+            env.observation_space(p),
+            env.action_space(p),
+            layout=agent_layout(env),
+            ratio=BASELINE_RATIO,
+        )
+        for p in env.possible_agents
+    }
+    return {
+        e: play_greedy_day(env, players, episode_seed(scenario.seed, e), scenario.focal)
+        for e in episodes
+    }
+
+
+def multi_learner_section(run_dir: str | Path) -> str:
+    """The Markdown section (heading included) and its figures, for a run folder.
+
+    Raises:
+        FileNotFoundError: ``run_dir`` is not a run folder.
+    """
+    from marketsim.report import read_actions, read_metrics, smooth, smoothing_window
+    from marketsim.runner import read_config
+
+    run_dir = Path(run_dir)
+    config = read_config(run_dir)
+    rows = read_metrics(run_dir)
+    platforms = list(config["platforms"])
+    learners = [p for p in platforms if config["platforms"][p].get("learn")]
+    lines = ["## Several learners at once", ""]
+    episodes = sorted({int(r["episode"]) for r in rows})
+    if not episodes:
+        return "\n".join([*lines, "No training episode finished yet."]) + "\n"
+
+    base = baseline_days(run_dir, episodes)
+    index = {p: k for k, p in enumerate(platforms)}
+    revenue = {p: _series(rows, p, "revenue", episodes) for p in platforms}
+    baseline = {p: np.array([base[e][index[p]]["revenue"] for e in episodes]) for p in platforms}
+    service = _series(rows, platforms[0], "service_rate", episodes)
+    base_service = np.array([base[e][0]["service_rate"] for e in episodes])
+    action = {
+        p: _mean_action(run_dir, config["platforms"][p], p, len(episodes), read_actions)
+        for p in platforms
+    }
+    on_share = {
+        p: _series(rows, p, "option_on", episodes) / _series(rows, p, "online_drivers", episodes)
+        for p in platforms
+    }
+
+    n = len(episodes)
+    window = max(1, min(n // 4, 20)) if n >= 4 else n  # "first" and "last" blocks
+    first, last = slice(0, window), slice(n - window, n)
+    names = ", ".join(f"{p} (`{config['platforms'][p]['agent']}`)" for p in learners)
+    lines.append(
+        f"{len(learners)} platforms learn at the same time: {names}; the others follow their "
+        f"rules. Below, every platform over the {n} training episodes (exploring), against the "
+        f"**all-{BASELINE_RATIO} market**: the same days (episode seeds) with every platform at "
+        f"`fixed_ratio` {BASELINE_RATIO}, nobody learning. First / last: means over the first "
+        f"and last {window} episode(s)."
+    )
+    lines.append("")
+    lines += [
+        "| platform | agent | revenue, first | revenue, last | all-0.3, last | last vs all-0.3 "
+        "| mean action, first | mean action, last | option on, last |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for p in platforms:
+        agent = config["platforms"][p]["agent"] + (", learning" if p in learners else "")
+        own_last = _mean(revenue[p][last])
+        base_last = _mean(baseline[p][last])
+        change = 100.0 * (own_last - base_last) / base_last if base_last else math.nan
+        cells = [
+            f"**{p}**" if p in learners else p,
+            f"`{agent}`",
+            _num(_mean(revenue[p][first])),
+            _num(own_last),
+            _num(base_last),
+            _signed(change, "%"),
+            _num(_mean(action[p][first])),
+            _num(_mean(action[p][last])),
+            _pct(_mean(on_share[p][last])),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    total_last = sum(_mean(revenue[p][last]) for p in platforms)
+    total_base = sum(_mean(baseline[p][last]) for p in platforms)
+    lines += [
+        "",
+        f"The market over the last {window} episode(s): service rate "
+        f"{_pct(_mean(service[last]))} against {_pct(_mean(base_service[last]))} in the "
+        f"all-{BASELINE_RATIO} market on the same days (first {window}: "
+        f"{_pct(_mean(service[first]))}); all platforms' revenue {_num(total_last)} per day "
+        f"against {_num(total_base)}.",
+        "",
+    ]
+
+    smooth_window = smoothing_window(n)
+    x = np.array(episodes) + 1
+    _revenue_figure(
+        run_dir / REVENUE_PNG, x, platforms, learners, revenue, baseline, smooth, smooth_window
+    )
+    _action_figure(
+        run_dir / ACTION_PNG,
+        x,
+        platforms,
+        learners,
+        action,
+        service,
+        base_service,
+        smooth,
+        smooth_window,
+    )
+    lines += [
+        f"![Revenue per platform against the all-0.3 market]({REVENUE_PNG})",
+        "",
+        "Each platform's daily revenue per training episode minus what it earns on the same "
+        f"day in the all-{BASELINE_RATIO} market (points; lines: moving averages over "
+        f"{smooth_window}). Above 0: the platform gains from the learners' policies (its own, "
+        "if it learns); below 0: it loses. Learners are drawn thicker.",
+        "",
+        f"![Mean action per platform and the market's service rate]({ACTION_PNG})",
+        "",
+        "Left: mean discount ratio per episode (learners: the actions played, exploration "
+        "noise included, averaged over intervals and cells; rules: their constant ratio, or "
+        "the share of online drivers with the option on for the threshold rule). Right: the "
+        f"market's service rate (orders served / orders) against the all-{BASELINE_RATIO} "
+        "market on the same days.",
+        "",
+        "Option on: mean drivers with the discount option on / mean online drivers. Revenue "
+        "in fare units per day. Learners are in bold.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_section(run_dir: str | Path) -> Path:
+    """Write ``multi_learner_section`` into the run's ``report.md`` (appended, or replacing
+    the section an earlier call wrote). Returns the report's path."""
+    from marketsim.runner import REPORT_FILE
+
+    path = Path(run_dir) / REPORT_FILE
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    if MARKER_BEGIN in text:
+        head, _, rest = text.partition(MARKER_BEGIN)
+        _, _, tail = rest.partition(MARKER_END)
+        text = head.rstrip() + "\n" + tail.lstrip("\n")
+    section = multi_learner_section(run_dir)
+    text = f"{text.rstrip()}\n\n{MARKER_BEGIN}\n{section.rstrip()}\n{MARKER_END}\n"
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _series(rows: list[dict[str, Any]], platform: str, key: str, episodes: list[int]) -> np.ndarray:
+    by_episode = {int(r["episode"]): r.get(key) for r in rows if r["platform"] == platform}
+    return np.array(
+        [
+            float(v) if isinstance(v, int | float) else math.nan
+            for v in (by_episode.get(e) for e in episodes)
+        ]
+    )
+
+
+def _mean_action(
+    run_dir: Path, cfg: dict[str, Any], platform: str, n: int, read_actions: Any
+) -> np.ndarray:
+    """Per episode, the platform's mean discount ratio (see the figure's caption)."""
+    if cfg.get("learn"):
+        actions = read_actions(run_dir, platform)
+        if actions is not None and len(actions):
+            means = actions.astype(np.float64).reshape(len(actions), -1).mean(axis=1)
+            out = np.full(n, np.nan)
+            out[: min(n, len(means))] = means[:n]
+            return out
+    if cfg["agent"] == "always_accept":
+        return np.ones(n)
+    if cfg["agent"] == "fixed_ratio":
+        return np.full(n, float((cfg.get("params") or {}).get("ratio", BASELINE_RATIO)))
+    from marketsim.report import read_metrics
+
+    rows = read_metrics(run_dir)
+    episodes = sorted({int(r["episode"]) for r in rows})[:n]
+    return _series(rows, platform, "option_on", episodes) / _series(
+        rows, platform, "online_drivers", episodes
+    )
+
+
+def _revenue_figure(
+    path: Path,
+    x: np.ndarray,
+    platforms: list[str],
+    learners: list[str],
+    revenue: dict[str, np.ndarray],
+    baseline: dict[str, np.ndarray],
+    smooth: Any,
+    window: int,
+) -> None:
+    fig = plots.new_figure(9.0, 5.0)
+    ax = fig.add_subplot()
+    for k, p in enumerate(platforms):
+        colour = f"C{k}"
+        width = 2.6 if p in learners else 1.2
+        label = f"{p} (learning)" if p in learners else p
+        # The same day in both markets (common random numbers): the difference removes the
+        # day's demand, which moves every platform's revenue by far more than policies do.
+        gain = revenue[p] - baseline[p]
+        ax.plot(x, gain, "o", color=colour, markersize=2.5, alpha=0.3)
+        ax.plot(x, smooth(gain, window), color=colour, linewidth=width, label=label)
+    ax.axhline(0.0, color="black", linewidth=0.8)
+    ax.set_xlabel("training episode (day)")
+    ax.set_ylabel("revenue minus all-0.3 market's (fare units / day)")
+    ax.set_title(f"Each platform's revenue against the all-{BASELINE_RATIO} market, same days")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    plots.save_figure(fig, path)
+
+
+def _action_figure(
+    path: Path,
+    x: np.ndarray,
+    platforms: list[str],
+    learners: list[str],
+    action: dict[str, np.ndarray],
+    service: np.ndarray,
+    base_service: np.ndarray,
+    smooth: Any,
+    window: int,
+) -> None:
+    fig = plots.new_figure(11.0, 4.2)
+    action_ax, service_ax = fig.subplots(1, 2)
+    for k, p in enumerate(platforms):
+        width = 2.6 if p in learners else 1.2
+        label = f"{p} (learning)" if p in learners else p
+        action_ax.plot(x, action[p], color=f"C{k}", linewidth=width, label=label)
+    action_ax.set_ylim(0, 1.02)
+    action_ax.set_xlabel("training episode (day)")
+    action_ax.set_ylabel("mean discount ratio")
+    action_ax.set_title("Mean action per platform")
+    action_ax.legend(fontsize=8)
+    service_ax.plot(x, service, "o", color="C0", markersize=2.5, alpha=0.35)
+    service_ax.plot(x, smooth(service, window), color="C0", linewidth=2.2, label="this run")
+    service_ax.plot(
+        x,
+        smooth(base_service, window),
+        color="black",
+        linestyle="--",
+        linewidth=1.4,
+        label=f"all-{BASELINE_RATIO} market, same days",
+    )
+    service_ax.set_xlabel("training episode (day)")
+    service_ax.set_ylabel("service rate (served / orders)")
+    service_ax.set_title("The market's service rate")
+    service_ax.legend(fontsize=8)
+    for ax in (action_ax, service_ax):
+        ax.grid(alpha=0.3)
+    plots.save_figure(fig, path)
+
+
+def _mean(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else math.nan
+
+
+def _num(value: float) -> str:
+    if value is None or math.isnan(value):
+        return "–"
+    return f"{value:,.1f}" if abs(value) >= 10 else f"{value:.3g}"
+
+
+def _signed(value: float, unit: str = "") -> str:
+    if math.isnan(value):
+        return "–"
+    return f"{'+' if value >= 0 else '−'}{_num(abs(value))}{unit}"
+
+
+def _pct(value: float) -> str:
+    return "–" if math.isnan(value) else f"{100 * value:.1f}%"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m marketsim.tournament.multi RUN_DIR``: write the section into report.md."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 1:
+        print("usage: python -m marketsim.tournament.multi RUN_DIR", file=sys.stderr)
+        return 2
+    print(f"report: {write_section(args[0])}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

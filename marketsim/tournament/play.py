@@ -1,0 +1,256 @@
+"""Run a tournament into an output folder, resumably, and rebuild its results and report.
+
+The folder (``docs/tournaments.md``):
+
+- ``tournament.yaml``: the resolved tournament, written first. A later run into the same
+  folder must resolve to the same tournament (else ``TournamentError`` naming the first key
+  that differs); it then plays only the matches not yet recorded.
+- ``matches/<entrant>__<seat>__<background>__<seed>.json``: one record per finished match,
+  written atomically (temporary file, fsync, rename) the moment it comes back from a worker,
+  so an interruption loses at most the matches in flight.
+- ``failures/<key>.txt``: the traceback of a match that raised (it is retried next time).
+- ``results.csv``: one row per evaluation day, every recorded match, sorted by the file's
+  order (entrant, seat, background, seed, day); rebuilt from the records at the end.
+- ``report.md``, ``report.html`` and the PNG figures (``marketsim.tournament.report``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import yaml
+
+from marketsim.tournament.backends import run_matches
+from marketsim.tournament.config import (
+    Match,
+    Tournament,
+    TournamentError,
+    differences,
+    load_tournament,
+)
+from marketsim.tournament.matches import (
+    MATCHES_DIR,
+    RESULT_COLUMNS,
+    MatchRecord,
+    read_records,
+    sorted_rows,
+    write_record,
+)
+
+TOURNAMENT_FILE = "tournament.yaml"
+RESULTS_FILE = "results.csv"
+FAILURES_DIR = "failures"
+DEFAULT_OUT = Path("runs") / "tournaments"
+
+
+@dataclass
+class TournamentOutcome:
+    """What ``run_tournament`` did.
+
+    Attributes:
+        out_dir: the output folder.
+        matches: matches in the tournament.
+        recorded_before: matches already recorded when the call started (skipped).
+        played: matches played and recorded by this call.
+        failed: matches that raised (their tracebacks are in ``failures/``).
+        results: ``results.csv``.
+        report: ``report.md``, or None if not written.
+    """
+
+    out_dir: Path
+    matches: int
+    recorded_before: int
+    played: int
+    failed: list[Match] = field(default_factory=list)
+    results: Path | None = None
+    report: Path | None = None
+
+
+def default_out_dir(tournament: Tournament) -> Path:
+    """``runs/tournaments/<name>``: the same each time, so rerunning the command resumes."""
+    return DEFAULT_OUT / tournament.name
+
+
+def run_tournament(
+    tournament: Tournament | str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+    report: bool = True,
+    on_record: Callable[[MatchRecord], None] | None = None,
+) -> TournamentOutcome:
+    """Play every match of a tournament not yet recorded in ``out_dir``, then write
+    ``results.csv`` and the report from all recorded matches.
+
+    Args:
+        tournament: a ``Tournament`` or the path of a tournament file.
+        out_dir: the output folder (default ``runs/tournaments/<name>``).
+        backend: ``"local"`` (process pool) or ``"ray"``.
+        workers: matches at once (default: the cores available).
+        address: Ray only: join the cluster at this address.
+        progress: show a progress bar of matches.
+        report: write ``report.md`` / ``report.html`` at the end.
+        on_record: called after each match is recorded (a test's hook; an exception it
+            raises stops the tournament with the record kept).
+
+    Raises:
+        TournamentError: invalid tournament, or ``out_dir`` holds a different tournament.
+        KeyboardInterrupt: Ctrl-C; the finished matches are recorded and ``results.csv``
+            holds them.
+    """
+    if not isinstance(tournament, Tournament):
+        tournament = load_tournament(tournament)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(tournament)
+    prepare_out_dir(out, tournament)
+
+    records = read_records(out, tournament)
+    before = len(records)
+    pending = [m for m in tournament.matches() if m not in records]
+    outcome = TournamentOutcome(out, len(tournament.matches()), before, 0)
+
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=outcome.matches,
+        initial=before,
+        desc=tournament.name,
+        unit="match",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+
+    def recorded(record: MatchRecord) -> None:
+        write_record(out, record)
+        _clear_failure(out, record.match)
+        records[record.match] = record
+        outcome.played += 1
+        bar.set_postfix_str(f"{record.match.key} {record.seconds:.1f}s", refresh=False)
+        bar.update()
+        if on_record is not None:
+            on_record(record)
+
+    def failed(match: Match, details: str) -> None:
+        folder = out / FAILURES_DIR
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"{match.key}.txt").write_text(details, encoding="utf-8")
+        outcome.failed.append(match)
+        tqdm.write(
+            f"marketsim: match {match.key} failed (see {folder / match.key}.txt)", file=sys.stderr
+        )
+
+    try:
+        run_matches(
+            tournament,
+            pending,
+            recorded,
+            backend=backend,
+            workers=workers,
+            address=address,
+            on_failure=failed,
+        )
+    except BaseException:
+        bar.close()
+        write_results(out, tournament, records)  # what finished, for a look before resuming
+        raise
+    bar.close()
+    outcome.results = write_results(out, tournament, records)
+    if report:
+        from marketsim.tournament.report import write_report
+
+        outcome.report = write_report(out)
+    return outcome
+
+
+def prepare_out_dir(out: Path, tournament: Tournament) -> None:
+    """Create ``out`` with ``tournament.yaml``, or check that it holds this tournament.
+
+    Raises:
+        TournamentError: ``out`` is a file, holds another tournament (the message names the
+            first key that differs), or holds match records without a tournament file.
+    """
+    if out.exists() and not out.is_dir():
+        raise TournamentError("", f"{out} exists and is not a folder")
+    recorded_file = out / TOURNAMENT_FILE
+    mine = tournament.to_dict()
+    if recorded_file.is_file():
+        try:
+            recorded = yaml.safe_load(recorded_file.read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError) as err:
+            raise TournamentError("", f"cannot read {recorded_file}: {err}") from None
+        if not isinstance(recorded, dict):
+            raise TournamentError("", f"{recorded_file} is not a tournament file")
+        found = differences(recorded, mine)
+        if found:
+            where, theirs, given = found[0]
+            others = [path for path, _, _ in found[1:]]
+            more = f" (also {', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
+            raise TournamentError(
+                "",
+                f"{out} holds a different tournament: {where} is {given!r} in the file given, "
+                f"{theirs!r} in {recorded_file}{more if others else ''}; use another --out "
+                "folder, or the recorded file to resume",
+            )
+        return
+    if (out / MATCHES_DIR).is_dir() or (out / RESULTS_FILE).exists():
+        raise TournamentError(
+            "", f"{out} holds tournament results but no {TOURNAMENT_FILE}; use another --out folder"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    header = (
+        f"# Resolved tournament of this folder ({datetime.now():%Y-%m-%d %H:%M:%S}).\n"
+        "# `marketsim tournament FILE --out THIS_DIR` with the same FILE resumes it.\n"
+    )
+    _write_atomic(recorded_file, header + tournament.to_yaml())
+
+
+def write_results(out: Path, tournament: Tournament, records: dict[Match, MatchRecord]) -> Path:
+    """``results.csv`` from the records, sorted (entrant, seat, background, seed, day in the
+    file's order), floats to 12 significant digits; written atomically."""
+    from marketsim.runner import _formatted  # metrics.csv's number format
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(
+        buffer, fieldnames=RESULT_COLUMNS, lineterminator="\n", extrasaction="ignore"
+    )
+    writer.writeheader()
+    writer.writerows(_formatted(r) for r in sorted_rows(tournament, records))
+    path = out / RESULTS_FILE
+    _write_atomic(path, buffer.getvalue())
+    return path
+
+
+def read_results(out: str | Path) -> list[dict]:
+    """The rows of ``results.csv``, numbers parsed (empty cells: NaN)."""
+    path = Path(out) / RESULTS_FILE
+    with open(path, newline="", encoding="utf-8") as fh:
+        return [{k: _cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _cell(text: str) -> object:
+    if text == "":
+        return float("nan")
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _clear_failure(out: Path, match: Match) -> None:
+    (out / FAILURES_DIR / f"{match.key}.txt").unlink(missing_ok=True)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)

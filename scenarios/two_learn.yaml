@@ -1,0 +1,48 @@
+# Two platforms learn at once: platforms 1 and 2 train pi-DDPG side by side, each with its own
+# networks, replay buffer and generators, while platforms 3 to 5 stay at fixed_ratio 0.3. Each
+# learner's market moves as the other learns (a non-stationary opponent), which the paper's
+# single-learner setting does not have.
+#
+#   marketsim run scenarios/two_learn.yaml --episodes 40 --out runs/two_learn
+#
+# docs/tournaments.md ("Several learners at once") shows such a run and what the learners did
+# to each other; docs/two_learn/ holds its report. Keys: docs/scenarios.md.
+
+name: two_learn
+seed: 0
+
+market:
+  profile: beijing
+  horizon: null               # the whole day: 96 intervals of 15 minutes
+
+focal: platform_1
+
+platforms:
+  platform_1:
+    agent: pi_ddpg
+    learn: true
+    params:
+      # Schedules fitted to 40 episodes instead of the paper's 1,000 (as five_platforms.yaml
+      # fits them to 80): exploration ends and beta reaches 1 within the run.
+      noise_decay_episodes: 40
+      per_beta_steps: 3840      # 40 x 96 updates
+  platform_2:
+    agent: pi_ddpg
+    learn: true
+    params:
+      noise_decay_episodes: 40
+      per_beta_steps: 3840
+  default:                    # platforms 3 to 5
+    agent: fixed_ratio
+    params: {ratio: 0.3}
+
+training:
+  # Two learners cost about twice one: ~15-20 s per full-day episode on 2 cores.
+  episodes: 40
+  checkpoint_every: 10
+
+evaluation:
+  episodes: 5
+
+output:
+  dir: runs

@@ -1,0 +1,42 @@
+# Learners against the rules: DDPG and pi-DDPG train in their seat in every match (the other
+# four platforms on the background), then all entrants are evaluated greedily on the same days.
+#
+#   marketsim tournament tournaments/learners_cup.yaml --workers 2     # ~25-30 min on 2 cores
+#
+# 5 entrants x 2 seats x 2 backgrounds x 2 seeds = 40 matches; the 16 learning ones train for
+# 15 full days each (~8-10 s a day with one torch thread). A modest budget: the paper trains
+# for 1,000 days, so read the learners' rows as "after 15 days", not as what they can reach.
+# An interrupted run resumes where it stopped with the same command.
+
+name: learners_cup
+
+market:
+  profile: beijing
+
+entrants:
+  ddpg:
+    agent: ddpg
+    train_episodes: 15          # training days in each of its matches (learn: true implied)
+    params:
+      noise_decay_episodes: 15  # exploration noise reaches 0 within the 15 days
+      per_beta_steps: 1440      # importance-sampling beta reaches 1 after 15 x 96 updates
+  pi_ddpg:
+    agent: pi_ddpg
+    train_episodes: 15
+    params:
+      noise_decay_episodes: 15
+      per_beta_steps: 1440
+  threshold: {agent: threshold}
+  always: {agent: always_accept}
+  fixed_low: {agent: fixed_ratio, params: {ratio: 0.3}}
+
+seats: [platform_1, platform_5]
+
+backgrounds:
+  fixed_low: fixed_low
+  always: always
+
+seeds: [0, 1]
+eval_episodes: 5
+reference: always
+threads: 1                      # torch threads per match; workers x threads <= cores
