@@ -435,8 +435,10 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     import time
 
     data = tiny(seeds=[0, 1, 2])
-    data["market"]["horizon"] = 24
-    data["entrants"]["pi"]["train_episodes"] = 4
+    # Long enough that the tournament is still running when the signal arrives (on a quiet
+    # machine, 24-interval days let all 12 matches finish before it).
+    data["market"]["horizon"] = 96
+    data["entrants"]["pi"]["train_episodes"] = 8
     path = tmp_path / "cup.yaml"
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"
