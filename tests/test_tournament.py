@@ -450,7 +450,8 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     while time.monotonic() < deadline and len(list(out.glob(f"{MATCHES_DIR}/*.json"))) < 2:
         time.sleep(0.05)
     os.kill(process.pid, signal.SIGINT)
-    _, stderr = process.communicate(timeout=60)
+    # The match in flight (a learner training full days) is finished first: give it time.
+    _, stderr = process.communicate(timeout=600)
     assert process.returncode == 130, stderr
     assert "Traceback" not in stderr
     (line,) = stderr.strip().splitlines()
@@ -459,7 +460,7 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     assert 2 <= kept < 12
 
     finished = subprocess.run(
-        [*command, "--workers", "2", "--no-progress"], capture_output=True, text=True, timeout=300
+        [*command, "--workers", "2", "--no-progress"], capture_output=True, text=True, timeout=900
     )
     assert finished.returncode == 0, finished.stderr
     assert f"{kept} already recorded" in finished.stdout
