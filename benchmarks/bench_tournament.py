@@ -8,8 +8,12 @@ workers (the process pool's fork server, or ``ray.init`` and Ray's workers) and 
 ``results.csv``, not the report. The script checks that every configuration wrote the same
 ``results.csv``, byte for byte, and prints a Markdown table for ``docs/performance.md``.
 
+On a shared machine other jobs come and go, so the configurations are run in turn,
+``--repeats`` times, and the table gives each one's median (the load average before each run
+is printed beside it).
+
 Usage: ``.venv/bin/python benchmarks/bench_tournament.py [--horizon 96] [--train-episodes 3]
-[--seeds 2] [--backends local ray] [--workers 1 2]``
+[--seeds 1] [--repeats 3] [--backends local ray] [--workers 1 2]``
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import importlib.util
 import os
 import platform
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -53,9 +58,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizon", type=int, default=None, help="intervals (default: 96)")
     parser.add_argument("--train-episodes", type=int, default=3)
-    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--backends", nargs="+", default=["local", "ray"])
     parser.add_argument("--workers", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
 
     cup = tournament(args.horizon, args.train_episodes, args.seeds)
@@ -68,29 +74,40 @@ def main() -> None:
         f"{available_cores()} cores, load {os.getloadavg()[0]:.1f}, "
         f"{platform.processor() or platform.machine()}"
     )
-    times: dict[tuple[str, int], float] = {}
-    texts: dict[tuple[str, int], str] = {}
+    times: dict[tuple[str, int], list[float]] = {}
+    texts: dict[tuple[str, int, int], str] = {}
     with tempfile.TemporaryDirectory(prefix="bench-tournament-") as scratch:
-        for backend in backends:
-            for workers in args.workers:
-                out = Path(scratch) / f"{backend}-{workers}"
-                start = time.perf_counter()
-                run_tournament(
-                    cup, out, backend=backend, workers=workers, progress=False, report=False
-                )
-                times[(backend, workers)] = time.perf_counter() - start
-                texts[(backend, workers)] = (out / "results.csv").read_text()
-                print(f"  {backend:5s} {workers} worker(s): {times[(backend, workers)]:6.1f} s")
+        for repeat in range(args.repeats):
+            for backend in backends:
+                for workers in args.workers:
+                    out = Path(scratch) / f"{backend}-{workers}-{repeat}"
+                    load = os.getloadavg()[0]
+                    start = time.perf_counter()
+                    run_tournament(
+                        cup, out, backend=backend, workers=workers, progress=False, report=False
+                    )
+                    elapsed = time.perf_counter() - start
+                    times.setdefault((backend, workers), []).append(elapsed)
+                    texts[(backend, workers, repeat)] = (out / "results.csv").read_text()
+                    print(
+                        f"  run {repeat + 1}: {backend:5s} {workers} worker(s): {elapsed:6.1f} s"
+                        f"  (load before: {load:.1f})",
+                        flush=True,
+                    )
     identical = len(set(texts.values())) == 1
     print(f"results.csv identical across all runs: {identical}")
 
-    print("\n| backend | workers | wall time | speed-up vs 1 worker |")
+    print("\n| backend | workers | wall time, median (range) | speed-up vs 1 worker |")
     print("|---|---:|---:|---:|")
     for backend in backends:
-        one = times.get((backend, min(args.workers)))
+        one = statistics.median(times[(backend, min(args.workers))])
         for workers in args.workers:
-            t = times[(backend, workers)]
-            print(f"| {backend} | {workers} | {t:.1f} s | {one / t:.2f}x |")
+            runs = times[(backend, workers)]
+            t = statistics.median(runs)
+            print(
+                f"| {backend} | {workers} | {t:.1f} s ({min(runs):.1f}-{max(runs):.1f}) "
+                f"| {one / t:.2f}x |"
+            )
     if not identical:
         raise SystemExit("results differ between backends or worker counts")
 
