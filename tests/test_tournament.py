@@ -436,9 +436,10 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
 
     data = tiny(seeds=[0, 1, 2])
     # Long enough that the tournament is still running when the signal arrives (on a quiet
-    # machine, 24-interval days let all 12 matches finish before it).
+    # machine, 24-interval days let all 12 matches finish before it): the six learning
+    # matches, played last, take ~15 s each on full days.
     data["market"]["horizon"] = 96
-    data["entrants"]["pi"]["train_episodes"] = 8
+    data["entrants"]["pi"]["train_episodes"] = 3
     path = tmp_path / "cup.yaml"
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"
@@ -450,8 +451,10 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     while time.monotonic() < deadline and len(list(out.glob(f"{MATCHES_DIR}/*.json"))) < 2:
         time.sleep(0.05)
     os.kill(process.pid, signal.SIGINT)
-    # The match in flight (a learner training full days) is finished first: give it time.
+    start = time.monotonic()
     _, stderr = process.communicate(timeout=600)
+    # The matches in flight are abandoned, not finished: the command stops at once.
+    assert time.monotonic() - start < 30
     assert process.returncode == 130, stderr
     assert "Traceback" not in stderr
     (line,) = stderr.strip().splitlines()

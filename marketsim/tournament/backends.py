@@ -178,21 +178,22 @@ def _run_local(
                 else:
                     on_record(record)
     except BaseException:
-        # Ctrl-C, or on_record / failed raised: drop what has not started, stop the workers.
+        # Ctrl-C, or on_record / failed raised: drop what has not started and stop the workers
+        # now; the matches in flight are lost (and replayed by the next run). The processes
+        # are taken before shutdown(), which forgets them.
+        processes = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
-        _terminate(pool)
+        _terminate(processes)
         raise
     pool.shutdown(wait=True)
 
 
-def _terminate(pool: Any) -> None:
-    """Stop a pool's worker processes now (matches in flight are lost; they are replayed on
-    the next run)."""
-    processes = getattr(pool, "_processes", None) or {}
-    for process in list(processes.values()):
+def _terminate(processes: Sequence[Any]) -> None:
+    """Stop worker processes at once (SIGTERM, then wait up to 5 s each)."""
+    for process in processes:
         if process.is_alive():
             process.terminate()
-    for process in list(processes.values()):
+    for process in processes:
         process.join(timeout=5)
 
 
