@@ -29,22 +29,10 @@ from torch.utils.flop_counter import FlopCounterMode
 
 import agents
 from agents.base import ObservationLayout
+from marketsim.env import OBSERVATION_CHANNELS
 from marketsim.grid import HexGrid
 
-CHANNELS = (
-    "idle_on",
-    "idle_off",
-    "orders_1",
-    "orders_2",
-    "orders_3",
-    "last_action",
-    "matched_1",
-    "matched_2",
-    "matched_3",
-    "time_sin",
-    "time_cos",
-    "mask",
-)
+CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 PREFILL = 1_000  # transitions in the buffer before timing (sampling cost barely depends on it)
 
 

@@ -20,22 +20,10 @@ from agents.base import ObservationLayout
 from agents.ddpg import DDPG
 from agents.noise import DecayingGaussianNoise
 from agents.pi_ddpg import PiDDPG
+from marketsim.env import OBSERVATION_CHANNELS
 from marketsim.grid import HexGrid
 
-CHANNELS = (
-    "idle_on",
-    "idle_off",
-    "orders_1",
-    "orders_2",
-    "orders_3",
-    "last_action",
-    "matched_1",
-    "matched_2",
-    "matched_3",
-    "time_sin",
-    "time_cos",
-    "mask",
-)
+CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 LEARNERS = ("ddpg", "pi_ddpg")
 SMALL_GRID = dict(hidden_channels=4, batch_size=8, learning_starts=4, buffer_size=64)
 

@@ -18,22 +18,10 @@ from agents.networks import (
     ObservationScaler,
     init_parameters,
 )
+from marketsim.env import OBSERVATION_CHANNELS
 from marketsim.grid import HEX_KERNEL_MASK, NEIGHBOR_OFFSETS, HexGrid, hex_distance
 
-CHANNELS = (
-    "idle_on",
-    "idle_off",
-    "orders_1",
-    "orders_2",
-    "orders_3",
-    "last_action",
-    "matched_1",
-    "matched_2",
-    "matched_3",
-    "time_sin",
-    "time_cos",
-    "mask",
-)
+CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 
 
 def rand(*shape: int, seed: int = 0) -> torch.Tensor:
