@@ -71,7 +71,9 @@ class PriorityMatcher:
 
     Counts live on the grid's matrix padded by one empty cell on every side and flattened, so
     the cells' neighbours in one direction are a shifted slice of the same array: a round is
-    fifteen array operations on contiguous views, with no gathering.
+    fifteen array operations on contiguous views, with no gathering. The arrays are scratch
+    buffers of the matcher, with their views made once, because at the default market's size
+    creating a view costs about as much as the arithmetic on it.
     """
 
     name = "priority"
@@ -88,16 +90,41 @@ class PriorityMatcher:
         # Every cell lies in [lo, hi); shifting that range by a direction's offset gives the
         # neighbours, and a padded border means no row ever wraps into the next.
         self._lo, self._hi = width + 1, (h + 1) * width - 1
-        self._inner = slice(self._lo, self._hi)
-        self._shifted = [
-            slice(self._lo + di * width + dj, self._hi + di * width + dj)
-            for di, dj in NEIGHBOR_OFFSETS
-        ]
-        self._dst = np.vstack([np.arange(n)[None, :], grid.neighbors.T])  # (7, n)
+        self._width = width
         self.n_directions = len(NEIGHBOR_OFFSETS)
+        self._make_buffers()
+        self._dst = np.vstack([np.arange(n)[None, :], grid.neighbors.T])  # (7, n)
         # Group keys fit int16 on grids of up to 10,922 cells, and numpy sorts int16 stably by
         # radix sort, in linear time.
         self._key_dtype = np.int16 if N_TYPES * n < np.iinfo(np.int16).max else np.int64
+
+    def _make_buffers(self) -> None:
+        """Scratch arrays and their views: orders (type, position), drivers (class, position)
+        and flows (round, substep, position). Positions outside the cells stay zero, since
+        only cells ever hold counts."""
+        inner = slice(self._lo, self._hi)
+        shifted = [
+            slice(self._lo + di * self._width + dj, self._hi + di * self._width + dj)
+            for di, dj in NEIGHBOR_OFFSETS
+        ]
+        n_rounds = 1 + self.n_directions
+        self._o = np.zeros((N_TYPES, self._size), dtype=np.int64)
+        self._d = np.zeros((2, self._size), dtype=np.int64)
+        self._flow = np.zeros((n_rounds, len(SUBSTEPS), self._size), dtype=np.int64)
+        self._orders_in = tuple(self._o[:, inner])
+        # Drivers as seen from every cell: 0 its own, 1 + k its neighbour in direction k.
+        self._drivers_at = [tuple(self._d[:, sl]) for sl in [inner, *shifted]]
+        self._flows_of = [tuple(self._flow[r][:, inner]) for r in range(n_rounds)]
+
+    _BUFFERS = ("_o", "_d", "_flow", "_orders_in", "_drivers_at", "_flows_of")
+
+    def __getstate__(self) -> dict:
+        # Views do not survive pickling or deep copies (SuperSuit, Ray): rebuild them instead.
+        return {k: v for k, v in self.__dict__.items() if k not in self._BUFFERS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_buffers()
 
     def round_order(self, rng: np.random.Generator) -> np.ndarray:
         """The shuffled direction order of one interval (drawn first from ``rng``)."""
@@ -117,31 +144,31 @@ class PriorityMatcher:
             (flow, dst): flow[r, s, c] orders of cell c matched in round r (0: own cell) and
             substep s (``SUBSTEPS``) with drivers of cell dst[r, c] (-1 where no neighbour).
         """
-        n_rounds = 1 + len(directions)
-        o = np.zeros((N_TYPES, self._size), dtype=np.int64)
-        d = np.zeros((2, self._size), dtype=np.int64)
+        o, d, flow = self._o, self._d, self._flow
         o[:, self._flat] = orders.T
         d[:, self._flat] = drivers.T
-        flow = np.zeros((n_rounds, len(SUBSTEPS), self._size), dtype=np.int64)
-        inner = self._inner
-        self._round(o, d, inner, inner, flow[0])
-        if o.any() and d.any():  # else no neighbour round can match anything
+        self._round(self._orders_in, self._drivers_at[0], self._flows_of[0])
+        if o.any() and d.any():
             for r, direction in enumerate(directions, start=1):
-                self._round(o, d, inner, self._shifted[direction], flow[r])
+                self._round(self._orders_in, self._drivers_at[1 + direction], self._flows_of[r])
+        else:  # no neighbour round can match anything
+            flow[1:] = 0
         cells = flow[:, :, self._flat]
         dst = self._dst[np.concatenate(([0], np.asarray(directions) + 1))]
         return cells, dst
 
     @staticmethod
-    def _round(o: np.ndarray, d: np.ndarray, src: slice, to: slice, out: np.ndarray) -> None:
-        """One round of the priority sequence: orders of ``src`` cells, drivers of ``to``.
+    def _round(orders: tuple, drivers: tuple, out: tuple) -> None:
+        """One round of the priority sequence, in place on views of the scratch buffers.
 
-        ``src`` and ``to`` are slices of the flat padded matrix, so every name below is a view
-        and the updates land in ``o`` and ``d`` directly.
+        Args:
+            orders: views (type 1, type 2, type 3) of the orders left in the round's cells.
+            drivers: views (OFF, ON) of the drivers left where those cells look this round.
+            out: views, one per substep of ``SUBSTEPS``, that receive the matched counts.
         """
-        o1, o2, o3 = o[0, src], o[1, src], o[2, src]
-        off, on = d[OFF, to], d[ON, to]
-        f1, f2off, f2on, f3off, f3on = out[:, src]
+        o1, o2, o3 = orders
+        off, on = drivers
+        f1, f2off, f2on, f3off, f3on = out
         np.minimum(o1, on, out=f1)  # type 1: option-on drivers only
         on -= f1
         o1 -= f1

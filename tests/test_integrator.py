@@ -37,6 +37,8 @@ What the round semantics guarantee (derived from the rule, and checked below):
 
 from __future__ import annotations
 
+import copy
+import pickle
 from types import SimpleNamespace
 
 import numpy as np
@@ -295,6 +297,24 @@ def test_flows_counts_by_hand() -> None:
     np.testing.assert_array_equal(dst[0], np.arange(7))
     for k, d in enumerate(directions, start=1):
         np.testing.assert_array_equal(dst[k], GRID1.neighbors[:, d])
+
+
+def test_flows_reuse_scratch_buffers_safely() -> None:
+    # The matcher keeps scratch buffers between calls: later calls, a call after one that
+    # matched nothing, and copies made by pickling (SuperSuit, Ray) give a fresh matcher's
+    # answer.
+    rng = np.random.default_rng(3)
+    matcher = PriorityMatcher(GRID1)
+    for _ in range(5):
+        orders, drivers = rng.integers(0, 4, (7, 3)), rng.integers(0, 4, (7, 2))
+        directions = rng.permutation(6)
+        expected, expected_dst = PriorityMatcher(GRID1).flows(orders, drivers, directions)
+        clones = (copy.deepcopy(matcher), pickle.loads(pickle.dumps(matcher)))
+        for m in (matcher, *clones):
+            flow, dst = m.flows(orders, drivers, directions)
+            np.testing.assert_array_equal(flow, expected)
+            np.testing.assert_array_equal(dst, expected_dst)
+        matcher.flows(orders, np.zeros_like(drivers), directions)  # skips the neighbour rounds
 
 
 # --- 2. against the reference matcher -------------------------------------------------------
