@@ -22,7 +22,6 @@ working directory of the run. The schema, with every default and range, is in
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -32,6 +31,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
+from marketsim.fields import (
+    ScenarioError,
+    StrictLoader,
+    as_bool,
+    as_int,
+    as_mapping,
+    as_number,
+    as_str,
+    unknown_message,
+)
+
 if TYPE_CHECKING:  # the env imports heavy modules; scenario.py stays importable without it
     from marketsim.env import MarketEnv
 
@@ -39,23 +49,6 @@ DEFAULT_PROFILE = "beijing"
 DEFAULT_MATCHING = "priority"
 DEFAULT_ENTRY = "default"  # the ``platforms`` entry applied to every platform not listed
 TYPE3_BILLING = ("discount", "standard")
-
-
-class ScenarioError(ValueError):
-    """An invalid scenario. ``str(err)`` is ``"<dotted field path>: <problem>"``.
-
-    Attributes:
-        field: dotted path of the bad field (``platforms.platform_2.params.ratio``); empty when
-            the problem concerns the whole file (missing file, YAML syntax).
-        problem: what is wrong, without the path.
-        file: the scenario file, when known.
-    """
-
-    def __init__(self, field: str, problem: str, file: str | Path | None = None) -> None:
-        self.field = field
-        self.problem = problem
-        self.file = None if file is None else Path(file)
-        super().__init__(f"{field}: {problem}" if field else problem)
 
 
 # --------------------------------------------------------------------------- configuration
@@ -252,7 +245,7 @@ def load_scenario(path: str | Path) -> Scenario:
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError("", f"cannot read scenario file {path}: {err}", path) from None
     try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+        data = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
@@ -349,118 +342,16 @@ def build_agent(
 # --------------------------------------------------------------------------- parsing
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """A SafeLoader that rejects duplicate keys, which PyYAML would silently overwrite."""
-
-
-def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    loader.flatten_mapping(node)
-    seen: dict[Any, Any] = {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        try:
-            duplicate = key in seen
-        except TypeError:  # unhashable key (a list): let the schema check reject it
-            duplicate = False
-        if duplicate:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r}", key_node.start_mark
-            )
-        seen[key] = loader.construct_object(value_node, deep=deep)
-    return seen
-
-
-_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-
-
-def _type_name(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return f"a boolean ({str(value).lower()})"
-    if isinstance(value, int):
-        return f"an integer ({value})"
-    if isinstance(value, float):
-        return f"a number ({value})"
-    if isinstance(value, str):
-        return f"a string ({value!r})"
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, dict):
-        return "a mapping"
-    return type(value).__name__
-
-
-def _mapping(value: Any, path: str, known: tuple[str, ...] | None = None) -> dict[str, Any]:
-    """``value`` as a mapping with string keys; unknown keys are an error if ``known`` is given.
-
-    ``null`` (a key written with nothing after it) is an empty mapping.
-    """
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise ScenarioError(path or "(top level)", f"must be a mapping, got {_type_name(value)}")
-    for key in value:
-        if not isinstance(key, str):
-            raise ScenarioError(
-                _join(path, str(key)), f"keys must be strings, got {_type_name(key)}"
-            )
-        if known is not None and key not in known:
-            raise ScenarioError(_join(path, key), _unknown(key, known, "key"))
-    return value
-
-
-def _unknown(key: str, known: tuple[str, ...] | list[str], what: str) -> str:
-    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
-    listing = ", ".join(known) if known else "none"
-    return f"unknown {what} {key!r}{hint} (known: {listing})"
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-def _int(value: Any, path: str, *, minimum: int | None = None) -> int:
-    # bool is a subclass of int in Python; in a config, `true` for a count is a mistake.
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(path, f"must be an integer, got {_type_name(value)}")
-    if minimum is not None and value < minimum:
-        raise ScenarioError(path, f"must be >= {minimum}, got {value}")
-    return value
-
-
-def _number(value: Any, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(path, f"must be a number, got {_type_name(value)}")
-    value = float(value)
-    if not np.isfinite(value):
-        raise ScenarioError(path, f"must be finite, got {value}")
-    return value
-
-
-def _bool(value: Any, path: str) -> bool:
-    if not isinstance(value, bool):
-        raise ScenarioError(path, f"must be true or false, got {_type_name(value)}")
-    return value
-
-
-def _str(value: Any, path: str) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise ScenarioError(path, f"must be a non-empty string, got {_type_name(value)}")
-    return value
-
-
 def _known(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(cls) if f.name != "source")
 
 
 def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> Scenario:
-    top = _mapping(data, "", _known(Scenario))
-    name = _str(top["name"], "name") if "name" in top else (default_name or "scenario")
+    top = as_mapping(data, "", _known(Scenario))
+    name = as_str(top["name"], "name") if "name" in top else (default_name or "scenario")
     if "/" in name or "\\" in name or name in (".", ".."):
         raise ScenarioError("name", f"must not contain path separators, got {name!r}")
-    seed = _int(top.get("seed", 0), "seed", minimum=0)
+    seed = as_int(top.get("seed", 0), "seed", minimum=0)
     market = _parse_market(top.get("market", {}), base_dir)
     training = _parse_counts(top.get("training", {}), "training", TrainingConfig)
     evaluation = _parse_counts(top.get("evaluation", {}), "evaluation", EvaluationConfig)
@@ -476,9 +367,9 @@ def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> 
         )
     platforms = _parse_platforms(top["platforms"], possible, env, base_dir, seed)
 
-    focal = _str(top["focal"], "focal") if "focal" in top else possible[0]
+    focal = as_str(top["focal"], "focal") if "focal" in top else possible[0]
     if focal not in platforms:
-        raise ScenarioError("focal", _unknown(focal, list(platforms), "platform"))
+        raise ScenarioError("focal", unknown_message(focal, list(platforms), "platform"))
     return Scenario(
         name=name,
         seed=seed,
@@ -493,19 +384,19 @@ def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> 
 
 
 def _parse_market(value: Any, base_dir: Path) -> MarketConfig:
-    section = _mapping(value, "market", _known(MarketConfig))
+    section = as_mapping(value, "market", _known(MarketConfig))
     profile = _parse_profile(section.get("profile", DEFAULT_PROFILE), base_dir)
     horizon = section.get("horizon")
     if horizon is not None:
-        horizon = _int(horizon, "market.horizon", minimum=1)
-    matching = _str(section.get("matching", DEFAULT_MATCHING), "market.matching")
-    patience = _int(section.get("patience", 1), "market.patience", minimum=1)
+        horizon = as_int(horizon, "market.horizon", minimum=1)
+    matching = as_str(section.get("matching", DEFAULT_MATCHING), "market.matching")
+    patience = as_int(section.get("patience", 1), "market.patience", minimum=1)
     fares = _parse_fares(section.get("fares", {}))
     return MarketConfig(profile, horizon, matching, patience, fares)
 
 
 def _parse_profile(value: Any, base_dir: Path) -> str:
-    profile = _str(value, "market.profile")
+    profile = as_str(value, "market.profile")
     builtin = _builtin_profiles()
     if profile in builtin:
         return profile
@@ -513,7 +404,7 @@ def _parse_profile(value: Any, base_dir: Path) -> str:
     if not looks_like_path:
         raise ScenarioError(
             "market.profile",
-            _unknown(profile, list(builtin), "built-in profile")
+            unknown_message(profile, list(builtin), "built-in profile")
             + "; or give the path of a profile .npz file",
         )
     path = (base_dir / Path(profile).expanduser()).resolve()
@@ -536,20 +427,20 @@ def _builtin_profiles() -> tuple[str, ...]:
 
 
 def _parse_fares(value: Any) -> FaresConfig:
-    section = _mapping(value, "market.fares", _known(FaresConfig))
+    section = as_mapping(value, "market.fares", _known(FaresConfig))
     given: dict[str, Any] = {}
     for key in ("base", "per_distance"):
         if key in section:
-            given[key] = _number(section[key], f"market.fares.{key}")
+            given[key] = as_number(section[key], f"market.fares.{key}")
             if given[key] <= 0:
                 raise ScenarioError(f"market.fares.{key}", f"must be > 0, got {given[key]}")
     if "discount_factor" in section:
-        factor = _number(section["discount_factor"], "market.fares.discount_factor")
+        factor = as_number(section["discount_factor"], "market.fares.discount_factor")
         if not 0.0 < factor <= 1.0:
             raise ScenarioError("market.fares.discount_factor", f"must lie in (0, 1], got {factor}")
         given["discount_factor"] = factor
     if "type3_on_billing" in section:
-        billing = _str(section["type3_on_billing"], "market.fares.type3_on_billing")
+        billing = as_str(section["type3_on_billing"], "market.fares.type3_on_billing")
         if billing not in TYPE3_BILLING:
             raise ScenarioError(
                 "market.fares.type3_on_billing",
@@ -560,18 +451,18 @@ def _parse_fares(value: Any) -> FaresConfig:
 
 
 def _parse_counts(value: Any, path: str, cls: type) -> Any:
-    section = _mapping(value, path, _known(cls))
+    section = as_mapping(value, path, _known(cls))
     defaults = cls()
     counts = {
-        key: _int(section.get(key, getattr(defaults, key)), f"{path}.{key}", minimum=0)
+        key: as_int(section.get(key, getattr(defaults, key)), f"{path}.{key}", minimum=0)
         for key in _known(cls)
     }
     return cls(**counts)
 
 
 def _parse_output(value: Any) -> OutputConfig:
-    section = _mapping(value, "output", _known(OutputConfig))
-    return OutputConfig(dir=_str(section.get("dir", OutputConfig.dir), "output.dir"))
+    section = as_mapping(value, "output", _known(OutputConfig))
+    return OutputConfig(dir=as_str(section.get("dir", OutputConfig.dir), "output.dir"))
 
 
 def _env_kwargs(market: MarketConfig) -> dict[str, Any]:
@@ -613,12 +504,12 @@ def _build_env(market: MarketConfig) -> Any:
 def _parse_platforms(
     value: Any, possible: tuple[str, ...], env: Any, base_dir: Path, seed: int
 ) -> dict[str, PlatformConfig]:
-    section = _mapping(value, "platforms")
+    section = as_mapping(value, "platforms")
     for key in section:
         if key not in possible and key != DEFAULT_ENTRY:
             raise ScenarioError(
                 f"platforms.{key}",
-                _unknown(key, possible, "platform") + f", or {DEFAULT_ENTRY!r} for the rest",
+                unknown_message(key, possible, "platform") + f", or {DEFAULT_ENTRY!r} for the rest",
             )
     missing = [p for p in possible if p not in section]
     if missing and DEFAULT_ENTRY not in section:
@@ -639,14 +530,14 @@ def _parse_platforms(
 def _parse_platform(value: Any, path: str, base_dir: Path) -> PlatformConfig:
     import agents
 
-    entry = _mapping(value, path, _known(PlatformConfig))
+    entry = as_mapping(value, path, _known(PlatformConfig))
     if "agent" not in entry:
         raise ScenarioError(f"{path}.agent", f"missing; known kinds: {', '.join(agents.kinds())}")
-    kind = _str(entry["agent"], f"{path}.agent")
+    kind = as_str(entry["agent"], f"{path}.agent")
     if kind not in agents.kinds():
-        raise ScenarioError(f"{path}.agent", _unknown(kind, agents.kinds(), "agent kind"))
+        raise ScenarioError(f"{path}.agent", unknown_message(kind, agents.kinds(), "agent kind"))
     params = _parse_params(entry.get("params", {}), f"{path}.params", kind)
-    learn = _bool(entry.get("learn", False), f"{path}.learn")
+    learn = as_bool(entry.get("learn", False), f"{path}.learn")
     if learn and not agents.agent_class(kind).learns:
         learners = [k for k in agents.kinds() if agents.agent_class(k).learns]
         raise ScenarioError(
@@ -656,7 +547,9 @@ def _parse_platform(value: Any, path: str, base_dir: Path) -> PlatformConfig:
         )
     checkpoint = entry.get("checkpoint")
     if checkpoint is not None:
-        resolved = (base_dir / Path(_str(checkpoint, f"{path}.checkpoint")).expanduser()).resolve()
+        resolved = (
+            base_dir / Path(as_str(checkpoint, f"{path}.checkpoint")).expanduser()
+        ).resolve()
         if not resolved.exists():
             raise ScenarioError(f"{path}.checkpoint", f"checkpoint not found: {resolved}")
         checkpoint = str(resolved)
@@ -665,10 +558,10 @@ def _parse_platform(value: Any, path: str, base_dir: Path) -> PlatformConfig:
 
 # Values a parameter may take, judged by the type of its default in the agent's constructor.
 _PARAM_CHECKS: tuple[tuple[type, Callable[[Any, str], Any]], ...] = (
-    (bool, _bool),
-    (int, _int),
-    (float, _number),
-    (str, _str),
+    (bool, as_bool),
+    (int, as_int),
+    (float, as_number),
+    (str, as_str),
 )
 
 
@@ -677,7 +570,7 @@ def _parse_params(value: Any, path: str, kind: str) -> dict[str, Any]:
 
     defaults = agents.param_defaults(kind)
     names = tuple(defaults)
-    given = _mapping(value, path, names)
+    given = as_mapping(value, path, names)
     params: dict[str, Any] = {}
     for name in names:
         default = defaults[name]

@@ -40,6 +40,14 @@ from typing import Any
 
 import yaml
 
+from marketsim.fields import (  # the scenario's field checkers: one wording for both files
+    StrictLoader,
+    as_int,
+    as_mapping,
+    as_str,
+    type_name,
+    unknown_message,
+)
 from marketsim.scenario import (
     DEFAULT_ENTRY,
     EvaluationConfig,
@@ -48,12 +56,6 @@ from marketsim.scenario import (
     Scenario,
     ScenarioError,
     TrainingConfig,
-    _int,  # the scenario's field checkers: one wording for both kinds of file
-    _mapping,
-    _str,
-    _StrictLoader,  # rejects duplicate keys, which PyYAML would silently overwrite
-    _type_name,
-    _unknown,
 )
 
 # Characters of entrant and background names: they name files (matches/<key>.json).
@@ -282,7 +284,7 @@ def load_tournament(path: str | Path) -> Tournament:
     except (OSError, UnicodeDecodeError) as err:
         raise TournamentError("", f"cannot read tournament file {path}: {err}", path) from None
     try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+        data = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
@@ -315,8 +317,8 @@ def differences(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str, A
 
 
 def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> Tournament:
-    top = _mapping(data, "", TOP_KEYS)
-    name = _str(top["name"], "name") if "name" in top else (default_name or "tournament")
+    top = as_mapping(data, "", TOP_KEYS)
+    name = as_str(top["name"], "name") if "name" in top else (default_name or "tournament")
     if not NAME_PATTERN.match(name):
         raise TournamentError("name", f"letters, digits, '_', '.', '-' only, got {name!r}")
 
@@ -331,16 +333,18 @@ def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> 
     # The cheap checks first: building the entrants' agents may import torch.
     seats = _parse_names(top["seats"], "seats", possible, "platform")
     seeds = _parse_seeds(top["seeds"])
-    eval_episodes = _int(
+    eval_episodes = as_int(
         top.get("eval_episodes", EVAL_EPISODES_DEFAULT), "eval_episodes", minimum=1
     )
-    threads = _int(top.get("threads", THREADS_DEFAULT), "threads", minimum=1)
+    threads = as_int(top.get("threads", THREADS_DEFAULT), "threads", minimum=1)
     entrants = _parse_entrants(top["entrants"], market, possible, base_dir)
     backgrounds = _parse_backgrounds(top["backgrounds"], entrants, market, possible, base_dir)
     if "reference" in top:
-        reference = _str(top["reference"], "reference")
+        reference = as_str(top["reference"], "reference")
         if reference not in entrants:
-            raise TournamentError("reference", _unknown(reference, list(entrants), "entrant"))
+            raise TournamentError(
+                "reference", unknown_message(reference, list(entrants), "entrant")
+            )
     else:
         reference = _default_reference(entrants)
     return Tournament(
@@ -380,15 +384,15 @@ def _market_section(market: MarketConfig) -> dict[str, Any]:
 def _parse_entrants(
     value: Any, market: MarketConfig, possible: tuple[str, ...], base_dir: Path
 ) -> dict[str, Entrant]:
-    section = _mapping(value, "entrants")
+    section = as_mapping(value, "entrants")
     if not section:
         raise TournamentError("entrants", "must name at least one entrant")
     entrants = {}
     for name, raw in section.items():
         path = f"entrants.{name}"
         _check_name(name, path)
-        entry = _mapping(raw, path, ENTRANT_KEYS)
-        train = _int(entry.get("train_episodes", 0), f"{path}.train_episodes", minimum=0)
+        entry = as_mapping(raw, path, ENTRANT_KEYS)
+        train = as_int(entry.get("train_episodes", 0), f"{path}.train_episodes", minimum=0)
         spec = {k: v for k, v in entry.items() if k != "train_episodes"}
         if "learn" not in spec:  # train_episodes says a learner learns, unless told otherwise
             spec["learn"] = train > 0 and _is_learner(entry.get("agent"))
@@ -444,7 +448,7 @@ def _parse_backgrounds(
     if isinstance(value, list):  # shorthand: a list of entrant names
         names = _parse_names(value, "backgrounds", tuple(entrants), "entrant")
         value = dict(zip(names, names, strict=True))
-    section = _mapping(value, "backgrounds")
+    section = as_mapping(value, "backgrounds")
     if not section:
         raise TournamentError("backgrounds", "must name at least one background")
     backgrounds = {}
@@ -453,7 +457,7 @@ def _parse_backgrounds(
         _check_name(name, path)
         if isinstance(raw, str):  # the name of an entrant: play its policy, without learning
             if raw not in entrants:
-                raise TournamentError(path, _unknown(raw, list(entrants), "entrant"))
+                raise TournamentError(path, unknown_message(raw, list(entrants), "entrant"))
             entrant = entrants[raw]
             if entrant.learns:
                 raise TournamentError(
@@ -463,7 +467,7 @@ def _parse_backgrounds(
                 )
             backgrounds[name] = entrant.spec
             continue
-        entry = _mapping(raw, path, SPEC_KEYS)
+        entry = as_mapping(raw, path, SPEC_KEYS)
         if entry.get("learn") is True:
             raise TournamentError(
                 f"{path}.learn", "backgrounds do not learn in a tournament (only the entrant does)"
@@ -474,15 +478,15 @@ def _parse_backgrounds(
 
 def _parse_names(value: Any, path: str, known: tuple[str, ...], what: str) -> tuple[str, ...]:
     if not isinstance(value, list):
-        raise TournamentError(path, f"must be a list, got {_type_name(value)}")
+        raise TournamentError(path, f"must be a list, got {type_name(value)}")
     if not value:
         raise TournamentError(path, f"must list at least one {what}")
     names: list[str] = []
     for k, item in enumerate(value):
         where = f"{path}[{k}]"
-        item = _str(item, where)
+        item = as_str(item, where)
         if item not in known:
-            raise TournamentError(where, _unknown(item, list(known), what))
+            raise TournamentError(where, unknown_message(item, list(known), what))
         if item in names:
             raise TournamentError(where, f"{item!r} is listed twice")
         names.append(item)
@@ -491,12 +495,12 @@ def _parse_names(value: Any, path: str, known: tuple[str, ...], what: str) -> tu
 
 def _parse_seeds(value: Any) -> tuple[int, ...]:
     if not isinstance(value, list):
-        raise TournamentError("seeds", f"must be a list of integers, got {_type_name(value)}")
+        raise TournamentError("seeds", f"must be a list of integers, got {type_name(value)}")
     if not value:
         raise TournamentError("seeds", "must list at least one seed")
     seeds: list[int] = []
     for k, item in enumerate(value):
-        seed = _int(item, f"seeds[{k}]", minimum=0)
+        seed = as_int(item, f"seeds[{k}]", minimum=0)
         if seed in seeds:
             raise TournamentError(f"seeds[{k}]", f"duplicate seed {seed}")
         seeds.append(seed)
