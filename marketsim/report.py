@@ -146,6 +146,10 @@ def write_report(run_dir: str | Path) -> Path:
             "above is the measure of the trained policy.",
         ]
         lines += _learning_sections(run_dir, rows, learners, traces)
+        if len(learners) >= 2:
+            from marketsim.tournament.multi import multi_learner_section
+
+            lines += ["", multi_learner_section(run_dir).rstrip()]
 
     lines += ["", "## Daily revenue over episodes", ""]
     _revenue_figure(run_dir / REVENUE_PNG, config, rows, order)

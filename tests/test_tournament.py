@@ -421,6 +421,13 @@ def test_multi_learner_section_against_the_all_03_market(tmp_path: Path) -> None
     service = np.mean([r["service_rate"] for r in rows if r["platform"] == "platform_1"])
     assert f"against {100 * service:.1f}% in the all-0.3 market" in text
 
+    # The run report carries the section for two learners, and not for one.
+    from marketsim.report import write_report
+
+    report = write_report(run).read_text(encoding="utf-8")
+    assert report.count("## Several learners at once") == 1
+    assert "## Several learners at once" not in write_report(base).read_text(encoding="utf-8")
+
 
 def _fmt(value: float) -> str:
     return f"{value:,.1f}" if abs(value) >= 10 else f"{value:.3g}"

@@ -12,22 +12,13 @@ answering what the learners did to each other and to the market over training:
 
 The all-0.3 days are played here, one rule-based day per training episode with the run's
 market and ``episode_seed(seed, e)`` (about 0.1 s a day on the full day), so nothing has to
-be added to the run folder. Hook, in ``marketsim.report.write_report`` after the learning
-sections::
-
-    if len(learners) >= 2:
-        from marketsim.tournament.multi import multi_learner_section
-
-        lines += ["", multi_learner_section(run_dir)]
-
-Until then ``python -m marketsim.tournament.multi RUN_DIR`` writes the section into the run's
-``report.md`` (between ``MARKER_BEGIN`` and ``MARKER_END``, replaced on a second call).
+be added to the run folder. ``marketsim.report.write_report`` includes the section for every
+run with two or more learning platforms.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,8 +30,6 @@ from marketsim import plots
 BASELINE_RATIO = 0.3
 REVENUE_PNG = "multi_learner_revenue.png"
 ACTION_PNG = "multi_learner_action.png"
-MARKER_BEGIN = "<!-- multi-learner section -->"
-MARKER_END = "<!-- /multi-learner section -->"
 
 
 def baseline_days(run_dir: str | Path, episodes: Sequence[int]) -> dict[int, list[dict[str, Any]]]:
@@ -187,25 +176,6 @@ def multi_learner_section(run_dir: str | Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_section(run_dir: str | Path) -> Path:
-    """Write ``multi_learner_section`` into the run's ``report.md`` (appended, or replacing
-    the section an earlier call wrote). Returns the report's path."""
-    from marketsim.runner import REPORT_FILE
-
-    path = Path(run_dir) / REPORT_FILE
-    text = path.read_text(encoding="utf-8") if path.exists() else ""
-    if MARKER_BEGIN in text:
-        head, _, rest = text.partition(MARKER_BEGIN)
-        _, _, tail = rest.partition(MARKER_END)
-        text = head.rstrip() + "\n" + tail.lstrip("\n")
-    section = multi_learner_section(run_dir)
-    text = f"{text.rstrip()}\n\n{MARKER_BEGIN}\n{section.rstrip()}\n{MARKER_END}\n"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-    return path
-
-
 # --------------------------------------------------------------------------- helpers
 
 
@@ -333,17 +303,3 @@ def _signed(value: float, unit: str = "") -> str:
 
 def _pct(value: float) -> str:
     return "–" if math.isnan(value) else f"{100 * value:.1f}%"
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m marketsim.tournament.multi RUN_DIR``: write the section into report.md."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) != 1:
-        print("usage: python -m marketsim.tournament.multi RUN_DIR", file=sys.stderr)
-        return 2
-    print(f"report: {write_section(args[0])}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
