@@ -36,6 +36,7 @@ from tqdm import tqdm
 from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
 from marketsim.runner import (
     CONFIG_FILE,
+    DAY_COLUMNS,
     EVALUATION_FILE,
     DayLog,
     _formatted,
@@ -53,28 +54,6 @@ COMPARATORS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("threshold", "threshold", {}),
 )
 OWN_POLICY = {True: "trained", False: "scenario"}  # label of the seat's own agent, by `learn`
-# The seat's day figures, as metrics.csv's columns of the same names.
-DAY_COLUMNS = (
-    "revenue",
-    "revenue_standard",
-    "revenue_discount",
-    "matched_1",
-    "matched_2",
-    "matched_3",
-    "idle_drivers",
-    "option_on",
-    "online_drivers",
-    "match_rate",
-    "share",
-    "orders_1",
-    "orders_2",
-    "orders_3",
-    "served_1",
-    "served_2",
-    "served_3",
-    "service_rate",
-    "gini",
-)
 EVALUATION_COLUMNS = (
     "seat",
     "policy",

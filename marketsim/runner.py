@@ -100,14 +100,8 @@ REFERENCE_AGENT = "always_accept"
 # (OpenMP threads wait for each other); docs/training.md has the measurements.
 DEFAULT_THREADS = 1
 
-# Columns every row has, in order; agents' statistics follow, in the order they first appear.
-METRIC_COLUMNS = (
-    "episode",
-    "platform",
-    "agent",
-    "learn",
-    "env_seed",
-    "reward",
+# A platform's figures for one day (``DayLog.day_rows``): metrics.csv's and evaluation.csv's.
+DAY_COLUMNS = (
     "revenue",
     "revenue_standard",
     "revenue_discount",
@@ -128,6 +122,8 @@ METRIC_COLUMNS = (
     "service_rate",
     "gini",
 )
+# Columns every row has, in order; agents' statistics follow, in the order they first appear.
+METRIC_COLUMNS = ("episode", "platform", "agent", "learn", "env_seed", "reward", *DAY_COLUMNS)
 # Per-platform infos summed over the day.
 SUMMED = (
     "revenue",
