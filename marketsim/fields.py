@@ -140,3 +140,35 @@ def as_str(value: Any, path: str) -> str:
     if not isinstance(value, str) or not value.strip():
         raise ScenarioError(path, f"must be a non-empty string, got {type_name(value)}")
     return value
+
+
+def read_yaml(path: Path, what: str, error: type[ScenarioError] | Any = ScenarioError) -> Any:
+    """The parsed content of the YAML file ``path`` (``{}`` for an empty file).
+
+    Args:
+        path: the file.
+        what: what the file is, for messages (``"scenario"``, ``"tournament"``).
+        error: the exception class to raise, called as ``error("", problem, path)``.
+
+    Raises:
+        error: the file is missing, a folder, unreadable, or not valid YAML (with the line and
+            column), or holds a duplicate key.
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error("", f"{what} file not found: {path}", path) from None
+    except IsADirectoryError:
+        raise error("", f"{what} path is a folder, not a file: {path}", path) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise error("", f"cannot read {what} file {path}: {err}", path) from None
+    try:
+        data = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = " ".join(str(s) for s in (err.context, err.problem) if s)
+        raise error("", f"{path}: invalid YAML at {where}{problem}", path) from None
+    except yaml.YAMLError as err:
+        raise error("", f"{path}: invalid YAML: {err}", path) from None
+    return {} if data is None else data

@@ -33,12 +33,12 @@ import yaml
 
 from marketsim.fields import (
     ScenarioError,
-    StrictLoader,
     as_bool,
     as_int,
     as_mapping,
     as_number,
     as_str,
+    read_yaml,
     unknown_message,
 )
 
@@ -236,25 +236,7 @@ def load_scenario(path: str | Path) -> Scenario:
             the line), or a field is invalid (the message gives its dotted path).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError("", f"scenario file not found: {path}", path) from None
-    except IsADirectoryError:
-        raise ScenarioError("", f"scenario path is a folder, not a file: {path}", path) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError("", f"cannot read scenario file {path}: {err}", path) from None
-    try:
-        data = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
-    except yaml.MarkedYAMLError as err:
-        mark = err.problem_mark or err.context_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        what = " ".join(str(s) for s in (err.context, err.problem) if s)
-        raise ScenarioError("", f"{path}: invalid YAML at {where}{what}", path) from None
-    except yaml.YAMLError as err:
-        raise ScenarioError("", f"{path}: invalid YAML: {err}", path) from None
-    if data is None:
-        data = {}
+    data = read_yaml(path, "scenario", ScenarioError)
     return Scenario.from_dict(data, base_dir=path.parent, name=path.stem, source=path)
 
 

@@ -41,10 +41,10 @@ from typing import Any
 import yaml
 
 from marketsim.fields import (  # the scenario's field checkers: one wording for both files
-    StrictLoader,
     as_int,
     as_mapping,
     as_str,
+    read_yaml,
     type_name,
     unknown_message,
 )
@@ -273,28 +273,8 @@ def load_tournament(path: str | Path) -> Tournament:
             gives the line), or a field is invalid (the message gives its dotted path).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise TournamentError("", f"tournament file not found: {path}", path) from None
-    except IsADirectoryError:
-        raise TournamentError(
-            "", f"tournament path is a folder, not a file: {path}", path
-        ) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise TournamentError("", f"cannot read tournament file {path}: {err}", path) from None
-    try:
-        data = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
-    except yaml.MarkedYAMLError as err:
-        mark = err.problem_mark or err.context_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        what = " ".join(str(s) for s in (err.context, err.problem) if s)
-        raise TournamentError("", f"{path}: invalid YAML at {where}{what}", path) from None
-    except yaml.YAMLError as err:
-        raise TournamentError("", f"{path}: invalid YAML: {err}", path) from None
-    return Tournament.from_dict(
-        {} if data is None else data, base_dir=path.parent, name=path.stem, source=path
-    )
+    data = read_yaml(path, "tournament", TournamentError)
+    return Tournament.from_dict(data, base_dir=path.parent, name=path.stem, source=path)
 
 
 def differences(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
