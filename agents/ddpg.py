@@ -181,7 +181,8 @@ class DDPG(Agent):
         per_beta0: initial importance-sampling exponent, annealed to 1.
         per_beta_steps: updates over which beta reaches 1 (default: 1,000 days of 96).
         history_length: L, observations of the day that the encoder reads (current included).
-        hidden_channels: ConvLSTM and head channels of the grid networks.
+        hidden_channels: ConvLSTM and head channels of the grid networks (12: on the market
+            it learned no worse than 16 and costs less per update; docs/training.md).
         hidden_sizes: MLP widths for flat observations; the first is the encoder's.
         reward_scale: rewards are multiplied by this before learning (module docstring).
         shared_encoder: the actor reads the critic's encoding instead of its own.
@@ -208,7 +209,7 @@ class DDPG(Agent):
         per_beta0: float = 0.5,
         per_beta_steps: int = 96_000,
         history_length: int = 4,
-        hidden_channels: int = 16,
+        hidden_channels: int = 12,
         hidden_sizes: Sequence[int] = (256, 256),
         reward_scale: float = 0.01,
         shared_encoder: bool = True,

@@ -2,8 +2,9 @@
 
 One interval = ``act(obs, explore=True)`` (for pi-DDPG including K_max = 10 refinement steps)
 + ``observe(...)`` (store the transition and one update on a batch of 128). The observation is
-the default market's (12, 7, 7) grid with 37 cells, history L = 4, 16 hidden channels, two
-threads. Observations are synthetic (Poisson counts), which costs the networks the same.
+the default market's (12, 7, 7) grid with 37 cells, history L = 4, the learners' default
+network sizes (``--hidden-channels`` and ``--batch-size`` override them), two threads.
+Observations are synthetic (Poisson counts), which costs the networks the same.
 
 Both agents run in the same process, alternating repetitions so that drift in the machine's
 speed affects both alike; the script prints each repetition's median, the overall medians and
@@ -12,7 +13,7 @@ the ratio pi-DDPG / DDPG, and counts the floating-point work of one interval wit
 work is not counted) to give the FLOP rate achieved.
 
 Usage: ``.venv/bin/python benchmarks/bench_train.py [--intervals 40] [--repeats 5]
-[--threads 2] [--separate-encoders] [--hidden-channels 16] [--batch-size 128]``
+[--threads 2] [--separate-encoders] [--hidden-channels H] [--batch-size N]``
 """
 
 from __future__ import annotations
@@ -111,8 +112,9 @@ def main() -> None:
         action="store_true",
         help="shared_encoder=False: the actor runs a ConvLSTM of its own (the paper's layout)",
     )
-    parser.add_argument("--hidden-channels", type=int, default=16)
-    parser.add_argument("--batch-size", type=int, default=128)
+    defaults = agents.param_defaults("pi_ddpg")
+    parser.add_argument("--hidden-channels", type=int, default=defaults["hidden_channels"])
+    parser.add_argument("--batch-size", type=int, default=defaults["batch_size"])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -160,9 +162,10 @@ def main() -> None:
             f"{flops / 1e9:.2f} GFLOP per interval, {flops / overall[kind] / 1e9:.1f} GFLOP/s"
         )
     ratio = overall["pi_ddpg"] / overall["ddpg"]
-    hours = 96_000 * overall["ddpg"] / 3600
     print(f"  ratio pi-DDPG / DDPG = {ratio:.3f} (goal <= 1.15)")
-    print(f"  96,000 DDPG intervals (1,000 days) would take {hours:.2f} h of learner time")
+    for kind in kinds:
+        hours = 96_000 * overall[kind] / 3600
+        print(f"  the paper's 1,000 days (96,000 intervals) of {kind}: {hours:.2f} h")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ platforms:
     agent: pi_ddpg
     learn: true
     params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 20  # exploration ends within the run's 20 episodes
       per_beta_steps: 1920      # 20 x 96 updates
 

@@ -34,6 +34,7 @@ platforms:                    # one entry per platform; `default:` covers any pl
     agent: pi_ddpg            # DDPG + the refiner (paper section 5); parameters in agents/ddpg.py
     learn: true               # explore and learn during the run: one update per interval
     params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       # Section 6.3 values are the defaults (learning rates, tau, batch 128, sigma 0.1,
       # K_max 10, eta 0.1). The schedules are fitted to this run's budget of 100 episodes
       # instead of the paper's 1,000, so exploration still ends and beta still reaches 1:

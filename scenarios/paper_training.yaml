@@ -1,7 +1,8 @@
 # The paper's training budget: pi-DDPG on platform 1 for 1,000 episodes (days) against four
-# rivals at a discount ratio of 0.3 (section 6), with every learner parameter at its section
-# 6.3 value (the defaults: sigma 0.1 declining to 0 over the 1,000 episodes, K_max = 10,
-# eta = 0.1, batch 128, tau 0.005, learning rates 1e-4 / 3e-4).
+# rivals at a discount ratio of 0.3 (section 6), with every learner parameter the paper gives at
+# its section 6.3 value (the defaults: sigma 0.1 declining to 0 over the 1,000 episodes,
+# K_max = 10, eta = 0.1, batch 128, tau 0.005, learning rates 1e-4 / 3e-4). The paper gives no
+# discount factor; gamma 0.5 is the one that learned this market (docs/training.md).
 #
 # About 2-3 h on 2 cores (7-10 s per episode, one torch thread; docs/training.md).
 # Checkpoints every 10 episodes; stop at any time with Ctrl-C (or let it be killed) and
@@ -31,7 +32,9 @@ focal: platform_1
 platforms:
   platform_1:
     agent: pi_ddpg
-    learn: true               # all parameters at their defaults (agents/ddpg.py, agents/pi_ddpg.py)
+    learn: true               # the section 6.3 values are the defaults (agents/ddpg.py, agents/pi_ddpg.py)
+    params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
   default:
     agent: fixed_ratio
     params: {ratio: 0.3}

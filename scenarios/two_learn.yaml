@@ -22,14 +22,16 @@ platforms:
     agent: pi_ddpg
     learn: true
     params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       # Schedules fitted to 40 episodes instead of the paper's 1,000 (as five_platforms.yaml
-      # fits them to 80): exploration ends and beta reaches 1 within the run.
+      # fits them to 100): exploration ends and beta reaches 1 within the run.
       noise_decay_episodes: 40
       per_beta_steps: 3840      # 40 x 96 updates
   platform_2:
     agent: pi_ddpg
     learn: true
     params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 40
       per_beta_steps: 3840
   default:                    # platforms 3 to 5

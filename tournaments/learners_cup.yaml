@@ -18,12 +18,14 @@ entrants:
     agent: ddpg
     train_episodes: 15          # training days in each of its matches (learn: true implied)
     params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 15  # exploration noise reaches 0 within the 15 days
       per_beta_steps: 1440      # importance-sampling beta reaches 1 after 15 x 96 updates
   pi_ddpg:
     agent: pi_ddpg
     train_episodes: 15
     params:
+      gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 15
       per_beta_steps: 1440
   threshold: {agent: threshold}
