@@ -14,7 +14,8 @@ The actor maps features to one value per action dimension in [0, 1] (the paper's
 as (tanh + 1) / 2); the caller maps [0, 1] onto the action space's bounds. The critic joins the
 action AFTER its encoder, as an extra channel on the grid (or an extra input of the MLP's second
 layer, as in Lillicrap et al. 2015), so ``critic.encode(history)`` runs once per decision and
-``critic.head(encoding, action)`` is the cheap part that the refiner calls K times.
+``critic.head(encoding, action)`` is the cheap part; ``critic.action_head(encoding)`` is the
+same as a function of the action alone, cheaper still, which the refiner calls K times.
 
 Observation scaling (``ObservationScaler``: fixed and deterministic, rebuilt from the layout or
 the observation space that the checkpoint stores; the agent applies it once per observation):
@@ -41,7 +42,7 @@ element-wise products per step in the training hot path.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -366,6 +367,39 @@ class Critic(nn.Module):
 
     def forward(self, history: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(history), action)
+
+    def action_head(self, encoding: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``a -> head(encoding, a)`` for one fixed encoding, for the refiner's K calls.
+
+        The head's first layer is linear in its input, so its response to the encoding is
+        computed once here, and its response to the action becomes one matrix product: the
+        layer applied to each cell's unit action plane, for the grid; the action's columns of
+        the weight, for the MLP. Each call then runs the rest of the head only. Equal to
+        ``head`` up to float rounding. The weights are read now: do not update the critic
+        while the returned function is in use.
+        """
+        first = self.body[0]
+        with torch.no_grad():
+            if self.cells is None:
+                n_enc = encoding.shape[1]
+                fixed = F.linear(encoding, first.weight[:, :n_enc], first.bias)
+                basis = first.weight[:, n_enc:].T  # (n_actions, width)
+            else:
+                weight = first.weight * first.hex_mask
+                n_enc = encoding.shape[1]
+                fixed = F.conv2d(encoding, weight[:, :n_enc], first.bias, padding=1)
+                planes = self.cells.onehot.view(-1, 1, *self.cells.shape)
+                basis = F.conv2d(planes, weight[:, n_enc:], padding=1).flatten(1)
+        rest = self.body[1:]
+
+        def q(action: torch.Tensor) -> torch.Tensor:
+            joint = fixed + ((2.0 * action - 1.0) @ basis).view(-1, *fixed.shape[1:])
+            out = self.output(rest(joint))
+            if self.cells is None:
+                return out[:, 0]
+            return self.cells.gather(out[:, 0]).sum(dim=1)
+
+        return q
 
     def output_layers(self) -> Iterator[nn.Module]:
         yield self.output

@@ -63,7 +63,7 @@ class PiDDPG(DDPG):
             encoding = self.critic.encode(history)  # once per decision, reused by every step
             action = self._actor_action(history, encoding)
         result = refine(
-            lambda a: self.critic.head(encoding, a),
+            self.critic.action_head(encoding),
             action,
             steps=self.refine_steps,
             lr=self.params["refine_lr"],

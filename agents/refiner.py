@@ -7,8 +7,9 @@ with respect to w_i and b_i is zero wherever the pre-clip value w_i a_i + b_i is
 inside (0, 1), so a dimension that reaches a bound stops moving.
 
 ``refine`` only needs a callable ``q(action) -> Q``; pi-DDPG passes
-``lambda a: critic.head(encoding, a)`` with the encoding computed once, so each step costs one
-pass of the critic's head and no gradient reaches the critic's parameters.
+``critic.action_head(encoding)``, the critic's head for an encoding computed once (and the
+head's first layer's response to it too), so each step costs one pass of the rest of the head
+and no gradient reaches the critic's parameters.
 """
 
 from __future__ import annotations
