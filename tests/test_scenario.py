@@ -337,3 +337,18 @@ def test_seeds_are_derived_and_distinct() -> None:
     assert len({episode_seed(0, e) for e in range(50)}) == 50
     assert episode_seed(0, 1) != episode_seed(1, 1)
     assert len({agent_seed(0, k) for k in range(5)} | {episode_seed(0, e) for e in range(5)}) == 10
+
+
+def test_docs_state_the_rule_agents_parameter_defaults() -> None:
+    # docs/scenarios.md's table of agent parameters must not drift from the code.
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text("utf-8")
+    rows = [line.split("|")[1:-1] for line in text.splitlines() if line.startswith("| `")]
+    documented = {
+        (cells[0].strip().strip("`"), cells[1].strip().strip("`")): cells[3].strip()
+        for cells in rows
+        if len(cells) >= 4 and cells[0].strip().strip("`") in agents.kinds()
+    }
+    assert documented, "no agent parameter rows found in docs/scenarios.md"
+    for kind in ("fixed_ratio", "threshold"):
+        for name, default in agents.param_defaults(kind).items():
+            assert documented.get((kind, name)) == repr(default), (kind, name)
