@@ -34,13 +34,12 @@ from typing import Any
 from tqdm import tqdm
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
+from marketsim.files import csv_cells, write_text_atomic
 from marketsim.runner import (
     CONFIG_FILE,
     DAY_COLUMNS,
     EVALUATION_FILE,
     DayLog,
-    _formatted,
-    _write_atomic,
     set_torch_threads,
 )
 from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
@@ -160,9 +159,9 @@ def evaluate_run(
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=EVALUATION_COLUMNS, lineterminator="\n")
     writer.writeheader()
-    writer.writerows(_formatted(r) for r in rows)
+    writer.writerows(csv_cells(r) for r in rows)
     path = run_dir / EVALUATION_FILE
-    _write_atomic(path, buffer.getvalue())
+    write_text_atomic(path, buffer.getvalue())
     return path
 
 

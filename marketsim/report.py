@@ -26,6 +26,7 @@ from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
+from marketsim.files import write_text_atomic
 from marketsim.grid import HexGrid
 from marketsim.runner import (
     ACTIONS_DIR,
@@ -621,9 +622,7 @@ def _headline(
 
 def _write(run_dir: Path, lines: list[str]) -> Path:
     path = run_dir / REPORT_FILE
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("\n".join(lines).rstrip() + "\n", encoding="utf-8")
-    tmp.replace(path)
+    write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
     return path
 
 

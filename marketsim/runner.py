@@ -65,6 +65,7 @@ from marketsim.checkpoints import (
     prune,
     write_checkpoint,
 )
+from marketsim.files import csv_cells, write_text_atomic
 from marketsim.scenario import (
     Scenario,
     agent_seed,
@@ -237,13 +238,13 @@ class MetricsWriter:
             self.columns.extend(dict.fromkeys(new))
             with open(self.path, newline="", encoding="utf-8") as fh:
                 old = list(csv.DictReader(fh))
-            self._rewrite(old + [_formatted(r) for r in rows])
+            self._rewrite(old + [csv_cells(r) for r in rows])
             return
         with open(self.path, "a", newline="", encoding="utf-8") as fh:
             # The same line ending as _rewrite: a file cut back on resume and rewritten must
             # equal, byte for byte, one that was only appended to.
             writer = csv.DictWriter(fh, fieldnames=self.columns, restval="", lineterminator="\n")
-            writer.writerows(_formatted(r) for r in rows)
+            writer.writerows(csv_cells(r) for r in rows)
             fh.flush()
             os.fsync(fh.fileno())
 
@@ -278,14 +279,14 @@ class MetricsWriter:
         )
         writer.writeheader()
         writer.writerows(kept)
-        _write_atomic(self.path, buffer.getvalue())
+        write_text_atomic(self.path, buffer.getvalue())
 
     def _rewrite(self, rows: list[dict[str, Any]]) -> None:
         buffer = io.StringIO()
         writer = csv.DictWriter(buffer, fieldnames=self.columns, restval="", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
-        _write_atomic(self.path, buffer.getvalue())
+        write_text_atomic(self.path, buffer.getvalue())
 
 
 class TraceAccumulator:
@@ -1173,7 +1174,7 @@ def write_config(run_dir: Path, scenario: Scenario) -> None:
         "# `marketsim run config.yaml --out NEW_DIR` repeats it; "
         "`marketsim run --out THIS_DIR --resume` continues it.\n"
     )
-    _write_atomic(run_dir / CONFIG_FILE, header + scenario.to_yaml())
+    write_text_atomic(run_dir / CONFIG_FILE, header + scenario.to_yaml())
 
 
 def default_run_dir(scenario: Scenario, now: datetime | None = None) -> Path:
@@ -1213,23 +1214,6 @@ def _scalar(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
-
-
-def _formatted(row: Mapping[str, Any]) -> dict[str, Any]:
-    """CSV cells: floats to 12 significant digits, NaN as empty."""
-    out: dict[str, Any] = {}
-    for key, value in row.items():
-        if isinstance(value, float):
-            out[key] = "" if math.isnan(value) else format(float(value), ".12g")
-        else:
-            out[key] = value
-    return out
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import yaml
 
+from marketsim.files import csv_cells, write_text_atomic
 from marketsim.tournament.backends import run_matches
 from marketsim.tournament.config import (
     Match,
@@ -209,22 +210,21 @@ def prepare_out_dir(out: Path, tournament: Tournament) -> None:
         f"# Resolved tournament of this folder ({datetime.now():%Y-%m-%d %H:%M:%S}).\n"
         "# `marketsim tournament FILE --out THIS_DIR` with the same FILE resumes it.\n"
     )
-    _write_atomic(recorded_file, header + tournament.to_yaml())
+    write_text_atomic(recorded_file, header + tournament.to_yaml())
 
 
 def write_results(out: Path, tournament: Tournament, records: dict[Match, MatchRecord]) -> Path:
     """``results.csv`` from the records, sorted (entrant, seat, background, seed, day in the
     file's order), floats to 12 significant digits; written atomically."""
-    from marketsim.runner import _formatted  # metrics.csv's number format
 
     buffer = io.StringIO()
     writer = csv.DictWriter(
         buffer, fieldnames=RESULT_COLUMNS, lineterminator="\n", extrasaction="ignore"
     )
     writer.writeheader()
-    writer.writerows(_formatted(r) for r in sorted_rows(tournament, records))
+    writer.writerows(csv_cells(r) for r in sorted_rows(tournament, records))
     path = out / RESULTS_FILE
-    _write_atomic(path, buffer.getvalue())
+    write_text_atomic(path, buffer.getvalue())
     return path
 
 
@@ -248,9 +248,3 @@ def _cell(text: str) -> object:
 
 def _clear_failure(out: Path, match: Match) -> None:
     (out / FAILURES_DIR / f"{match.key}.txt").unlink(missing_ok=True)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)

@@ -42,6 +42,7 @@ from matplotlib import colormaps
 from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
+from marketsim.files import write_text_atomic
 from marketsim.stats import BootstrapDifference, bootstrap_difference
 
 REPORT_MD = "report.md"
@@ -661,10 +662,7 @@ def _match_seconds(out: Path) -> float:
 def _write(out: Path, doc: Document, title: str) -> Path:
     path = out / REPORT_MD
     for name, text in ((REPORT_MD, doc.markdown()), (REPORT_HTML, doc.html(title))):
-        target = out / name
-        tmp = target.with_name(f".{name}.tmp")
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(target)
+        write_text_atomic(out / name, text)
     return path
 
 
