@@ -16,14 +16,14 @@ import numpy as np
 import yaml
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario. ``str(err)`` is ``"<dotted field path>: <problem>"``.
+class ConfigError(ValueError):
+    """An invalid configuration file. ``str(err)`` is ``"<dotted field path>: <problem>"``.
 
     Attributes:
         field: dotted path of the bad field (``platforms.platform_2.params.ratio``); empty when
             the problem concerns the whole file (missing file, YAML syntax).
         problem: what is wrong, without the path.
-        file: the scenario file, when known.
+        file: the file, when known.
     """
 
     def __init__(self, field: str, problem: str, file: str | Path | None = None) -> None:
@@ -31,6 +31,10 @@ class ScenarioError(ValueError):
         self.problem = problem
         self.file = None if file is None else Path(file)
         super().__init__(f"{field}: {problem}" if field else problem)
+
+
+class ScenarioError(ConfigError):
+    """An invalid scenario (``marketsim.scenario``)."""
 
 
 class StrictLoader(yaml.SafeLoader):
@@ -142,7 +146,7 @@ def as_str(value: Any, path: str) -> str:
     return value
 
 
-def read_yaml(path: Path, what: str, error: type[ScenarioError] | Any = ScenarioError) -> Any:
+def read_yaml(path: Path, what: str, error: type[ConfigError] = ScenarioError) -> Any:
     """The parsed content of the YAML file ``path`` (``{}`` for an empty file).
 
     Args:

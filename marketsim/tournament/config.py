@@ -41,6 +41,7 @@ from typing import Any
 import yaml
 
 from marketsim.fields import (  # the scenario's field checkers: one wording for both files
+    ConfigError,
     as_int,
     as_mapping,
     as_str,
@@ -80,23 +81,13 @@ EVAL_EPISODES_DEFAULT = 5
 THREADS_DEFAULT = 1
 
 
-class TournamentError(ValueError):
-    """An invalid tournament or output folder. ``str(err)`` is ``"<dotted path>: <problem>"``.
+class TournamentError(ConfigError):
+    """An invalid tournament or output folder. ``str(err)`` is ``"<dotted path>: <problem>"``
+    (``field``, ``problem`` and ``file`` as for ``ConfigError``; ``field`` is empty when the
+    problem concerns the whole file or the output folder).
 
     The CLI prints it as one line and exits with code 2.
-
-    Attributes:
-        field: dotted path of the bad field (``entrants.pi.params.ratio``); empty when the
-            problem concerns the whole file or the output folder.
-        problem: what is wrong, without the path.
-        file: the tournament file, when known.
     """
-
-    def __init__(self, field: str, problem: str, file: str | Path | None = None) -> None:
-        self.field = field
-        self.problem = problem
-        self.file = None if file is None else Path(file)
-        super().__init__(f"{field}: {problem}" if field else problem)
 
 
 @dataclass(frozen=True)
