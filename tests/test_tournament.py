@@ -452,7 +452,11 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     out = tmp_path / "out"
     command = [sys.executable, "-m", "marketsim.tournament", str(path), "--out", str(out)]
     process = subprocess.Popen(
-        [*command, "--workers", "1", "--no-progress"], stderr=subprocess.PIPE, text=True
+        [*command, "--workers", "1", "--no-progress"],
+        stderr=subprocess.PIPE,
+        text=True,
+        # A child of a non-interactive shell may inherit SIGINT ignored; restore the default.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(out.glob(f"{MATCHES_DIR}/*.json"))) < 2:

@@ -189,12 +189,16 @@ def _run_local(
 
 
 def _terminate(processes: Sequence[Any]) -> None:
-    """Stop worker processes at once (SIGTERM, then wait up to 5 s each)."""
+    """Stop worker processes at once: SIGTERM, up to 2 s to go, then SIGKILL for any that did
+    not (the interpreter's exit would otherwise wait for them to finish their match)."""
     for process in processes:
         if process.is_alive():
             process.terminate()
     for process in processes:
-        process.join(timeout=5)
+        process.join(timeout=2)
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=5)
 
 
 # --------------------------------------------------------------------------- ray
