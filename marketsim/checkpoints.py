@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from marketsim.files import fsync_dir
+
 CHECKPOINTS_DIR = "checkpoints"
 STATE_FILE = "runner.json"
 KEEP = 2  # complete checkpoints kept: the newest, and one to fall back on
@@ -119,7 +121,7 @@ def write_checkpoint(
         shutil.rmtree(old)
     else:
         os.replace(tmp, final)
-    _fsync_dir(folder)
+    fsync_dir(folder)
     prune(run_dir)
     return Checkpoint(final, episodes, full_state)
 
@@ -169,17 +171,4 @@ def _fsync_tree(root: Path) -> None:
                 os.fsync(fd)
             finally:
                 os.close(fd)
-        _fsync_dir(Path(folder))
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # some platforms cannot open folders; the rename is still atomic
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        fsync_dir(Path(folder))

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from marketsim.files import fsync_dir
 from marketsim.tournament.config import Match, Tournament
 
 MATCHES_DIR = "matches"
@@ -244,7 +245,7 @@ def write_record(out_dir: str | Path, record: MatchRecord) -> Path:
         fh.flush()
         os.fsync(fh.fileno())
     tmp.replace(path)
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return path
 
 
@@ -277,16 +278,3 @@ def sorted_rows(tournament: Tournament, records: Mapping[Match, MatchRecord]) ->
     for match in sorted(records, key=tournament.order):
         rows.extend(sorted(records[match].rows, key=lambda r: r["episode"]))
     return rows
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # not possible on every platform (Windows)
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
