@@ -384,18 +384,7 @@ def write_report(out_dir: str | Path) -> Path:
         "background (the other platforms' policy)",
     )
     doc.img(CROSSPLAY_PNG, "Mean focal revenue per entrant and background")
-    doc.table(
-        ["entrant", *backgrounds, *(f"vs {reference} on {b}" for b in backgrounds)],
-        [
-            [
-                f"`{e}`",
-                *(_num(v) for v in revenue[i]),
-                *(("(reference)" if e == reference else _signed(v)) for v in diff[i]),
-            ]
-            for i, e in enumerate(entrants)
-        ],
-        "l" + "r" * 2 * len(backgrounds),
-    )
+    _grid_table(doc, entrants, backgrounds, revenue, diff, reference, "on")
     doc.p(
         "Mean daily focal revenue per entrant (rows) and background (columns), over seats,",
         "seeds and days; right panel: the mean paired difference to the reference on the",
@@ -407,18 +396,7 @@ def write_report(out_dir: str | Path) -> Path:
     seat_diff = _difference_grid(rows, "seat", entrants, seats, reference)
     _seat_figure(out / SEATS_PNG, by_seat, entrants, seats)
     doc.img(SEATS_PNG, "Mean focal revenue per entrant and seat")
-    doc.table(
-        ["entrant", *seats, *(f"vs {reference} in {s}" for s in seats)],
-        [
-            [
-                f"`{e}`",
-                *(_num(v) for v in by_seat[i]),
-                *(("(reference)" if e == reference else _signed(v)) for v in seat_diff[i]),
-            ]
-            for i, e in enumerate(entrants)
-        ],
-        "l" + "r" * 2 * len(seats),
-    )
+    _grid_table(doc, entrants, seats, by_seat, seat_diff, reference, "in")
     doc.p(
         "The seats differ in fleet size (platform 5 has the smallest), so revenue is compared",
         "within a seat: the columns `vs` are the paired differences to the reference in that",
@@ -810,6 +788,30 @@ def _learning_figure(
 
 
 # --------------------------------------------------------------------------- text
+
+
+def _grid_table(
+    doc: Document,
+    entrants: list[str],
+    columns: list[str],
+    revenue: np.ndarray,
+    diff: np.ndarray,
+    reference: str,
+    preposition: str,
+) -> None:
+    """Entrants (rows) by ``columns``: mean revenue, then the difference to the reference."""
+    doc.table(
+        ["entrant", *columns, *(f"vs {reference} {preposition} {c}" for c in columns)],
+        [
+            [
+                f"`{e}`",
+                *(_num(v) for v in revenue[i]),
+                *(("(reference)" if e == reference else _signed(v)) for v in diff[i]),
+            ]
+            for i, e in enumerate(entrants)
+        ],
+        "l" + "r" * 2 * len(columns),
+    )
 
 
 def _num(value: float | None) -> str:
