@@ -42,7 +42,7 @@ element-wise products per step in the training hot path.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -250,6 +250,12 @@ class _GridCells(nn.Module):
         onehot = np.zeros((len(flat), self.shape[0] * self.shape[1]), dtype=np.float32)
         onehot[np.arange(len(flat)), flat] = 1.0
         self.register_buffer("onehot", torch.as_tensor(onehot))
+        # taps[k, c, t] = 1 where tap t of a 3x3 kernel centred on cell c reads cell k: a 3x3
+        # layer's response at the cells to a unit value at cell k is then taps[k] @ kernel.
+        unit = self.onehot.view(-1, 1, *self.shape)
+        eye = torch.eye(9).view(9, 1, 3, 3)
+        taps = F.conv2d(unit, eye, padding=1).flatten(2)[:, :, self.flat_index].transpose(1, 2)
+        self.register_buffer("taps", taps.contiguous(), persistent=False)
 
     def gather(self, plane: torch.Tensor) -> torch.Tensor:
         """(B, H, W) -> (B, n_cells)."""
@@ -368,41 +374,107 @@ class Critic(nn.Module):
     def forward(self, history: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(history), action)
 
-    def action_head(self, encoding: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    def action_head(self, encoding: torch.Tensor) -> ActionHead:
         """``a -> head(encoding, a)`` for one fixed encoding, for the refiner's K calls.
 
-        The head's first layer is linear in its input, so its response to the encoding is
-        computed once here, and its response to the action becomes one matrix product: the
-        layer applied to each cell's unit action plane, for the grid; the action's columns of
-        the weight, for the MLP. Each call then runs the rest of the head only. Equal to
-        ``head`` up to float rounding. The weights are read now: do not update the critic
-        while the returned function is in use.
+        The weights are read now: do not update the critic while the result is in use.
         """
-        first = self.body[0]
-        with torch.no_grad():
-            if self.cells is None:
-                n_enc = encoding.shape[1]
-                fixed = F.linear(encoding, first.weight[:, :n_enc], first.bias)
-                basis = first.weight[:, n_enc:].T  # (n_actions, width)
-            else:
-                weight = first.weight * first.hex_mask
-                n_enc = encoding.shape[1]
-                fixed = F.conv2d(encoding, weight[:, :n_enc], first.bias, padding=1)
-                planes = self.cells.onehot.view(-1, 1, *self.cells.shape)
-                basis = F.conv2d(planes, weight[:, n_enc:], padding=1).flatten(1)
-        rest = self.body[1:]
-
-        def q(action: torch.Tensor) -> torch.Tensor:
-            joint = fixed + ((2.0 * action - 1.0) @ basis).view(-1, *fixed.shape[1:])
-            out = self.output(rest(joint))
-            if self.cells is None:
-                return out[:, 0]
-            return self.cells.gather(out[:, 0]).sum(dim=1)
-
-        return q
+        return ActionHead(self, encoding)
 
     def output_layers(self) -> Iterator[nn.Module]:
         yield self.output
+
+
+class ActionHead:
+    """Q(s, h^L, a) of a critic as a function of the action alone, for one fixed encoding.
+
+    ``q(action)`` gives Q (B,) for actions (B, n_actions) in [0, 1]; ``q.value_and_grad(action)``
+    gives Q and dQ/da together, without autograd, which is what the refiner needs K times per
+    decision and where autograd's bookkeeping cost more than the arithmetic.
+
+    The head's first layer is linear in its input, so its response to the encoding is computed
+    once, here, and its response to the action is one matrix product: for the grid, the layer
+    applied to each cell's unit action plane; for the MLP, the action's columns of the weight.
+    The rest of the head acts on each position alone (1x1 convolutions, or the MLP's layers),
+    and Q sums the per-cell outputs, so only the cells' positions are kept, one position for the
+    MLP: hidden values are (B * positions, width). Equal to ``Critic.head`` in value and gradient
+    up to float rounding (``tests/test_networks.py``).
+    """
+
+    def __init__(self, critic: Critic, encoding: torch.Tensor) -> None:
+        first = critic.body[0]
+        with torch.no_grad():
+            n_enc = encoding.shape[1]
+            if critic.cells is None:
+                fixed = F.linear(encoding, first.weight[:, :n_enc], first.bias)[:, None, :]
+                basis = first.weight[:, n_enc:].T[:, None, :]  # (n_actions, 1, width)
+            else:
+                cells = critic.cells
+                weight = first.weight * first.hex_mask
+                planes = F.conv2d(encoding, weight[:, :n_enc], first.bias, padding=1)
+                fixed = planes.flatten(2)[:, :, cells.flat_index].transpose(1, 2)
+                kernel = weight[:, n_enc].reshape(len(weight), 9)  # the action channel's taps
+                basis = cells.taps @ kernel.T  # (n_actions, n, width)
+            self.positions, self.width = fixed.shape[1], fixed.shape[2]
+            # The action enters centred, as 2a - 1: fold the 2 and the -1 in once.
+            basis = basis.reshape(len(basis), -1)
+            self._fixed = fixed.reshape(len(fixed), -1) - basis.sum(dim=0)  # (B, pos * width)
+            self._basis = 2.0 * basis  # (n_actions, pos * width)
+        # The rest of the head: ReLU, then (per-position linear layer, ReLU) pairs, then the
+        # output layer; each layer as (weight (out, in), bias).
+        rest = list(critic.body[1:])
+        linear = rest[1::2]
+        if not (
+            len(rest) % 2 == 1
+            and all(isinstance(m, nn.ReLU) for m in rest[0::2])
+            and all(_per_position(m) for m in [*linear, critic.output])
+        ):
+            raise TypeError("ActionHead expects a head of per-position linear layers and ReLUs")
+        self._layers = [_as_matrix(m) for m in linear]
+        out_weight, out_bias = _as_matrix(critic.output)
+        # Q = sum over positions of (w . h + b): one product with w repeated per position.
+        self._out_weight = out_weight[0]
+        self._out_tiled = out_weight[0].repeat(self.positions)
+        self._out_bias = out_bias[0] * self.positions
+
+    def _forward(self, action: torch.Tensor, masks: list[torch.Tensor] | None) -> torch.Tensor:
+        """Q (B,); the ReLUs' on/off masks are appended to ``masks`` if given."""
+        h = torch.addmm(self._fixed, action, self._basis).view(-1, self.width).relu_()
+        for weight, bias in self._layers:
+            if masks is not None:
+                masks.append(h > 0)
+            h = torch.addmm(bias, h, weight.T).relu_()
+        if masks is not None:
+            masks.append(h > 0)
+        return torch.addmv(self._out_bias, h.view(len(action), -1), self._out_tiled)
+
+    def __call__(self, action: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self._forward(action, None)
+
+    def value_and_grad(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Q (B,), dQ/da (B, n_actions)), backpropagated by hand through the ReLUs."""
+        with torch.no_grad():
+            masks: list[torch.Tensor] = []
+            value = self._forward(action, masks)
+            grad = masks.pop() * self._out_weight  # dQ/dz of the last hidden layer
+            for weight, _ in reversed(self._layers):
+                grad = (grad @ weight).mul_(masks.pop())
+            return value, grad.view(len(action), -1) @ self._basis.T
+
+
+def _per_position(module: nn.Module) -> bool:
+    """A layer that maps each position's features on their own: Linear or a 1x1 convolution."""
+    if isinstance(module, nn.Linear):
+        return True
+    return isinstance(module, nn.Conv2d) and module.kernel_size == (1, 1) and module.groups == 1
+
+
+def _as_matrix(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight (out, in), bias (out,)) of a per-position layer, detached."""
+    weight = module.weight.detach().reshape(module.weight.shape[0], -1)
+    bias = module.bias.detach() if module.bias is not None else weight.new_zeros(len(weight))
+    return weight, bias
 
 
 def _fan_in(module: nn.Module) -> int:

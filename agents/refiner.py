@@ -6,16 +6,17 @@ of size eta are taken on L = -Q(s, h, a'). Following the paper's update equation
 with respect to w_i and b_i is zero wherever the pre-clip value w_i a_i + b_i is not strictly
 inside (0, 1), so a dimension that reaches a bound stops moving.
 
-``refine`` only needs a callable ``q(action) -> Q``; pi-DDPG passes
+``refine`` only needs a callable ``q(action) -> Q``, differentiated by autograd. pi-DDPG passes
 ``critic.action_head(encoding)``, the critic's head for an encoding computed once (and the
-head's first layer's response to it too), so each step costs one pass of the rest of the head
-and no gradient reaches the critic's parameters.
+head's first layer's response to it too), whose ``value_and_grad`` gives Q and dQ/da in one
+hand-written pass: a step then costs a few small matrix products, and no gradient reaches the
+critic's parameters.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import torch
 
@@ -38,6 +39,26 @@ class Refinement(NamedTuple):
     b: torch.Tensor
 
 
+class ValueAndGrad(Protocol):
+    """A Q function of the action that also gives its gradient in one pass."""
+
+    def __call__(self, action: torch.Tensor) -> torch.Tensor: ...
+
+    def value_and_grad(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+def _autograd_value_and_grad(
+    q: Callable[[torch.Tensor], torch.Tensor],
+) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    def value_and_grad(action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        action = action.detach().requires_grad_(True)
+        value = q(action)
+        (grad,) = torch.autograd.grad(value.sum(), action)
+        return value.detach(), grad
+
+    return value_and_grad
+
+
 def refine_steps(episode: int, max_steps: int) -> int:
     """K_refine = min(ep, K_max) for the 1-based training episode ``episode`` (section 5.2)."""
     if episode < 0 or max_steps < 0:
@@ -46,7 +67,7 @@ def refine_steps(episode: int, max_steps: int) -> int:
 
 
 def refine(
-    q: Callable[[torch.Tensor], torch.Tensor],
+    q: Callable[[torch.Tensor], torch.Tensor] | ValueAndGrad,
     action: torch.Tensor,
     steps: int,
     lr: float,
@@ -55,7 +76,8 @@ def refine(
 
     Args:
         q: maps an action (shape of ``action``) to Q values; summed if not a scalar, so a
-            batch of independent decisions refines each one on its own Q.
+            batch of independent decisions refines each one on its own Q. If it has a
+            ``value_and_grad`` method (``ValueAndGrad``), that gives dQ/da; else autograd does.
         action: the actor's action a in [0, 1], e.g. (n_cells,) or (B, n_cells).
         steps: K, the number of gradient steps (>= 0).
         lr: eta, the step size.
@@ -65,24 +87,23 @@ def refine(
     """
     if steps < 0:
         raise ValueError(f"refine steps must be >= 0, got {steps}")
+    value_and_grad = getattr(q, "value_and_grad", None) or _autograd_value_and_grad(q)
     base = action.detach()
     # Algorithm 2, line 1: the layer starts as the identity.
     w = torch.ones_like(base)
     b = torch.zeros_like(base)
     q_before = None
     for _ in range(steps):
-        pre = w * base + b
-        refined = pre.clamp(0.0, 1.0).requires_grad_(True)  # eq. (refined action)
-        value = q(refined)
+        pre = torch.addcmul(b, w, base)  # w * a + b
+        value, dq = value_and_grad(pre.clamp(0.0, 1.0))  # at the refined action
         if q_before is None:
-            q_before = value.detach()
-        (dq,) = torch.autograd.grad(value.sum(), refined)
+            q_before = value
         # Paper: da'/dw = a, da'/db = 1 only strictly inside (0, 1); zero where clipped.
-        inside = ((pre > 0.0) & (pre < 1.0)).to(base.dtype)
         # Gradient descent on L = -Q: w <- w + eta dQ/da' da'/dw, b <- b + eta dQ/da' da'/db.
-        w = w + lr * dq * base * inside
-        b = b + lr * dq * inside
-    final = (w * base + b).clamp(0.0, 1.0)
+        step = (lr * dq).mul_((pre > 0.0) & (pre < 1.0))
+        w.addcmul_(step, base)
+        b.add_(step)
+    final = torch.addcmul(b, w, base).clamp(0.0, 1.0)
     with torch.no_grad():
         q_after = q(final).detach()
     if q_before is None:

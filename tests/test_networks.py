@@ -179,8 +179,8 @@ def test_critic_head_reuses_the_encoding_and_reads_the_action_per_cell(grid: Hex
 
 
 def test_action_head_equals_the_head_and_its_gradient(grid: HexGrid):
-    # The refiner's function of the action alone: same values and same dQ/da as head(), for
-    # the grid critic and the MLP critic, on a batch of encodings.
+    # The refiner's function of the action alone: same values and same dQ/da (by hand, no
+    # autograd) as head(), for the grid critic and the MLP critic, on a batch of encodings.
     _, grid_critic = grid_networks(grid)
     flat_critic = Critic.for_flat(MLPEncoder(5, 2, 16), [16, 8], n_actions=3)
     init_parameters(flat_critic, torch.Generator().manual_seed(2))
@@ -194,9 +194,11 @@ def test_action_head_equals_the_head_and_its_gradient(grid: HexGrid):
         q = critic.action_head(encoding)
         action = rand(3, n_actions, seed=4).requires_grad_(True)
         torch.testing.assert_close(q(action), critic.head(encoding, action))
-        (fast,) = torch.autograd.grad(q(action).sum(), action)
         (slow,) = torch.autograd.grad(critic.head(encoding, action).sum(), action)
+        value, fast = q.value_and_grad(action)
+        torch.testing.assert_close(value, critic.head(encoding, action))
         torch.testing.assert_close(fast, slow)
+        assert torch.all(fast != 0)
 
 
 def test_initialisation_follows_section_6_3():

@@ -88,3 +88,18 @@ def test_critic_stays_frozen_and_untouched():
     assert all(torch.equal(p, q) for p, q in zip(before, critic.parameters(), strict=True))
     assert not result.action.requires_grad
     assert float(result.q_after[0]) >= float(result.q_before[0]) - 1e-6
+
+
+def test_hand_written_gradient_refines_as_autograd_does():
+    # pi-DDPG refines on critic.action_head(...), whose value_and_grad replaces autograd: the
+    # same steps must give the same refined action and Q (the grid head: tests/test_networks.py).
+    critic = Critic.for_flat(MLPEncoder(3, 1, 16), [16, 16, 8], n_actions=4)
+    init_parameters(critic, torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        encoding = critic.encode(torch.rand(2, 1, 3, generator=torch.Generator().manual_seed(4)))
+    start = torch.tensor([[0.05, 0.5, 0.9, 0.99], [0.3, 0.7, 0.01, 0.5]])
+    by_hand = refine(critic.action_head(encoding), start, steps=10, lr=2.0)
+    by_autograd = refine(lambda a: critic.head(encoding, a), start, steps=10, lr=2.0)
+    assert not torch.equal(by_hand.action, start)  # the steps moved something
+    for fast, slow in zip(by_hand, by_autograd, strict=True):
+        torch.testing.assert_close(fast, slow)
