@@ -35,6 +35,7 @@ N_TYPES = 3
 SUBSTEPS: tuple[tuple[int, int], ...] = ((0, ON), (1, OFF), (1, ON), (2, OFF), (2, ON))
 _SUB_TYPE = np.array([j for j, _ in SUBSTEPS])
 _SUB_CLASS = np.array([k for _, k in SUBSTEPS])
+_FLOW_ROW = N_TYPES + 2  # first flow row of the matcher's scratch buffer
 
 
 class Matcher(Protocol):
@@ -92,39 +93,108 @@ class PriorityMatcher:
         self._lo, self._hi = width + 1, (h + 1) * width - 1
         self._width = width
         self.n_directions = len(NEIGHBOR_OFFSETS)
-        self._make_buffers()
         self._dst = np.vstack([np.arange(n)[None, :], grid.neighbors.T])  # (7, n)
+        self._make_buffers()
+        self._make_rank_tables()
         # Group keys fit int16 on grids of up to 10,922 cells, and numpy sorts int16 stably by
         # radix sort, in linear time.
         self._key_dtype = np.int16 if N_TYPES * n < np.iinfo(np.int16).max else np.int64
 
     def _make_buffers(self) -> None:
-        """Scratch arrays and their views: orders (type, position), drivers (class, position)
-        and flows (round, substep, position). Positions outside the cells stay zero, since
-        only cells ever hold counts."""
+        """The scratch buffer and its views. Its rows, each over the padded positions: orders
+        left (3 types), drivers left (OFF, ON), flows (round, substep). Positions outside the
+        cells stay zero, since only cells ever hold counts."""
         inner = slice(self._lo, self._hi)
         shifted = [
             slice(self._lo + di * self._width + dj, self._hi + di * self._width + dj)
             for di, dj in NEIGHBOR_OFFSETS
         ]
         n_rounds = 1 + self.n_directions
-        self._o = np.zeros((N_TYPES, self._size), dtype=np.int64)
-        self._d = np.zeros((2, self._size), dtype=np.int64)
-        self._flow = np.zeros((n_rounds, len(SUBSTEPS), self._size), dtype=np.int64)
+        self._buf = np.zeros((_FLOW_ROW + n_rounds * len(SUBSTEPS), self._size), dtype=np.int64)
+        self._o = self._buf[:N_TYPES]
+        self._d = self._buf[N_TYPES:_FLOW_ROW]
+        self._flow = self._buf[_FLOW_ROW:].reshape(n_rounds, len(SUBSTEPS), self._size)
         self._orders_in = tuple(self._o[:, inner])
         # Drivers as seen from every cell: 0 its own, 1 + k its neighbour in direction k.
         self._drivers_at = [tuple(self._d[:, sl]) for sl in [inner, *shifted]]
         self._flows_of = [tuple(self._flow[r][:, inner]) for r in range(n_rounds)]
 
-    _BUFFERS = ("_o", "_d", "_flow", "_orders_in", "_drivers_at", "_flows_of")
+    _BUFFERS = ("_buf", "_o", "_d", "_flow", "_orders_in", "_drivers_at", "_flows_of")
+
+    def _make_rank_tables(self) -> None:
+        """Index tables of the pairing pass in ``match``.
+
+        The market sorts orders by (cell, type) and ``match`` sorts drivers by (cell, class).
+        Inside a group, the segments (round, then substep order) take the first ranks and the
+        ones left unmatched come last. So gathering the buffer per cell in that order, rows
+        (flows of the group's segments..., left over) per group, and taking an exclusive
+        cumulative sum gives the index of every segment's first order, or driver.
+        """
+        n, size = self.n, self._size
+        n_rounds, n_sub = 1 + self.n_directions, len(SUBSTEPS)
+        o_rows, o_rank_row = [], np.zeros((n_rounds, n_sub), dtype=np.int64)
+        for j in range(N_TYPES):
+            for r in range(n_rounds):
+                for s in np.flatnonzero(_SUB_TYPE == j):
+                    o_rank_row[r, s] = len(o_rows)
+                    o_rows.append(_FLOW_ROW + r * n_sub + s)
+            o_rows.append(j)  # orders left over
+        d_rows, d_rounds, d_rank_row = [], [], np.zeros((n_rounds, n_sub), dtype=np.int64)
+        for k in (OFF, ON):
+            for r in range(n_rounds):
+                for s in np.flatnonzero(_SUB_CLASS == k):
+                    d_rank_row[r, s] = len(d_rows)
+                    d_rows.append(_FLOW_ROW + r * n_sub + s)
+                    d_rounds.append(r)
+            d_rows.append(N_TYPES + k)  # drivers left over
+            d_rounds.append(0)  # read in place, like round 0's flows
+        self._o_width, self._d_width = len(o_rows), len(d_rows)
+        # Flat buffer indices of the gathers, (cell, rank row).
+        self._o_gather = (np.array(o_rows) * size + self._flat[:, None]).reshape(-1)
+        self._d_gather = np.array(d_rows) * size + self._flat[:, None]
+        self._d_gather_round = np.array(d_rounds)
+        # A round's flows sit at the order cell; the driver cell it drew from is that position
+        # plus the direction's offset, so the driver gather reads them at minus the offset.
+        # _round_dir[r] is round r's direction, n_directions (no offset) for round 0.
+        self._offset = np.array([di * self._width + dj for di, dj in NEIGHBOR_OFFSETS] + [0])
+        self._round_dir = np.full(n_rounds, self.n_directions)
+        # Rank start of segment (r, s, c) in the exclusive sums: orders at (c, o_rank_row[r, s]);
+        # drivers at (draws_from[direction of r, c], d_rank_row[r, s]).
+        self._o_seg = (np.arange(n) * self._o_width + o_rank_row[:, :, None]).reshape(-1)
+        self._draws_from = np.vstack([self.grid.neighbors.T, np.arange(n)])  # own cell last
+        self._d_rank_row = d_rank_row[:, :, None]
+        # Exclusive sums: cum[p] = sum of the gathered counts before position p.
+        self._o_cum = np.zeros(n * self._o_width + 1, dtype=np.int64)
+        self._d_cum = np.zeros(n * self._d_width + 1, dtype=np.int64)
+        cells = self._flat + size * np.arange(_FLOW_ROW, _FLOW_ROW + n_rounds * n_sub)[:, None]
+        self._flow_gather = cells.reshape(-1)  # (round, substep, cell) order
+
+    _RANK_TABLES = (
+        "_o_width",
+        "_d_width",
+        "_o_gather",
+        "_d_gather",
+        "_d_gather_round",
+        "_offset",
+        "_round_dir",
+        "_o_seg",
+        "_draws_from",
+        "_d_rank_row",
+        "_o_cum",
+        "_d_cum",
+        "_flow_gather",
+    )
 
     def __getstate__(self) -> dict:
-        # Views do not survive pickling or deep copies (SuperSuit, Ray): rebuild them instead.
-        return {k: v for k, v in self.__dict__.items() if k not in self._BUFFERS}
+        # Views do not survive pickling or deep copies (SuperSuit, Ray): rebuild them instead,
+        # and the rank tables too, which would make a pickle several times larger.
+        skip = self._BUFFERS + self._RANK_TABLES
+        return {k: v for k, v in self.__dict__.items() if k not in skip}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._make_buffers()
+        self._make_rank_tables()
 
     def round_order(self, rng: np.random.Generator) -> np.ndarray:
         """The shuffled direction order of one interval (drawn first from ``rng``)."""
@@ -144,7 +214,14 @@ class PriorityMatcher:
             (flow, dst): flow[r, s, c] orders of cell c matched in round r (0: own cell) and
             substep s (``SUBSTEPS``) with drivers of cell dst[r, c] (-1 where no neighbour).
         """
-        o, d, flow = self._o, self._d, self._flow
+        self._run_rounds(orders, drivers, directions)
+        cells = self._flow[:, :, self._flat]
+        dst = self._dst[np.concatenate(([0], np.asarray(directions) + 1))]
+        return cells, dst
+
+    def _run_rounds(self, orders: np.ndarray, drivers: np.ndarray, directions) -> None:
+        """Fill the scratch buffer: flows, and the orders and drivers left after matching."""
+        o, d = self._o, self._d
         o[:, self._flat] = orders.T
         d[:, self._flat] = drivers.T
         self._round(self._orders_in, self._drivers_at[0], self._flows_of[0])
@@ -152,10 +229,7 @@ class PriorityMatcher:
             for r, direction in enumerate(directions, start=1):
                 self._round(self._orders_in, self._drivers_at[1 + direction], self._flows_of[r])
         else:  # no neighbour round can match anything
-            flow[1:] = 0
-        cells = flow[:, :, self._flat]
-        dst = self._dst[np.concatenate(([0], np.asarray(directions) + 1))]
-        return cells, dst
+            self._flow[1:] = 0
 
     @staticmethod
     def _round(orders: tuple, drivers: tuple, out: tuple) -> None:
@@ -196,49 +270,39 @@ class PriorityMatcher:
         n = self.n
         directions = self.round_order(rng)
         ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
-        ocount = np.bincount(ogroup, minlength=n * N_TYPES)
-        dgroup = driver_cell * 2 + driver_on.astype(np.int64)
-        dcount = np.bincount(dgroup, minlength=n * 2)
+        order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
+        dgroup = driver_cell * 2 + driver_on
+        driver_counts = np.bincount(dgroup, minlength=n * 2).reshape(n, 2)
 
         # Drivers in random order within their (cell, class) group: shuffle, then a stable
         # sort by group keeps the shuffled order inside each group (a radix sort on int16 keys).
         perm = rng.permutation(len(dgroup))
         dsorted = perm[np.argsort(dgroup[perm].astype(self._key_dtype), kind="stable")]
 
-        flow, dst = self.flows(ocount.reshape(n, N_TYPES), dcount.reshape(n, 2), directions)
-        rs_idx, c_idx = np.nonzero(flow.reshape(-1, n))
-        if rs_idx.size == 0:
-            empty = np.zeros(0, dtype=np.int64)
-            return empty, empty
-        n_sub = len(SUBSTEPS)
-        m = flow.reshape(-1, n)[rs_idx, c_idx]
-        s_idx = rs_idx % n_sub
-        dcell = dst[rs_idx // n_sub, c_idx]
-        o_key = c_idx * N_TYPES + _SUB_TYPE[s_idx]
-        d_key = dcell * 2 + _SUB_CLASS[s_idx]
+        self._run_rounds(order_counts, driver_counts, directions)
+        buf = self._buf.reshape(-1)
+        flow = buf[self._flow_gather]  # (round, substep, order cell), flat
+        seg = flow.nonzero()[0]  # the segments, in that order
+        count = flow[seg]
 
-        # Where each segment starts inside its order group and its driver group: earlier
-        # segments (round, then substep order, as np.nonzero lists them) took the first ranks.
-        o_first = (np.cumsum(ocount) - ocount)[o_key] + self._running_sum(o_key, m)
-        d_first = (np.cumsum(dcount) - dcount)[d_key] + self._running_sum(d_key, m)
+        # Rank starts of the segments in their order group and driver group, from the
+        # exclusive sums of ``_make_rank_tables``.
+        round_dir = self._round_dir
+        round_dir[1:] = directions
+        np.add.accumulate(buf[self._o_gather], out=self._o_cum[1:])
+        o_first = self._o_cum[self._o_seg[seg]]
+        d_gather = self._d_gather - self._offset[round_dir[self._d_gather_round]]
+        np.add.accumulate(buf[d_gather].reshape(-1), out=self._d_cum[1:])
+        dst = self._draws_from[round_dir]  # (round, order cell): the driver cell
+        d_seg = dst[:, None, :] * self._d_width + self._d_rank_row
+        d_first = self._d_cum[d_seg.reshape(-1)[seg]]
 
         # Pair the k-th order of each segment with its k-th driver.
-        seg = np.repeat(np.arange(m.size), m)
-        within = np.arange(seg.size) - np.repeat(np.cumsum(m) - m, m)
-        order_index = o_first[seg] + within
-        driver_index = dsorted[d_first[seg] + within]
+        before = np.add.accumulate(count) - count
+        within = np.arange(before[-1] + count[-1] if seg.size else 0)
+        order_index = np.repeat(o_first - before, count) + within
+        driver_index = dsorted[np.repeat(d_first - before, count) + within]
         return order_index, driver_index
-
-    def _running_sum(self, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """For each position i, the sum of values[j] over j < i with keys[j] == keys[i]."""
-        order = np.argsort(keys.astype(self._key_dtype), kind="stable")
-        k_sorted = keys[order]
-        v_sorted = values[order]
-        csum = np.cumsum(v_sorted) - v_sorted
-        first = np.searchsorted(k_sorted, k_sorted, side="left")
-        out = np.empty_like(values)
-        out[order] = csum - csum[first]
-        return out
 
 
 MATCHERS: dict[str, type] = {"priority": PriorityMatcher}
