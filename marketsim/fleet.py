@@ -138,7 +138,9 @@ class Fleet:
                 setattr(self, name, getattr(self, name)[keep])
         return n_leave
 
-    def set_options(self, idle: np.ndarray, ratios: np.ndarray, rng: np.random.Generator) -> None:
+    def set_options(
+        self, idle: np.ndarray, ratios: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
         """Apply the platforms' actions to the idle drivers (SPEC section 3).
 
         In each (platform, cell) with k idle drivers the option goes on for the
@@ -148,19 +150,26 @@ class Fleet:
         Args:
             idle: indices of the idle drivers.
             ratios: (n_platforms, n_cells) proportions in [0, 1].
+
+        Returns:
+            (n_platforms, n_cells, 2) the idle drivers per cell with the option (off, on)
+            after the change, as ``counts(idle)`` would count them.
         """
         if idle.size == 0:
-            return
+            return np.zeros((self.n_platforms, self.n_cells, 2), dtype=np.int64)
         n_groups = self.n_platforms * self.n_cells
         group = self.platform[idle] * self.n_cells + self.cell[idle]
         # Key in (group - 1, group]: sorting it orders by group, then by preference descending.
         order = np.argsort(group - self.preference[idle])
         g_sorted = group[order]
         size = np.bincount(group, minlength=n_groups)
-        first = np.cumsum(size) - size
+        first = np.add.accumulate(size) - size  # (np.cumsum, without its wrapper's overhead)
         rank = np.arange(idle.size) - first[g_sorted]
         n_on = np.floor(ratios.reshape(-1) * size + rng.random(n_groups))
-        self.option_on[idle[order]] = rank < n_on[g_sorted]
+        on = rank < n_on[g_sorted]
+        self.option_on[idle[order]] = on
+        counts = np.bincount(g_sorted * 2 + on, minlength=n_groups * 2)
+        return counts.reshape(self.n_platforms, self.n_cells, 2)
 
     def counts(self, idx: np.ndarray, by_option: bool = True) -> np.ndarray:
         """Drivers ``idx`` counted per (platform, cell[, option]) as an int array."""

@@ -140,8 +140,7 @@ class Market:
         P, n = self.n_platforms, self.n_cells
 
         idle = fleet.idle(t)
-        fleet.set_options(idle, ratios, self.rng_match)
-        idle_counts = fleet.counts(idle)
+        idle_counts = fleet.set_options(idle, ratios, self.rng_match)
         online = np.bincount(fleet.platform, minlength=P)
         orders = self.waiting_orders()
 
