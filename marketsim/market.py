@@ -92,7 +92,12 @@ class Market:
         self.n_cells = profile.n_cells
         self._type3_discount = self.fares.type3_on_billing == "discount"
         self._distance = self.grid.distance
-        self._trip = trip_intervals(np.arange(self._distance.max() + 1), profile.trip_per_distance)
+        # Per grid distance: a trip's Standard and Discount fares and how many intervals it
+        # keeps the driver busy.
+        distances = np.arange(self._distance.max() + 1)
+        self._standard = self.fares.standard(distances)
+        self._discount = self._standard * self.fares.discount_factor
+        self._trip = trip_intervals(distances, profile.trip_per_distance)
         self.t = 0
         self.fleet = Fleet(self.n_platforms, self.n_cells)
 
@@ -148,13 +153,12 @@ class Market:
             self.w_origin, self.w_type, fleet.cell[idle], fleet.option_on[idle], self.rng_match
         )
         drv = idle[d_local]
-        origin, dest = self.w_origin[o_idx], self.w_dest[o_idx]
+        dest = self.w_dest[o_idx]
+        dist = self._distance[self.w_origin[o_idx], dest]
         otype = self.w_type[o_idx].astype(np.int64)
-        dist = self._distance[origin, dest]
-        standard = self.fares.standard(dist)
         on = fleet.option_on[drv]
         discounted = (otype == 1) | ((otype == 3) & on & self._type3_discount)
-        fare = np.where(discounted, standard * self.fares.discount_factor, standard)
+        fare = np.where(discounted, self._discount[dist], self._standard[dist])
         plat = fleet.platform[drv]
         revenue = np.bincount(plat, weights=fare, minlength=P)
         revenue_discount = np.bincount(plat, weights=fare * discounted, minlength=P)
@@ -167,9 +171,8 @@ class Market:
         fleet.busy_until[drv] = t + self._trip[dist]
 
         # Orders left unmatched wait until their patience runs out.
-        keep = np.ones(self.w_origin.size, dtype=bool)
+        keep = self.w_arrived + self.patience > t + 1
         keep[o_idx] = False
-        keep &= self.w_arrived + self.patience > t + 1
         self._advance(keep)
 
         return Interval(
