@@ -130,6 +130,7 @@ class MarketEnv(ParallelEnv):
         self._act_space = spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32)
         self._hw = h * w
         self._flat = self.grid.ij[:, 0] * w + self.grid.ij[:, 1]  # cells in the flat matrix
+        self._ones = np.ones(n, dtype=np.int64)
         self._last_action = np.zeros((len(self.possible_agents), n))
         self._last_matched = np.zeros((len(self.possible_agents), n, 3))
         self._last: Interval | None = None
@@ -259,13 +260,15 @@ class MarketEnv(ParallelEnv):
 
     def _infos(self, iv: Interval) -> dict[str, dict[str, Any]]:
         m = self.market
-        matched_pt = iv.matched.sum(axis=1)  # (P, 3)
-        matched_p = matched_pt.sum(axis=1)
-        idle_p = iv.idle.sum(axis=(1, 2))
-        on_p = iv.idle[:, :, 1].sum(axis=1)
-        orders_t = iv.orders.sum(axis=0).tolist()
+        # Sums over the cells as products with a vector of ones: for these small integer
+        # arrays that is a few times faster than .sum over the middle axis, and exact.
+        ones = self._ones
+        per_type = (ones @ iv.matched).tolist()  # (P, 3)
+        idle_by_option = (ones @ iv.idle).tolist()  # (P, 2): off, on
+        orders_t = (ones @ iv.orders).tolist()
         served = iv.served.tolist()
-        total_matched = int(matched_p.sum())
+        matched_all = [sum(x) for x in per_type]
+        total_matched = sum(matched_all)
         earnings_on, earnings_off = m.earnings_by_option()
         market: dict[str, Any] = {}
         for j in range(3):
@@ -278,7 +281,7 @@ class MarketEnv(ParallelEnv):
         market["share"] = dict(
             zip(
                 self.possible_agents,
-                (_ratio(x, total_matched) for x in matched_p.tolist()),
+                (_ratio(x, total_matched) for x in matched_all),
                 strict=True,
             )
         )
@@ -287,10 +290,7 @@ class MarketEnv(ParallelEnv):
         market["earnings_off"] = earnings_off
         revenue = iv.revenue.tolist()
         discount = iv.revenue_discount.tolist()
-        per_type = matched_pt.tolist()
-        idle = idle_p.tolist()
-        matched_all = matched_p.tolist()
-        on = on_p.tolist()
+        idle = [off + on for off, on in idle_by_option]
         online = iv.online.tolist()
         infos = {}
         for k, a in enumerate(self.possible_agents):
@@ -303,7 +303,7 @@ class MarketEnv(ParallelEnv):
                 "matched_3": per_type[k][2],
                 "idle_drivers": idle[k],
                 "match_rate": _ratio(matched_all[k], idle[k]),
-                "option_on": on[k],
+                "option_on": idle_by_option[k][1],
                 "online_drivers": online[k],
                 "interval": iv.t,
                 "market": market,
