@@ -123,15 +123,16 @@ class Fleet:
 
     def idle(self, t: int) -> np.ndarray:
         """Indices of the drivers idle at interval t."""
-        return np.flatnonzero(self.busy_until <= t)
+        return (self.busy_until <= t).nonzero()[0]
 
     def go_offline(self, hazard: np.ndarray, t_next: int) -> int:
         """Idle drivers (free by ``t_next``) accumulate ``hazard[platform]``; those whose
         exposure passes their patience leave. Returns how many left."""
         free = self.busy_until <= t_next
-        self.exposure[free] += hazard[self.platform[free]]
+        # (Adding 0.0 leaves the busy drivers' exposure exactly as it was.)
+        self.exposure += np.where(free, hazard[self.platform], 0.0)
         leave = free & (self.exposure >= self.patience)
-        n_leave = int(leave.sum())
+        n_leave = np.count_nonzero(leave)
         if n_leave:
             keep = ~leave
             for name in self.FIELDS:
