@@ -131,6 +131,8 @@ class MarketEnv(ParallelEnv):
         self._hw = h * w
         self._flat = self.grid.ij[:, 0] * w + self.grid.ij[:, 1]  # cells in the flat matrix
         self._ones = np.ones(n, dtype=np.int64)
+        # Observation values per cell, before they go onto the matrix; the mask channel is 1.
+        self._values = np.ones((len(self.possible_agents), low.shape[0], n), dtype=np.float32)
         self._last_action = np.zeros((len(self.possible_agents), n))
         self._last_matched = np.zeros((len(self.possible_agents), n, 3))
         self._last: Interval | None = None
@@ -228,32 +230,27 @@ class MarketEnv(ParallelEnv):
         if not np.isfinite(ratios).all():
             bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(ratios).all(axis=1))[0])]
             raise ValueError(f"{bad}: action holds NaN or inf")
-        np.clip(ratios, 0.0, 1.0, out=ratios)
+        ratios.clip(0.0, 1.0, out=ratios)  # np.clip's own path, without its wrapper
         return ratios
 
     def _observations(self) -> dict[str, np.ndarray]:
         m = self.market
-        P, C = len(self.possible_agents), len(OBSERVATION_CHANNELS)
-        n = self.grid.n_cells
-        obs = np.zeros((P, C, self._hw), dtype=np.float32)
-        values = np.empty((P, C, n), dtype=np.float32)
+        P = len(self.possible_agents)
+        values = self._values  # scratch (P, C, n); every channel but the mask is set here
         if m.done:
-            values[:, _CH["idle_on"]] = 0.0
-            values[:, _CH["idle_off"]] = 0.0
-            values[:, _CH["orders_1"] : _CH["orders_3"] + 1] = 0.0
+            values[:, _CH["idle_on"] : _CH["orders_3"] + 1] = 0.0
             t = self.horizon - 1
         else:
-            idle = m.idle_counts()
-            values[:, _CH["idle_off"]] = idle[:, :, 0]
-            values[:, _CH["idle_on"]] = idle[:, :, 1]
-            values[:, _CH["orders_1"] : _CH["orders_3"] + 1] = m.waiting_orders().T[None]
+            idle = m.idle_counts()  # (P, n, option off/on): reversed, the channels on, off
+            values[:, _CH["idle_on"] : _CH["idle_off"] + 1] = idle[:, :, ::-1].transpose(0, 2, 1)
+            values[:, _CH["orders_1"] : _CH["orders_3"] + 1] = m.waiting_orders().T
             t = m.t
         values[:, _CH["last_action"]] = self._last_action
         values[:, _CH["matched_1"] : _CH["matched_3"] + 1] = self._last_matched.transpose(0, 2, 1)
         phase = 2.0 * np.pi * t / self.profile.n_intervals
         values[:, _CH["time_sin"]] = np.sin(phase)
         values[:, _CH["time_cos"]] = np.cos(phase)
-        values[:, _CH["mask"]] = 1.0
+        obs = np.zeros((P, len(OBSERVATION_CHANNELS), self._hw), dtype=np.float32)
         obs[:, :, self._flat] = values
         obs = obs.reshape((P,) + self._obs_space.shape)
         return {a: obs[k] for k, a in enumerate(self.possible_agents)}
