@@ -35,7 +35,10 @@ N_TYPES = 3
 SUBSTEPS: tuple[tuple[int, int], ...] = ((0, ON), (1, OFF), (1, ON), (2, OFF), (2, ON))
 _SUB_TYPE = np.array([j for j, _ in SUBSTEPS])
 _SUB_CLASS = np.array([k for _, k in SUBSTEPS])
-_FLOW_ROW = N_TYPES + 2  # first flow row of the matcher's scratch buffer
+# Rows of the matcher's scratch buffer: orders left per type (0..2), drivers left per class
+# (option-on first), then the flows per (round, substep).
+_DRIVER_ROW = {ON: N_TYPES, OFF: N_TYPES + 1}
+_FLOW_ROW = N_TYPES + 2
 
 
 class Matcher(Protocol):
@@ -76,7 +79,7 @@ class PriorityMatcher:
 
     Counts live on the grid's matrix padded by one empty cell on every side and flattened, so
     the cells' neighbours in one direction are a shifted slice of the same array: a round is
-    fifteen array operations on contiguous views, with no gathering. The arrays are scratch
+    nine array operations on contiguous views, with no gathering. The arrays are scratch
     buffers of the matcher, with their views made once, because at the default market's size
     creating a view costs about as much as the arithmetic on it.
     """
@@ -106,22 +109,35 @@ class PriorityMatcher:
 
     def _make_buffers(self) -> None:
         """The scratch buffer and its views. Its rows, each over the padded positions: orders
-        left (3 types), drivers left (OFF, ON), flows (round, substep). Positions outside the
-        cells stay zero, since only cells ever hold counts."""
-        inner = slice(self._lo, self._hi)
-        shifted = [
-            slice(self._lo + di * self._width + dj, self._hi + di * self._width + dj)
-            for di, dj in NEIGHBOR_OFFSETS
-        ]
+        left (3 types), drivers left (ON, OFF), flows (round, substep). Positions outside the
+        cells stay zero, since only cells ever hold counts.
+
+        A round's views (see ``_round``) span two consecutive rows at once where two substeps
+        can run together: from the cells' range [lo, hi) of the first row to that of the
+        second. That is one contiguous 1-D view, so one cheap array operation (a 2-D view of
+        the two rows costs more). In between, the orders' views cover only padding, which
+        holds no orders, so nothing there is ever matched or changed."""
+        size, lo, hi = self._size, self._lo, self._hi
         n_rounds = 1 + self.n_directions
-        self._buf = np.zeros((_FLOW_ROW + n_rounds * len(SUBSTEPS), self._size), dtype=np.int64)
+        self._buf = np.zeros((_FLOW_ROW + n_rounds * len(SUBSTEPS), size), dtype=np.int64)
         self._o = self._buf[:N_TYPES]
         self._d = self._buf[N_TYPES:_FLOW_ROW]
-        self._flow = self._buf[_FLOW_ROW:].reshape(n_rounds, len(SUBSTEPS), self._size)
-        self._orders_in = tuple(self._o[:, inner])
+        self._flow = self._buf[_FLOW_ROW:].reshape(n_rounds, len(SUBSTEPS), size)
+        flat = self._buf.reshape(-1)
+
+        def rows(first: int, last: int, shift: int = 0) -> np.ndarray:
+            """Rows first..last over the cells' range, shifted by ``shift`` positions."""
+            return flat[first * size + lo + shift : last * size + hi + shift]
+
+        on_row = _DRIVER_ROW[ON]
+        self._orders_in = (rows(0, 1), rows(1, 2), rows(2, 2))
         # Drivers as seen from every cell: 0 its own, 1 + k its neighbour in direction k.
-        self._drivers_at = [tuple(self._d[:, sl]) for sl in [inner, *shifted]]
-        self._flows_of = [tuple(self._flow[r][:, inner]) for r in range(n_rounds)]
+        shifts = [0] + [di * self._width + dj for di, dj in NEIGHBOR_OFFSETS]
+        self._drivers_at = [
+            (rows(on_row, on_row + 1, sh), rows(on_row, on_row, sh)) for sh in shifts
+        ]
+        first = [_FLOW_ROW + r * len(SUBSTEPS) for r in range(n_rounds)]
+        self._flows_of = [(rows(f, f + 1), rows(f + 2, f + 3), rows(f + 4, f + 4)) for f in first]
 
     _BUFFERS = ("_buf", "_o", "_d", "_flow", "_orders_in", "_drivers_at", "_flows_of")
 
@@ -150,7 +166,7 @@ class PriorityMatcher:
                     d_rank_row[r, s] = len(d_rows)
                     d_rows.append(_FLOW_ROW + r * n_sub + s)
                     d_rounds.append(r)
-            d_rows.append(N_TYPES + k)  # drivers left over
+            d_rows.append(_DRIVER_ROW[k])  # drivers left over
             d_rounds.append(0)  # read in place, like round 0's flows
         self._o_width, self._d_width = len(o_rows), len(d_rows)
         # Flat buffer indices of the gathers, (cell, rank row).
@@ -227,7 +243,7 @@ class PriorityMatcher:
         """Fill the scratch buffer: flows, and the orders and drivers left after matching."""
         o, d = self._o, self._d
         o[:, self._flat] = orders.T
-        d[:, self._flat] = drivers.T
+        d[:, self._flat] = drivers[:, ::-1].T  # rows ON, OFF
         self._round(self._orders_in, self._drivers_at[0], self._flows_of[0])
         if o.any() and d.any():
             for r, direction in enumerate(directions, start=1):
@@ -237,31 +253,31 @@ class PriorityMatcher:
 
     @staticmethod
     def _round(orders: tuple, drivers: tuple, out: tuple) -> None:
-        """One round of the priority sequence, in place on views of the scratch buffers.
+        """One round of the priority sequence, in place on views of the scratch buffer.
+
+        The sequence is type 1 <- ON; type 2 <- OFF, then ON; type 3 <- OFF, then ON. Type 1
+        <- ON and type 2 <- OFF draw on different orders and different drivers, so they run
+        as one operation on two rows (orders of types 1-2 against drivers ON-OFF); so do the
+        next two, type 2 <- ON and type 3 <- OFF (orders 2-3 against drivers ON-OFF).
 
         Args:
-            orders: views (type 1, type 2, type 3) of the orders left in the round's cells.
-            drivers: views (OFF, ON) of the drivers left where those cells look this round.
-            out: views, one per substep of ``SUBSTEPS``, that receive the matched counts.
+            orders: views of the orders left in the round's cells: types (1, 2), (2, 3), 3.
+            drivers: views of the drivers left where those cells look this round: (ON, OFF),
+                ON.
+            out: views of the flows of substeps (0, 1), (2, 3) and 4 of ``SUBSTEPS``.
         """
-        o1, o2, o3 = orders
-        off, on = drivers
-        f1, f2off, f2on, f3off, f3on = out
-        np.minimum(o1, on, out=f1)  # type 1: option-on drivers only
-        on -= f1
-        o1 -= f1
-        np.minimum(o2, off, out=f2off)  # type 2: option-off first ...
-        off -= f2off
-        o2 -= f2off
-        np.minimum(o2, on, out=f2on)  # ... then option-on
-        on -= f2on
-        o2 -= f2on
-        np.minimum(o3, off, out=f3off)  # type 3: whoever is left, option-off first
-        off -= f3off
-        o3 -= f3off
-        np.minimum(o3, on, out=f3on)
-        on -= f3on
-        o3 -= f3on
+        o12, o23, o3 = orders
+        on_off, on = drivers
+        f12, f34, f5 = out
+        np.minimum(o12, on_off, out=f12)  # type 1 <- ON, type 2 <- OFF
+        on_off -= f12
+        o12 -= f12
+        np.minimum(o23, on_off, out=f34)  # type 2 <- ON, type 3 <- OFF
+        on_off -= f34
+        o23 -= f34
+        np.minimum(o3, on, out=f5)  # type 3 <- ON
+        on -= f5
+        o3 -= f5
 
     def match(
         self,
