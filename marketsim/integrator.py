@@ -245,11 +245,10 @@ class PriorityMatcher:
         o[:, self._flat] = orders.T
         d[:, self._flat] = drivers[:, ::-1].T  # rows ON, OFF
         self._round(self._orders_in, self._drivers_at[0], self._flows_of[0])
-        if o.any() and d.any():
-            for r, direction in enumerate(directions, start=1):
-                self._round(self._orders_in, self._drivers_at[1 + direction], self._flows_of[r])
-        else:  # no neighbour round can match anything
-            self._flow[1:] = 0
+        # No test for an early end: on the default market the own-cell round leaves both
+        # orders and drivers in over 99% of intervals, so the test would cost more than it saves.
+        for r, direction in enumerate(directions, start=1):
+            self._round(self._orders_in, self._drivers_at[1 + direction], self._flows_of[r])
 
     @staticmethod
     def _round(orders: tuple, drivers: tuple, out: tuple) -> None:

@@ -314,7 +314,7 @@ def test_flows_reuse_scratch_buffers_safely() -> None:
             flow, dst = m.flows(orders, drivers, directions)
             np.testing.assert_array_equal(flow, expected)
             np.testing.assert_array_equal(dst, expected_dst)
-        matcher.flows(orders, np.zeros_like(drivers), directions)  # skips the neighbour rounds
+        matcher.flows(orders, np.zeros_like(drivers), directions)  # matches nothing
 
 
 # --- 2. against the reference matcher -------------------------------------------------------
