@@ -133,6 +133,10 @@ class MarketEnv(ParallelEnv):
         self._ones = np.ones(n, dtype=np.int64)
         # Observation values per cell, before they go onto the matrix; the mask channel is 1.
         self._values = np.ones((len(self.possible_agents), low.shape[0], n), dtype=np.float32)
+        # The time channels (sin, cos) of every interval, as (2, 1) columns for ``_values``.
+        n_intervals = self.profile.n_intervals
+        phases = [2.0 * np.pi * t / n_intervals for t in range(n_intervals)]
+        self._time_channels = np.array([[[np.sin(p)], [np.cos(p)]] for p in phases])
         self._last_action = np.zeros((len(self.possible_agents), n))
         self._last_matched = np.zeros((len(self.possible_agents), n, 3))
         self._last: Interval | None = None
@@ -247,9 +251,7 @@ class MarketEnv(ParallelEnv):
             t = m.t
         values[:, _CH["last_action"]] = self._last_action
         values[:, _CH["matched_1"] : _CH["matched_3"] + 1] = self._last_matched.transpose(0, 2, 1)
-        phase = 2.0 * np.pi * t / self.profile.n_intervals
-        values[:, _CH["time_sin"]] = np.sin(phase)
-        values[:, _CH["time_cos"]] = np.cos(phase)
+        values[:, _CH["time_sin"] : _CH["time_cos"] + 1] = self._time_channels[t]
         obs = np.zeros((P, len(OBSERVATION_CHANNELS), self._hw), dtype=np.float32)
         obs[:, :, self._flat] = values
         obs = obs.reshape((P,) + self._obs_space.shape)
