@@ -53,8 +53,6 @@ class Matcher(Protocol):
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
-        *,
-        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pair orders with idle drivers.
 
@@ -65,8 +63,6 @@ class Matcher(Protocol):
             driver_cell: (n_drivers,) cell of each idle driver.
             driver_on: (n_drivers,) bool, the driver's discount option.
             rng: the matching generator.
-            order_counts: optionally, (n_cells, 3) the orders per cell and type (type 1..3 as
-                0..2), which the market has at hand; a rule may use it or ignore it.
 
         Returns:
             (order_index, driver_index): matched pairs, each order and driver at most once.
@@ -285,15 +281,11 @@ class PriorityMatcher:
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
-        *,
-        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (order index, driver index); see ``Matcher.match``."""
         n = self.n
         directions = self.round_order(rng)
-        if order_counts is None:
-            ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
-            order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
+        ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
+        order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
         dgroup = driver_cell * 2 + driver_on
         driver_counts = np.bincount(dgroup, minlength=n * 2).reshape(n, 2)
 

@@ -150,12 +150,7 @@ class Market:
         orders = self.waiting_orders()
 
         o_idx, d_local = self.matcher.match(
-            self.w_origin,
-            self.w_type,
-            fleet.cell[idle],
-            fleet.option_on[idle],
-            self.rng_match,
-            order_counts=orders,
+            self.w_origin, self.w_type, fleet.cell[idle], fleet.option_on[idle], self.rng_match
         )
         drv = idle[d_local]
         dest = self.w_dest[o_idx]

@@ -50,11 +50,8 @@ class ReferenceMatcher:
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
-        *,
-        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (order index, driver index); arguments as ``PriorityMatcher.match``
-        (``order_counts`` is ignored)."""
+        """Pairs (order index, driver index); arguments as ``PriorityMatcher.match``."""
         directions = rng.permutation(N_DIRECTIONS)
         n = self.grid.n_cells
 

@@ -380,23 +380,6 @@ def test_count_tables_equal_reference_default_grid() -> None:
         )
 
 
-def test_order_counts_given_or_not_give_the_same_pairs() -> None:
-    # The market passes the per-cell order counts it has; the matcher's own count must agree.
-    grid = HexGrid.disk()
-    matcher = PriorityMatcher(grid)
-    market_rng = np.random.default_rng(11)
-    for k in range(20):
-        origin, otype, dcell, don = random_market(grid, market_rng, 150, 120)
-        counts = np.zeros((grid.n_cells, 3), dtype=np.int64)
-        np.add.at(counts, (origin, otype.astype(np.int64) - 1), 1)
-        o1, d1 = matcher.match(origin, otype, dcell, don, np.random.default_rng(k))
-        o2, d2 = matcher.match(
-            origin, otype, dcell, don, np.random.default_rng(k), order_counts=counts
-        )
-        np.testing.assert_array_equal(o1, o2, err_msg=f"market {k}")
-        np.testing.assert_array_equal(d1, d2, err_msg=f"market {k}")
-
-
 def parallelogram_grid(h: int, w: int) -> SimpleNamespace:
     """The cells (i, j), 0 <= i < h, 0 <= j < w, in local IJ, with just what the matchers use
     (``n_cells``, ``shape``, ``ij``, ``neighbors``): a stand-in for a large ``HexGrid``, whose
