@@ -35,13 +35,8 @@ from tqdm import tqdm
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
 from marketsim.files import csv_cells, write_text_atomic
-from marketsim.runner import (
-    CONFIG_FILE,
-    DAY_COLUMNS,
-    EVALUATION_FILE,
-    DayLog,
-    set_torch_threads,
-)
+from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE, DayLog
+from marketsim.runner import set_torch_threads
 from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
 from marketsim.stats import PairedDifference, paired_difference
 

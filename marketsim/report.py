@@ -28,7 +28,7 @@ from marketsim import plots
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
 from marketsim.grid import HexGrid
-from marketsim.runner import (
+from marketsim.runfiles import (
     ACTIONS_DIR,
     CONFIG_FILE,
     EVALUATION_FILE,

@@ -13,13 +13,8 @@ from matplotlib.collections import PolyCollection
 from marketsim import plots
 from marketsim.grid import HexGrid
 from marketsim.report import read_metrics, read_traces, write_report
-from marketsim.runner import (
-    METRIC_COLUMNS,
-    MetricsWriter,
-    RunDirError,
-    check_run_dir,
-    run_scenario,
-)
+from marketsim.runfiles import METRIC_COLUMNS, MetricsWriter
+from marketsim.runner import RunDirError, check_run_dir, run_scenario
 from marketsim.scenario import Scenario, make_env
 
 ROOT = Path(__file__).parents[1]

@@ -19,7 +19,8 @@ import pytest
 import yaml
 
 from marketsim.checkpoints import list_checkpoints, newest_checkpoint
-from marketsim.runner import REFERENCE_COLUMN, _StopRequests, run_scenario
+from marketsim.runfiles import REFERENCE_COLUMN
+from marketsim.runner import _StopRequests, run_scenario
 from marketsim.scenario import load_scenario
 
 ROOT = Path(__file__).parents[1]

@@ -194,7 +194,8 @@ def _market_row(day_rows: list[dict[str, Any]], seat: int) -> dict[str, Any]:
 def _train(scenario: Any, seat: str, threads: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Train the seat's learner for ``scenario.training.episodes`` days; returns the trained
     lineup and one training row per day."""
-    from marketsim.runner import REFERENCE_COLUMN, Runner
+    from marketsim.runfiles import REFERENCE_COLUMN
+    from marketsim.runner import Runner
 
     training = []
     with tempfile.TemporaryDirectory(prefix="marketsim-match-") as scratch:

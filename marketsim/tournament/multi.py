@@ -37,7 +37,7 @@ def baseline_days(run_dir: str | Path, episodes: Sequence[int]) -> dict[int, lis
     market on that episode's seed."""
     import agents
     from marketsim.evaluation import play_greedy_day
-    from marketsim.runner import CONFIG_FILE
+    from marketsim.runfiles import CONFIG_FILE
     from marketsim.scenario import agent_layout, episode_seed, load_scenario, make_env
 
     scenario = load_scenario(Path(run_dir) / CONFIG_FILE)
@@ -65,7 +65,7 @@ def multi_learner_section(run_dir: str | Path) -> str:
         FileNotFoundError: ``run_dir`` is not a run folder.
     """
     from marketsim.report import read_actions, read_metrics, smooth, smoothing_window
-    from marketsim.runner import read_config
+    from marketsim.runfiles import read_config
 
     run_dir = Path(run_dir)
     config = read_config(run_dir)

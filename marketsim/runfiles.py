@@ -1,0 +1,424 @@
+"""What a run folder holds: its files' names, the columns of ``metrics.csv`` and
+``evaluation.csv``, and the writers that fill them as episodes finish.
+
+``marketsim.runner`` drives these writers; ``marketsim.report`` and ``marketsim.evaluation``
+read what they wrote. ``docs/outputs.md`` documents every column and array.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from collections.abc import Iterable, Mapping
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from marketsim.checkpoints import CHECKPOINTS_DIR
+from marketsim.files import csv_cells, write_text_atomic
+from marketsim.scenario import Scenario
+
+
+class ResumeError(ValueError):
+    """A run folder cannot be resumed (no checkpoint, a different scenario, a shorter budget)."""
+
+
+CONFIG_FILE = "config.yaml"
+METRICS_FILE = "metrics.csv"
+TRACES_FILE = "traces.npz"
+REPORT_FILE = "report.md"
+EVALUATION_FILE = "evaluation.csv"
+ACTIONS_DIR = "actions"
+RUN_FILES = (
+    CONFIG_FILE,
+    METRICS_FILE,
+    TRACES_FILE,
+    REPORT_FILE,
+    EVALUATION_FILE,
+    ACTIONS_DIR,
+    CHECKPOINTS_DIR,
+)
+# metrics.csv column of learning platforms: revenue of always_accept in the seat, same seed.
+REFERENCE_COLUMN = "always_accept_revenue"
+
+# A platform's figures for one day (``DayLog.day_rows``): metrics.csv's and evaluation.csv's.
+DAY_COLUMNS = (
+    "revenue",
+    "revenue_standard",
+    "revenue_discount",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "idle_drivers",
+    "option_on",
+    "online_drivers",
+    "match_rate",
+    "share",
+    "orders_1",
+    "orders_2",
+    "orders_3",
+    "served_1",
+    "served_2",
+    "served_3",
+    "service_rate",
+    "gini",
+)
+# Columns every row has, in order; agents' statistics follow, in the order they first appear.
+METRIC_COLUMNS = ("episode", "platform", "agent", "learn", "env_seed", "reward", *DAY_COLUMNS)
+# Per-platform infos summed over the day.
+SUMMED = (
+    "revenue",
+    "revenue_standard",
+    "revenue_discount",
+    "matched_1",
+    "matched_2",
+    "matched_3",
+    "idle_drivers",
+)
+# Per-platform infos averaged over the intervals (they are levels, not flows).
+AVERAGED = ("option_on", "online_drivers")
+ORDER_TYPES = (1, 2, 3)
+
+
+class MetricsWriter:
+    """``metrics.csv``: append rows, flushed to disk after each call.
+
+    The header is the union of the columns seen so far. A row with a new column (a statistic
+    an agent starts reporting later) rewrites the file with the wider header, atomically;
+    cells of absent columns are empty.
+    """
+
+    def __init__(self, path: Path, columns: Iterable[str] = METRIC_COLUMNS) -> None:
+        self.path = path
+        self.columns: list[str] = list(columns)
+        if path.exists():  # continuing a file: keep its columns (and their order)
+            with open(path, newline="", encoding="utf-8") as fh:
+                header = next(csv.reader(fh), [])
+            self.columns = header + [c for c in self.columns if c not in header]
+        else:
+            self._rewrite([])
+
+    def append(self, rows: list[dict[str, Any]]) -> None:
+        """Add rows; any new key becomes a column."""
+        new = [k for row in rows for k in row if k not in self.columns]
+        if new:
+            self.columns.extend(dict.fromkeys(new))
+            with open(self.path, newline="", encoding="utf-8") as fh:
+                old = list(csv.DictReader(fh))
+            self._rewrite(old + [csv_cells(r) for r in rows])
+            return
+        with open(self.path, "a", newline="", encoding="utf-8") as fh:
+            # The same line ending as _rewrite: a file cut back on resume and rewritten must
+            # equal, byte for byte, one that was only appended to.
+            writer = csv.DictWriter(fh, fieldnames=self.columns, restval="", lineterminator="\n")
+            writer.writerows(csv_cells(r) for r in rows)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def truncate(self, episodes: int, rows_per_episode: int, columns: Iterable[str]) -> None:
+        """Cut the file back to its first ``episodes`` episodes, with the header ``columns``.
+
+        Used on resume: rows written after the checkpoint are dropped, and the header is the
+        one the checkpoint recorded (columns that first appeared later are dropped too, and
+        reappear when their statistics do), so the file equals the one at checkpoint time.
+
+        Raises:
+            ResumeError: the file holds fewer rows than the checkpoint's episodes.
+        """
+        with open(self.path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        keep = episodes * rows_per_episode
+        kept = rows[:keep]
+        try:
+            held = [int(r["episode"]) for r in kept]
+        except (TypeError, ValueError):
+            held = []
+        expected = [e for e in range(episodes) for _ in range(rows_per_episode)]
+        if held != expected:
+            raise ResumeError(
+                f"{self.path} holds {len(rows)} row(s), fewer than the {keep} of the "
+                f"checkpoint's {episodes} episode(s); it was edited or truncated"
+            )
+        self.columns = list(columns)
+        buffer = io.StringIO()
+        writer = csv.DictWriter(
+            buffer, fieldnames=self.columns, restval="", extrasaction="ignore", lineterminator="\n"
+        )
+        writer.writeheader()
+        writer.writerows(kept)
+        write_text_atomic(self.path, buffer.getvalue())
+
+    def _rewrite(self, rows: list[dict[str, Any]]) -> None:
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=self.columns, restval="", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        write_text_atomic(self.path, buffer.getvalue())
+
+
+class TraceAccumulator:
+    """Per-interval curves of a run, averaged over its episodes.
+
+    Arrays (T = intervals per episode, M = platforms, N = cells), each the mean over episodes:
+    ``online_drivers``, ``idle_drivers``, ``matched``, ``option_on``, ``revenue`` (T, M);
+    ``orders``, ``served`` (T, 3); ``focal_action`` (T, N). ``match_rate`` (T, M) is pooled:
+    matched / idle drivers, both summed over episodes. ``focal_action_last`` (T, N) is the last
+    episode's focal action.
+    """
+
+    MEANS = (
+        "online_drivers",
+        "idle_drivers",
+        "matched",
+        "option_on",
+        "revenue",
+        "orders",
+        "served",
+        "focal_action",
+    )
+
+    def __init__(self, meta: dict[str, np.ndarray]) -> None:
+        self.meta = meta
+        self.sums: dict[str, np.ndarray] = {}
+        self.last_focal_action: np.ndarray | None = None
+        self.episodes = 0
+
+    def add(self, traces: Mapping[str, np.ndarray]) -> None:
+        for name in self.MEANS:
+            value = np.asarray(traces[name], dtype=np.float64)
+            self.sums[name] = self.sums.get(name, 0.0) + value
+        self.last_focal_action = np.asarray(traces["focal_action"], dtype=np.float32)
+        self.episodes += 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = dict(self.meta)
+        n = max(self.episodes, 1)
+        for name, total in self.sums.items():
+            out[name] = (total / n).astype(np.float32)
+        if self.sums:
+            idle = self.sums["idle_drivers"]
+            out["match_rate"] = np.divide(
+                self.sums["matched"], idle, out=np.full_like(idle, np.nan), where=idle > 0
+            ).astype(np.float32)
+        if self.last_focal_action is not None:
+            out["focal_action_last"] = self.last_focal_action
+        out["episodes"] = np.array(self.episodes)
+        return out
+
+    def save(self, path: Path) -> None:
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as fh:  # a file object: np.savez would otherwise add ".npz"
+            np.savez_compressed(fh, **self.arrays())
+        tmp.replace(path)
+
+    def save_state(self, path: Path) -> None:
+        """Write the running sums (float64, exact) for ``load_state``, into a checkpoint."""
+        state = {f"sum_{name}": total for name, total in self.sums.items()}
+        if self.last_focal_action is not None:
+            state["last_focal_action"] = self.last_focal_action
+        with open(path, "wb") as fh:
+            np.savez(fh, episodes=np.array(self.episodes), **state)
+
+    def load_state(self, path: Path) -> None:
+        """Restore the running sums written by ``save_state``."""
+        with np.load(path, allow_pickle=False) as data:
+            self.sums = {k[4:]: np.array(data[k]) for k in data.files if k.startswith("sum_")}
+            last = data["last_focal_action"] if "last_focal_action" in data.files else None
+            self.last_focal_action = None if last is None else np.array(last)
+            self.episodes = int(data["episodes"])
+
+
+class ActionLog:
+    """The actions learning platforms played, per episode, interval and cell.
+
+    One file per platform, ``actions/<platform>.npy``: float16 (episodes, T, N), N cells in
+    action order (as ``traces.npz``'s ``cells``). float16 keeps 1,000 days of 96 intervals and
+    37 cells at 7 MB and resolves a ratio in [0, 1] to better than 0.0005. Rewritten
+    atomically after each episode, so the file always holds whole episodes.
+
+    Args:
+        folder: the ``actions`` folder of the run.
+        platforms: the learning platforms.
+        shape: (T, N) of one episode.
+    """
+
+    def __init__(self, folder: Path, platforms: Iterable[str], shape: tuple[int, int]) -> None:
+        self.folder = folder
+        self.shape = shape
+        self.actions: dict[str, list[np.ndarray]] = {p: [] for p in platforms}
+
+    def path(self, platform: str) -> Path:
+        return self.folder / f"{platform}.npy"
+
+    def add(self, actions: Mapping[str, np.ndarray]) -> None:
+        """Add one episode's (T, N) actions of every tracked platform."""
+        for platform, log in self.actions.items():
+            log.append(np.asarray(actions[platform], dtype=np.float16))
+
+    def save(self) -> None:
+        if not self.actions:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for platform, log in self.actions.items():
+            stacked = np.stack(log) if log else np.zeros((0, *self.shape), dtype=np.float16)
+            path = self.path(platform)
+            tmp = path.with_name(f".{path.name}.tmp")
+            with open(tmp, "wb") as fh:
+                np.save(fh, stacked)
+            tmp.replace(path)
+
+    def truncate(self, episodes: int) -> None:
+        """Keep the first ``episodes`` episodes of the files on disk (resume).
+
+        Raises:
+            ResumeError: a file holds fewer episodes.
+        """
+        for platform in self.actions:
+            path = self.path(platform)
+            held = np.load(path) if path.exists() else np.zeros((0, *self.shape), np.float16)
+            if len(held) < episodes:
+                raise ResumeError(
+                    f"{path} holds {len(held)} episode(s), fewer than the checkpoint's {episodes}"
+                )
+            self.actions[platform] = list(held[:episodes])
+        self.save()
+
+
+class DayLog:
+    """The per-interval figures of one episode, and the day totals made from them.
+
+    Args:
+        platforms: platform names, in the env's order.
+        horizon: intervals in the day.
+        n_cells: cells of the grid.
+        focal: the platform whose action is traced per cell.
+        tracked: platforms whose actions are kept per interval and cell (``actions``).
+    """
+
+    def __init__(
+        self,
+        platforms: list[str],
+        horizon: int,
+        n_cells: int,
+        focal: str,
+        tracked: Iterable[str] = (),
+    ) -> None:
+        self.platforms = platforms
+        self.horizon = horizon
+        self.focal = focal
+        m = len(platforms)
+        self.per_platform = {k: np.zeros((horizon, m)) for k in (*SUMMED, *AVERAGED, "reward")}
+        self.orders = np.zeros((horizon, 3))
+        self.served = np.zeros((horizon, 3))
+        self.focal_action = np.zeros((horizon, n_cells), dtype=np.float32)
+        self.actions = {p: np.zeros((horizon, n_cells), dtype=np.float32) for p in tracked}
+        self.gini = math.nan
+        self.steps = 0
+        self.stats: dict[str, dict[str, list[float]]] = {p: {} for p in platforms}
+
+    def add_step(
+        self,
+        actions: Mapping[str, np.ndarray],
+        rewards: Mapping[str, float],
+        infos: Mapping[str, Mapping[str, Any]],
+    ) -> None:
+        """Record one ``env.step``: its actions, rewards and infos."""
+        t = self.steps
+        if t >= self.horizon:
+            raise RuntimeError(f"env ran past its horizon of {self.horizon} intervals")
+        for k, p in enumerate(self.platforms):
+            info = infos.get(p)
+            if info is None:
+                continue
+            for key in (*SUMMED, *AVERAGED):
+                self.per_platform[key][t, k] = float(info[key])
+            self.per_platform["reward"][t, k] = float(rewards.get(p, 0.0))
+        market = next(iter(infos.values()))["market"]  # one market dict shared by all infos
+        self.orders[t] = [float(market[f"orders_{j}"]) for j in ORDER_TYPES]
+        self.served[t] = [float(market[f"served_{j}"]) for j in ORDER_TYPES]
+        self.gini = float(market["gini"])  # of the day's earnings so far: the last is the day's
+        if self.focal in actions:
+            action = np.asarray(actions[self.focal], dtype=np.float32)
+            self.focal_action[t] = np.clip(action, 0.0, 1.0)
+        for p, log in self.actions.items():
+            if p in actions:
+                log[t] = np.clip(np.asarray(actions[p], dtype=np.float32), 0.0, 1.0)
+        self.steps += 1
+
+    def add_stats(self, platform: str, stats: Mapping[str, float] | None) -> None:
+        """Record the statistics a learner's ``observe`` returned."""
+        for key, value in (stats or {}).items():
+            self.stats[platform].setdefault(key, []).append(float(value))
+
+    def mean_stats(self, platform: str) -> dict[str, float]:
+        """Each ``observe`` statistic of ``platform``, averaged over the day."""
+        return {key: float(np.mean(v)) for key, v in self.stats[platform].items() if v}
+
+    def matched(self) -> np.ndarray:
+        """(T, M) matches per interval and platform, all order types."""
+        return sum(self.per_platform[f"matched_{j}"] for j in ORDER_TYPES)
+
+    def day_rows(self) -> list[dict[str, Any]]:
+        """Per platform, the day's figures of ``metrics.csv`` from ``reward`` to ``gini``."""
+        steps = self.steps
+        matched = self.matched()[:steps]
+        all_matched = float(matched.sum())
+        day_orders = self.orders[:steps].sum(axis=0)
+        day_served = self.served[:steps].sum(axis=0)
+        total_orders = float(day_orders.sum())
+        rows = []
+        for k in range(len(self.platforms)):
+            row: dict[str, Any] = {"reward": float(self.per_platform["reward"][:steps, k].sum())}
+            for key in SUMMED:
+                total = float(self.per_platform[key][:steps, k].sum())
+                row[key] = total if key.startswith("revenue") else int(round(total))
+            for key in AVERAGED:
+                column = self.per_platform[key][:steps, k]
+                row[key] = float(column.mean()) if steps else math.nan
+            own = float(matched[:, k].sum())
+            idle = row["idle_drivers"]
+            row["match_rate"] = own / idle if idle > 0 else math.nan  # the day's, not a mean
+            row["share"] = own / all_matched if all_matched > 0 else math.nan
+            for j in ORDER_TYPES:
+                row[f"orders_{j}"] = int(day_orders[j - 1])
+            for j in ORDER_TYPES:
+                row[f"served_{j}"] = int(day_served[j - 1])
+            served = float(day_served.sum())
+            row["service_rate"] = served / total_orders if total_orders > 0 else math.nan
+            row["gini"] = self.gini
+            rows.append(row)
+        return rows
+
+    def traces(self) -> dict[str, np.ndarray]:
+        """The per-interval arrays ``TraceAccumulator.add`` takes."""
+        return {
+            "online_drivers": self.per_platform["online_drivers"],
+            "idle_drivers": self.per_platform["idle_drivers"],
+            "matched": self.matched(),
+            "option_on": self.per_platform["option_on"],
+            "revenue": self.per_platform["revenue"],
+            "orders": self.orders,
+            "served": self.served,
+            "focal_action": self.focal_action,
+        }
+
+
+def write_config(run_dir: Path, scenario: Scenario) -> None:
+    """Write ``config.yaml``: the resolved scenario, with a header saying how to repeat it."""
+    header = (
+        f"# Resolved scenario of the run in this folder ({datetime.now():%Y-%m-%d %H:%M:%S}).\n"
+        "# `marketsim run config.yaml --out NEW_DIR` repeats it; "
+        "`marketsim run --out THIS_DIR --resume` continues it.\n"
+    )
+    write_text_atomic(run_dir / CONFIG_FILE, header + scenario.to_yaml())
+
+
+def read_config(run_dir: str | Path) -> dict[str, Any]:
+    """The resolved scenario of a run folder, as a plain mapping."""
+    with open(Path(run_dir) / CONFIG_FILE, encoding="utf-8") as fh:
+        return yaml.safe_load(fh)
