@@ -75,11 +75,15 @@ class HexConv2d(nn.Conv2d):
         """Inputs that reach one output: live taps times input channels."""
         return self.in_channels * _HEX_TAPS
 
+    def masked_weight(self) -> torch.Tensor:
+        """The kernel with the two non-adjacent corners zeroed, as every pass uses it."""
+        return self.weight * self.hex_mask
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # channels_last: oneDNN's convolutions on these small (7 x 7) planes run 1.2-2x faster
         # in NHWC than in NCHW (benchmarks/bench_train.py); a no-op if x already is.
         x = x.contiguous(memory_format=torch.channels_last)
-        return F.conv2d(x, self.weight * self.hex_mask, self.bias, padding=1)
+        return F.conv2d(x, self.masked_weight(), self.bias, padding=1)
 
 
 class HexConvLSTMCell(nn.Module):
@@ -246,16 +250,27 @@ class _GridCells(nn.Module):
         flat = ij[:, 0] * self.shape[1] + ij[:, 1]
         self.register_buffer("flat_index", torch.as_tensor(flat))
         # One-hot (n_cells, H * W): scattering is one matrix product, whose backward is one
-        # more; the refiner runs it K times per decision, where each op's overhead counts.
+        # more (the critic's head runs it on every batch).
         onehot = np.zeros((len(flat), self.shape[0] * self.shape[1]), dtype=np.float32)
         onehot[np.arange(len(flat)), flat] = 1.0
         self.register_buffer("onehot", torch.as_tensor(onehot))
-        # taps[k, c, t] = 1 where tap t of a 3x3 kernel centred on cell c reads cell k: a 3x3
-        # layer's response at the cells to a unit value at cell k is then taps[k] @ kernel.
-        unit = self.onehot.view(-1, 1, *self.shape)
-        eye = torch.eye(9).view(9, 1, 3, 3)
-        taps = F.conv2d(unit, eye, padding=1).flatten(2)[:, :, self.flat_index].transpose(1, 2)
-        self.register_buffer("taps", taps.contiguous(), persistent=False)
+        # Which cell each tap of a 3x3 kernel centred on a cell reads (padding 1): tap t of
+        # cell c reads cell k for every (k, c, t) listed, about 7 per cell.
+        cell_at = np.full((self.shape[0] + 2, self.shape[1] + 2), -1)
+        cell_at[ij[:, 0] + 1, ij[:, 1] + 1] = np.arange(len(ij))
+        di, dj = np.divmod(np.arange(9), 3)  # tap t at row offset di - 1, column offset dj - 1
+        reads = cell_at[ij[:, 0, None] + di, ij[:, 1, None] + dj]  # (n_cells, 9)
+        c, t = np.nonzero(reads >= 0)
+        for name, index in (("tap_source", reads[c, t]), ("tap_cell", c), ("tap", t)):
+            self.register_buffer(name, torch.as_tensor(index), persistent=False)
+
+    def response(self, kernel: torch.Tensor) -> torch.Tensor:
+        """(n_cells, n_cells, out) the output at cell c of a 3x3 layer with ``kernel``
+        (out, 3, 3) (one input channel, no bias), for a unit input at cell k, at [k, c]."""
+        n = len(self.flat_index)
+        out = kernel.new_zeros(n, n, kernel.shape[0])
+        out[self.tap_source, self.tap_cell] = kernel.reshape(len(kernel), 9).T[self.tap]
+        return out
 
     def gather(self, plane: torch.Tensor) -> torch.Tensor:
         """(B, H, W) -> (B, n_cells)."""
@@ -410,11 +425,10 @@ class ActionHead:
                 basis = first.weight[:, n_enc:].T[:, None, :]  # (n_actions, 1, width)
             else:
                 cells = critic.cells
-                weight = first.weight * first.hex_mask
+                weight = first.masked_weight()
                 planes = F.conv2d(encoding, weight[:, :n_enc], first.bias, padding=1)
                 fixed = planes.flatten(2)[:, :, cells.flat_index].transpose(1, 2)
-                kernel = weight[:, n_enc].reshape(len(weight), 9)  # the action channel's taps
-                basis = cells.taps @ kernel.T  # (n_actions, n, width)
+                basis = cells.response(weight[:, n_enc])  # (n_actions, n, width)
             self.positions, self.width = fixed.shape[1], fixed.shape[2]
             # The action enters centred, as 2a - 1: fold the 2 and the -1 in once.
             basis = basis.reshape(len(basis), -1)
