@@ -171,13 +171,12 @@ class PriorityMatcher:
         self._d_gather_round = np.array(d_rounds)
         # A round's flows sit at the order cell; the driver cell it drew from is that position
         # plus the direction's offset, so the driver gather reads them at minus the offset.
-        # _round_dir[r] is round r's direction, n_directions (no offset) for round 0.
-        self._offset = np.array([di * self._width + dj for di, dj in NEIGHBOR_OFFSETS] + [0])
-        self._round_dir = np.full(n_rounds, self.n_directions)
+        # Indexed like ``_dst`` and ``_drivers_at``: 0 the own cell (no offset), 1 + k direction k.
+        self._offset = np.array([0] + [di * self._width + dj for di, dj in NEIGHBOR_OFFSETS])
+        self._source = np.zeros(n_rounds, dtype=np.int64)  # per round, that index (round 0: 0)
         # Rank start of segment (r, s, c) in the exclusive sums: orders at (c, o_rank_row[r, s]);
-        # drivers at (draws_from[direction of r, c], d_rank_row[r, s]).
+        # drivers at (_dst[_source[r], c], d_rank_row[r, s]).
         self._o_seg = (np.arange(n) * self._o_width + o_rank_row[:, :, None]).reshape(-1)
-        self._draws_from = np.vstack([self.grid.neighbors.T, np.arange(n)])  # own cell last
         self._d_rank_row = d_rank_row[:, :, None]
         # Exclusive sums: cum[p] = sum of the gathered counts before position p.
         self._o_cum = np.zeros(n * self._o_width + 1, dtype=np.int64)
@@ -192,9 +191,8 @@ class PriorityMatcher:
         "_d_gather",
         "_d_gather_round",
         "_offset",
-        "_round_dir",
+        "_source",
         "_o_seg",
-        "_draws_from",
         "_d_rank_row",
         "_o_cum",
         "_d_cum",
@@ -302,13 +300,14 @@ class PriorityMatcher:
 
         # Rank starts of the segments in their order group and driver group, from the
         # exclusive sums of ``_make_rank_tables``.
-        round_dir = self._round_dir
-        round_dir[1:] = directions
+        source = self._source
+        source[1:] = directions
+        source[1:] += 1
         np.add.accumulate(buf[self._o_gather], out=self._o_cum[1:])
         o_first = self._o_cum[self._o_seg[seg]]
-        d_gather = self._d_gather - self._offset[round_dir[self._d_gather_round]]
+        d_gather = self._d_gather - self._offset[source[self._d_gather_round]]
         np.add.accumulate(buf[d_gather].reshape(-1), out=self._d_cum[1:])
-        dst = self._draws_from[round_dir]  # (round, order cell): the driver cell
+        dst = self._dst[source]  # (round, order cell): the driver cell
         d_seg = dst[:, None, :] * self._d_width + self._d_rank_row
         d_first = self._d_cum[d_seg.reshape(-1)[seg]]
 
