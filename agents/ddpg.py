@@ -77,7 +77,10 @@ from agents.networks import (
 from agents.noise import DecayingGaussianNoise
 from agents.replay import RankPrioritizedReplay
 
-_CHECKPOINT_VERSION = 1
+_CHECKPOINT_VERSION = 2
+# Version 1 also saved tables that the grid networks rebuild from the layout (the cell mask,
+# the cells' flat positions and a scatter matrix); loading one drops them.
+_LEGACY_KEYS = ("encoder.cell_mask", "cells.flat_index", "cells.onehot")
 
 
 class FrameStore:
@@ -312,12 +315,10 @@ class DDPG(Agent):
         if self.grid:
             lay = self.layout
             assert lay is not None
-            mask = np.zeros(lay.shape, dtype=bool)
-            mask[lay.cell_ij[:, 0], lay.cell_ij[:, 1]] = True
             hidden = p["hidden_channels"]
 
             def encoder() -> GridEncoder:
-                return GridEncoder(len(lay.channels), mask, hidden)
+                return GridEncoder(len(lay.channels), lay.cell_ij, lay.shape, hidden)
 
             critic = Critic.for_grid(encoder(), hidden, lay.cell_ij, lay.shape)
             own = None if p["shared_encoder"] else encoder()
@@ -530,9 +531,12 @@ class DDPG(Agent):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get("version") != _CHECKPOINT_VERSION:
-            raise ValueError(f"{self.kind}: unsupported checkpoint version {state.get('version')}")
+        version = state.get("version")
+        if version not in (1, _CHECKPOINT_VERSION):
+            raise ValueError(f"{self.kind}: unsupported checkpoint version {version}")
         nets = state["networks"]
+        if version == 1:
+            nets = {name: _without_legacy_keys(value) for name, value in nets.items()}
         self.actor.load_state_dict(nets["actor"])
         self.critic.load_state_dict(nets["critic"])
         self.actor_target.load_state_dict(nets["actor_target"])
@@ -618,6 +622,13 @@ def _frozen_copy(network: torch.nn.Module) -> Any:
     target = copy.deepcopy(network)
     target.requires_grad_(False)
     return target
+
+
+def _without_legacy_keys(value: Any) -> Any:
+    """A version-1 network state dict without ``_LEGACY_KEYS``; anything else unchanged."""
+    if not isinstance(value, dict) or not any(isinstance(k, str) for k in value):
+        return value
+    return {k: v for k, v in value.items() if not k.endswith(_LEGACY_KEYS)}
 
 
 def _mean(values: list[float]) -> float:

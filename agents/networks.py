@@ -3,19 +3,30 @@
 Two encoders turn an agent's recent observations into features:
 
 * ``GridEncoder`` for grid observations (C, H, W): a ConvLSTM (Shi et al. 2015) whose 3x3
-  kernels are multiplied by ``HEX_KERNEL_MASK`` on every forward pass, so one step moves
-  information only between a cell and its six H3 neighbours. It reads the last L observations
-  of the day (B, L, C, H, W) and returns the last hidden state (B, hidden, H, W), zero outside
-  the grid's cells.
+  kernels are restricted to the taps of ``HEX_KERNEL_MASK``, so one step moves information only
+  between a cell and its six H3 neighbours. It reads the last L observations of the day
+  (B, L, C, H, W) and returns the last hidden state per cell, (hidden, n_cells, B), in the
+  layout's cell order (the action order).
 * ``MLPEncoder`` for flat observations (anything that is not a grid with a layout): one ReLU
   layer on the flattened (B, L, D) history.
 
 The actor maps features to one value per action dimension in [0, 1] (the paper's tanh output,
 as (tanh + 1) / 2); the caller maps [0, 1] onto the action space's bounds. The critic joins the
-action AFTER its encoder, as an extra channel on the grid (or an extra input of the MLP's second
+action AFTER its encoder, as an extra channel per cell (or an extra input of the MLP's second
 layer, as in Lillicrap et al. 2015), so ``critic.encode(history)`` runs once per decision and
 ``critic.head(encoding, action)`` is the cheap part; ``critic.action_head(encoding)`` is the
 same as a function of the action alone, cheaper still, which the refiner calls K times.
+
+Grid networks work on the grid's cells, not on the (H, W) matrix that holds them. Per-cell
+tensors are (channels, n_cells, B), batch last; a history's are (channels, n_cells, L, B).
+A hex layer gathers, for every cell, the inputs of its 7 live taps (the cell and its six
+neighbours, zero where a neighbour is missing), copying contiguous runs of B values, into a
+(channels * 7, n_cells * B) matrix, and multiplies it by the kernel's live taps: one matrix
+product for the whole batch (``_GridCells.conv``), whose output rows hold the LSTM's gates
+as contiguous slices. That is the same function as a masked 3x3 convolution with padding 1
+on planes that are zero off the grid (``HexConv2d.forward``, the reference the tests compare
+with), at 37 of 49 positions and 7 of 9 taps on the default grid: 0.59 of the arithmetic, in
+large matrix products instead of small-plane convolution kernels.
 
 Observation scaling (``ObservationScaler``: fixed and deterministic, rebuilt from the layout or
 the observation space that the checkpoint stores; the agent applies it once per observation):
@@ -55,6 +66,9 @@ from marketsim.grid import HEX_KERNEL_MASK
 UNSCALED_CHANNELS = frozenset({"last_action", "time_sin", "time_cos", "mask"})
 
 _HEX_TAPS = int(HEX_KERNEL_MASK.sum())
+# The live taps of a 3x3 kernel in row-major order (flat index 0-8): the cell and its six
+# neighbours. The set is symmetric (tap t's offset is minus tap 8 - t's), as adjacency is.
+LIVE_TAPS = np.flatnonzero(HEX_KERNEL_MASK.ravel())
 
 
 class HexConv2d(nn.Conv2d):
@@ -69,6 +83,7 @@ class HexConv2d(nn.Conv2d):
         super().__init__(in_channels, out_channels, kernel_size=3, padding=1, bias=bias)
         mask = torch.tensor(HEX_KERNEL_MASK.tolist(), dtype=torch.float32)
         self.register_buffer("hex_mask", mask.view(1, 1, 3, 3), persistent=False)
+        self.register_buffer("live_taps", torch.as_tensor(LIVE_TAPS), persistent=False)
 
     @property
     def fan_in(self) -> int:
@@ -79,18 +94,23 @@ class HexConv2d(nn.Conv2d):
         """The kernel with the two non-adjacent corners zeroed, as every pass uses it."""
         return self.weight * self.hex_mask
 
+    def cell_weight(self, channels: slice = slice(None)) -> torch.Tensor:
+        """The live taps of the kernel as an (out, in * 7) matrix, columns ordered (input
+        channel, tap), for ``_GridCells.conv``; ``channels`` selects input channels."""
+        live = self.weight[:, channels].flatten(2).index_select(2, self.live_taps)
+        return live.flatten(1)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # channels_last: oneDNN's convolutions on these small (7 x 7) planes run 1.2-2x faster
-        # in NHWC than in NCHW (benchmarks/bench_train.py); a no-op if x already is.
-        x = x.contiguous(memory_format=torch.channels_last)
+        """On (B, in, H, W) planes: the reference definition (the networks use the cells)."""
         return F.conv2d(x, self.masked_weight(), self.bias, padding=1)
 
 
 class HexConvLSTMCell(nn.Module):
-    """One ConvLSTM step (Shi et al. 2015, eq. 3 without peepholes) with hex kernels.
+    """One ConvLSTM step (Shi et al. 2015, eq. 3 without peepholes) with hex kernels, on cells.
 
-    The input-to-state and state-to-state convolutions are separate modules so the first step
-    of a sequence, whose hidden state is zero, can skip the second one.
+    The input-to-state and state-to-state convolutions are separate modules: the first runs
+    once over all L inputs of a sequence (``HexConvLSTM``), and the first step, whose hidden
+    state is zero, skips the second.
 
     Args:
         in_channels: channels of the input x_t.
@@ -105,36 +125,32 @@ class HexConvLSTMCell(nn.Module):
 
     def forward(
         self,
-        x: torch.Tensor,
+        input_gates: torch.Tensor,
         state: tuple[torch.Tensor, torch.Tensor] | None,
-        mask: torch.Tensor | None = None,
+        cells: _GridCells,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Advance one step.
 
         Args:
-            x: (B, in_channels, H, W).
-            state: (h, c), each (B, hidden, H, W), or None for a zero state.
-            mask: (H, W) 0/1; the hidden state is zeroed outside it.
+            input_gates: (4 hidden, n_cells, B), ``input_conv`` applied to x_t.
+            state: (h, c), each (hidden, n_cells, B), or None for a zero state.
+            cells: the grid's cells.
 
         Returns:
             The new (h, c).
         """
         n = self.hidden_channels
-        gates = self.input_conv(x)
+        gates = input_gates
         if state is not None:
-            gates = gates + self.state_conv(state[0])
+            gates = gates + cells.conv(state[0], self.state_conv)
         # One sigmoid call for the input, forget and output gates: fewer kernels per step.
         # (split, not slicing: the backward of a slice allocates and zero-fills the whole
         # gates tensor once per slice, that of a split concatenates once.)
-        ifo, candidate = gates.split([3 * n, n], dim=1)
-        i, f, o = torch.sigmoid(ifo).split(n, dim=1)
+        ifo, candidate = gates.split([3 * n, n])
+        i, f, o = torch.sigmoid(ifo).split(n)
         candidate = torch.tanh(candidate)
         c = i * candidate if state is None else f * state[1] + i * candidate
-        h = o * torch.tanh(c)
-        if mask is not None:
-            # Cells off the grid carry no state; only h needs it, c reaches others through h.
-            h = h * mask
-        return h, c
+        return o * torch.tanh(c), c
 
 
 class HexConvLSTM(nn.Module):
@@ -149,12 +165,16 @@ class HexConvLSTM(nn.Module):
         super().__init__()
         self.cell = HexConvLSTMCell(in_channels, hidden_channels)
 
-    def forward(self, frames: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, L, C, H, W) -> (B, hidden, H, W), starting from a zero state."""
+    def forward(self, frames: torch.Tensor, cells: _GridCells) -> torch.Tensor:
+        """(C, n_cells, L, B) -> (hidden, n_cells, B), starting from a zero state."""
+        if frames.shape[2] == 0:
+            raise ValueError("empty history")
+        # The input-to-state convolution of all L steps in one product.
+        input_gates = cells.conv(frames, self.cell.input_conv)
         state = None
-        for t in range(frames.shape[1]):  # L steps (4 by default), not a per-element loop
-            state = self.cell(frames[:, t], state, mask)
-        assert state is not None, "empty history"
+        for gates in input_gates.unbind(2):  # L steps (4 by default), not a per-element loop
+            state = self.cell(gates, state, cells)
+        assert state is not None
         return state[0]
 
 
@@ -201,18 +221,27 @@ class GridEncoder(nn.Module):
 
     Args:
         in_channels: C.
-        cell_mask: (H, W) bool, True at the grid's cells.
+        cell_ij: (n_cells, 2) matrix position of each cell, in action order.
+        shape: (H, W).
         hidden_channels: channels of the ConvLSTM state and of the output.
     """
 
-    def __init__(self, in_channels: int, cell_mask: np.ndarray, hidden_channels: int):
+    def __init__(
+        self,
+        in_channels: int,
+        cell_ij: np.ndarray,
+        shape: tuple[int, int],
+        hidden_channels: int,
+    ) -> None:
         super().__init__()
-        self.register_buffer("cell_mask", torch.tensor(np.array(cell_mask, dtype=np.float32)))
+        self.cells = _GridCells(cell_ij, shape)
         self.out_channels = hidden_channels
         self.lstm = HexConvLSTM(in_channels, hidden_channels)
 
     def forward(self, history: torch.Tensor) -> torch.Tensor:
-        return self.lstm(history, self.cell_mask) * self.cell_mask
+        """(B, L, C, H, W) -> (hidden, n_cells, B)."""
+        frames = self.cells.from_planes(history)  # (C, n_cells, L, B)
+        return self.lstm(frames, self.cells)
 
 
 class MLPEncoder(nn.Module):
@@ -241,44 +270,92 @@ def _mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 
 class _GridCells(nn.Module):
-    """Scatter per-cell values onto the matrix and gather them back (``layout.cell_ij``)."""
+    """The grid's cells (``layout.cell_ij``, in action order) as a sequence, and hex layers on it.
+
+    Per-cell tensors are (channels, n_cells, ..., B) (module docstring). The tables are rebuilt
+    from the layout, so none of them is saved with the networks (non-persistent buffers).
+    """
 
     def __init__(self, cell_ij: np.ndarray, shape: tuple[int, int]) -> None:
         super().__init__()
         ij = np.asarray(cell_ij, dtype=np.int64)
         self.shape = (int(shape[0]), int(shape[1]))
+        self.n_cells = len(ij)
         flat = ij[:, 0] * self.shape[1] + ij[:, 1]
-        self.register_buffer("flat_index", torch.as_tensor(flat))
-        # One-hot (n_cells, H * W): scattering is one matrix product, whose backward is one
-        # more (the critic's head runs it on every batch).
-        onehot = np.zeros((len(flat), self.shape[0] * self.shape[1]), dtype=np.float32)
-        onehot[np.arange(len(flat)), flat] = 1.0
-        self.register_buffer("onehot", torch.as_tensor(onehot))
-        # Which cell each tap of a 3x3 kernel centred on a cell reads (padding 1): tap t of
-        # cell c reads cell k for every (k, c, t) listed, about 7 per cell.
+        # Which cell tap t of a 3x3 kernel centred on cell c reads (padding 1): reads[c, t],
+        # -1 where that position holds no cell.
         cell_at = np.full((self.shape[0] + 2, self.shape[1] + 2), -1)
         cell_at[ij[:, 0] + 1, ij[:, 1] + 1] = np.arange(len(ij))
         di, dj = np.divmod(np.arange(9), 3)  # tap t at row offset di - 1, column offset dj - 1
         reads = cell_at[ij[:, 0, None] + di, ij[:, 1, None] + dj]  # (n_cells, 9)
+        # The live taps' reads into the cells padded with one zero cell (index n_cells), tap
+        # by tap: neighbours[t, c] is the cell that tap t of cell c reads.
+        live = reads[:, LIVE_TAPS].T
+        neighbours = np.where(live >= 0, live, len(ij))
         c, t = np.nonzero(reads >= 0)
-        for name, index in (("tap_source", reads[c, t]), ("tap_cell", c), ("tap", t)):
+        tables = {
+            "flat_index": flat,
+            "neighbours": neighbours,
+            # tap t of cell c reads cell k for every (k, c, t) listed, about 7 per cell
+            "tap_source": reads[c, t],
+            "tap_cell": c,
+            "tap": t,
+        }
+        for name, index in tables.items():
             self.register_buffer(name, torch.as_tensor(index), persistent=False)
+
+    def from_planes(self, planes: torch.Tensor) -> torch.Tensor:
+        """(B, ..., C, H, W) -> (C, n_cells, ..., B): the values at the cells."""
+        flat = planes.flatten(-2)
+        d = flat.dim()
+        # Batch last first (one copy), so that picking the cells copies contiguous runs.
+        flat = flat.permute(d - 2, d - 1, *range(1, d - 2), 0).contiguous()
+        return flat.index_select(1, self.flat_index)
+
+    def conv(
+        self, x: torch.Tensor, layer: HexConv2d, channels: slice = slice(None)
+    ) -> torch.Tensor:
+        """``layer`` (its input ``channels``) on per-cell inputs: (in, n_cells, ...) ->
+        (out, n_cells, ...), equal to ``layer`` on planes (zero off the grid) read at the
+        cells; the dimensions after the cells (a batch, or a history's steps and batch) are
+        the batch."""
+        width, n_cells, *batch = x.shape
+        padded = F.pad(x.reshape(width, n_cells, -1), (0, 0, 0, 1))  # one more, zero, cell
+        # (in, 7, n_cells, batch): as a matrix, rows (in, tap), columns (cell, batch).
+        taps = padded.index_select(1, self.neighbours.flatten()).view(width * _HEX_TAPS, -1)
+        return _linear(layer.cell_weight(channels), taps, layer.bias).view(-1, n_cells, *batch)
 
     def response(self, kernel: torch.Tensor) -> torch.Tensor:
         """(n_cells, n_cells, out) the output at cell c of a 3x3 layer with ``kernel``
         (out, 3, 3) (one input channel, no bias), for a unit input at cell k, at [k, c]."""
-        n = len(self.flat_index)
+        n = self.n_cells
         out = kernel.new_zeros(n, n, kernel.shape[0])
         out[self.tap_source, self.tap_cell] = kernel.reshape(len(kernel), 9).T[self.tap]
         return out
 
-    def gather(self, plane: torch.Tensor) -> torch.Tensor:
-        """(B, H, W) -> (B, n_cells)."""
-        return plane.flatten(1)[:, self.flat_index]
 
-    def scatter(self, values: torch.Tensor) -> torch.Tensor:
-        """(B, n_cells) -> (B, 1, H, W), zero off the grid."""
-        return (values @ self.onehot).view(-1, 1, *self.shape)
+def _linear(weight: torch.Tensor, x: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """weight (out, k) applied to x (k, ...): (out, ...), one matrix product."""
+    columns = x.reshape(len(x), -1)
+    if bias is None:
+        out = weight @ columns
+    else:
+        out = torch.addmm(bias[:, None], weight, columns)
+    return out.view(-1, *x.shape[1:])
+
+
+def _on_cells(layers: Sequence[nn.Module], x: torch.Tensor, cells: _GridCells) -> torch.Tensor:
+    """Run a grid head's layers (hex convolutions, 1x1 convolutions, ReLUs) on (C, n, B)."""
+    for layer in layers:
+        if isinstance(layer, HexConv2d):
+            x = cells.conv(x, layer)
+        elif isinstance(layer, nn.Conv2d):
+            if not _per_position(layer):
+                raise TypeError(f"a grid head takes hex and 1x1 convolutions, got {layer}")
+            x = _linear(layer.weight.flatten(1), x, layer.bias)
+        else:
+            x = layer(x)  # element-wise
+    return x
 
 
 class Actor(nn.Module):
@@ -319,9 +396,10 @@ class Actor(nn.Module):
 
     def head(self, encoding: torch.Tensor) -> torch.Tensor:
         """Encoding -> (B, n_actions) in [0, 1]."""
-        pre = self.output(self.body(encoding))
-        if self.cells is not None:
-            pre = self.cells.gather(pre[:, 0])
+        if self.cells is None:
+            pre = self.output(self.body(encoding))
+        else:
+            pre = _on_cells([*self.body, self.output], encoding, self.cells)[0].T
         # Section 6.3: tanh output layer, mapped from [-1, 1] onto the [0, 1] ratio.
         return 0.5 * (torch.tanh(pre) + 1.0)
 
@@ -337,11 +415,11 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Q(s, h^L, a): the action joins after the spatio-temporal encoder.
 
-    Grid: the action (mapped to [-1, 1]) is scattered onto the matrix as one more channel of
-    the encoding; a hex conv lets each cell's value see its neighbours' actions (matching
-    spills over into adjacent cells); Q is the sum over the grid's cells of a per-cell value,
-    since the reward is a sum of fares collected cell by cell. Flat: the action is concatenated
-    to the encoder's output.
+    Grid: the action (mapped to [-1, 1]) is one more channel of the encoding at each cell; a
+    hex conv lets each cell's value see its neighbours' actions (matching spills over into
+    adjacent cells); Q is the sum over the grid's cells of a per-cell value, since the reward
+    is a sum of fares collected cell by cell. Flat: the action is concatenated to the
+    encoder's output.
     """
 
     def __init__(self, encoder: nn.Module, body: nn.Module, output: nn.Module) -> None:
@@ -382,9 +460,8 @@ class Critic(nn.Module):
         centred = 2.0 * action - 1.0
         if self.cells is None:
             return self.output(self.body(torch.cat([encoding, centred], dim=1)))[:, 0]
-        joint = torch.cat([encoding, self.cells.scatter(centred)], dim=1)
-        per_cell = self.cells.gather(self.output(self.body(joint))[:, 0])
-        return per_cell.sum(dim=1)
+        joint = torch.cat([encoding, centred.T[None]])
+        return _on_cells([*self.body, self.output], joint, self.cells)[0].sum(dim=0)
 
     def forward(self, history: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(history), action)
@@ -419,16 +496,15 @@ class ActionHead:
     def __init__(self, critic: Critic, encoding: torch.Tensor) -> None:
         first = critic.body[0]
         with torch.no_grad():
-            n_enc = encoding.shape[1]
             if critic.cells is None:
+                n_enc = encoding.shape[1]
                 fixed = F.linear(encoding, first.weight[:, :n_enc], first.bias)[:, None, :]
                 basis = first.weight[:, n_enc:].T[:, None, :]  # (n_actions, 1, width)
             else:
                 cells = critic.cells
-                weight = first.masked_weight()
-                planes = F.conv2d(encoding, weight[:, :n_enc], first.bias, padding=1)
-                fixed = planes.flatten(2)[:, :, cells.flat_index].transpose(1, 2)
-                basis = cells.response(weight[:, n_enc])  # (n_actions, n, width)
+                n_enc = len(encoding)
+                fixed = cells.conv(encoding, first, slice(0, n_enc)).permute(2, 1, 0)
+                basis = cells.response(first.masked_weight()[:, n_enc])  # (n_actions, n, width)
             self.positions, self.width = fixed.shape[1], fixed.shape[2]
             # The action enters centred, as 2a - 1: fold the 2 and the -1 in once.
             basis = basis.reshape(len(basis), -1)

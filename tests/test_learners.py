@@ -10,6 +10,8 @@ drift towards 1 / (1 - gamma) = 100 instead.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -335,6 +337,28 @@ def test_save_then_load_continues_bit_for_bit(kind: str, shared: bool, market, t
     np.testing.assert_array_equal(s1["priority"], s2["priority"])
     assert agent.episode == restored.episode and agent.noise.sigma == restored.noise.sigma
     assert list(tmp_path.iterdir()) == [path]  # no temporary directories left behind
+
+
+def test_a_version_1_checkpoint_loads(market):
+    # Version 1 also saved tables that the grid networks now rebuild from the layout.
+    obs_space, act_space, layout, pool = market
+    agent = agents.make("pi_ddpg", obs_space, act_space, seed=3, layout=layout, **SMALL_GRID)
+    run_grid(agent, pool, 5)
+    state = copy.deepcopy(agent.state_dict())  # as a file would hold it: no shared arrays
+    state["version"] = 1
+    n = len(layout.cell_ij)
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        legacy = state["networks"][name]
+        legacy["cells.flat_index"] = torch.zeros(n, dtype=torch.int64)
+        legacy["cells.onehot"] = torch.zeros(n, 49)
+        if name.startswith("critic"):
+            legacy["encoder.cell_mask"] = torch.ones(7, 7)
+    restored = agents.make("pi_ddpg", obs_space, act_space, seed=4, layout=layout, **SMALL_GRID)
+    restored.load_state_dict(state)
+    np.testing.assert_array_equal(run_grid(agent, pool, 4, 5), run_grid(restored, pool, 4, 5))
+    state["version"] = 7
+    with pytest.raises(ValueError, match="version 7"):
+        restored.load_state_dict(state)
 
 
 # --- a standard continuous-control task ---------------------------------------------------

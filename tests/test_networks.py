@@ -16,10 +16,11 @@ from agents.networks import (
     HexConvLSTM,
     MLPEncoder,
     ObservationScaler,
+    _GridCells,
     init_parameters,
 )
 from marketsim.env import OBSERVATION_CHANNELS
-from marketsim.grid import HEX_KERNEL_MASK, NEIGHBOR_OFFSETS, HexGrid, hex_distance
+from marketsim.grid import HEX_KERNEL_MASK, NEIGHBOR_OFFSETS, HexGrid
 
 CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 
@@ -86,22 +87,73 @@ def test_hex_conv_masks_on_every_forward_even_after_an_optimiser_step():
     assert y.abs().max() < 1e5
 
 
+def on_grid(x: torch.Tensor, grid: HexGrid) -> torch.Tensor:
+    """x with every position off the grid set to zero (as the market's observations are)."""
+    return x * torch.tensor(grid.mask.copy(), dtype=x.dtype)
+
+
+def test_cell_conv_equals_the_masked_plane_convolution_with_gradients(grid: HexGrid):
+    # The networks' hex layer on per-cell values is the reference 3x3 convolution on planes
+    # that are zero off the grid, read at the cells: in value, and in the gradients of the
+    # input and of the weights (masked taps included: they get none).
+    cells = _GridCells(grid.ij, grid.shape)
+    conv = dense_hex_conv(3, 4)
+    planes = on_grid(rand(5, 3, 7, 7, seed=1), grid).requires_grad_(True)
+    reference = cells.from_planes(conv(planes))  # (4, n, 5)
+    values = cells.from_planes(planes.detach()).requires_grad_(True)
+    out = cells.conv(values, conv)
+    assert out.shape == (4, grid.n_cells, 5)
+    torch.testing.assert_close(out, reference)
+    upstream = rand(*out.shape, seed=2)
+    ref_grads = torch.autograd.grad(reference, (planes, conv.weight), upstream)
+    grads = torch.autograd.grad(out, (values, conv.weight), upstream)
+    torch.testing.assert_close(grads[0], cells.from_planes(ref_grads[0]))
+    torch.testing.assert_close(grads[1], ref_grads[1])
+    assert torch.all(grads[1][:, :, ~torch.tensor(HEX_KERNEL_MASK.copy())] == 0)
+
+
+def plane_conv_lstm(lstm: HexConvLSTM, frames: torch.Tensor, mask: np.ndarray) -> torch.Tensor:
+    """The ConvLSTM on (B, L, C, H, W) planes with the plane convolutions, as a reference."""
+    cell, n = lstm.cell, lstm.cell.hidden_channels
+    on = torch.tensor(mask.copy(), dtype=torch.float32)
+    h = c = None
+    for t in range(frames.shape[1]):
+        gates = cell.input_conv(frames[:, t])
+        if h is not None:
+            gates = gates + cell.state_conv(h)
+        i, f, o = torch.sigmoid(gates[:, : 3 * n]).split(n, dim=1)
+        g = torch.tanh(gates[:, 3 * n :])
+        c = i * g if c is None else f * c + i * g
+        h = o * torch.tanh(c) * on  # no state off the grid
+    return h
+
+
+def test_grid_encoder_equals_the_plane_conv_lstm(grid: HexGrid):
+    enc = GridEncoder(len(CHANNELS), grid.ij, grid.shape, hidden_channels=5)
+    init_parameters_for_test(enc)
+    history = on_grid(rand(2, 4, len(CHANNELS), 7, 7) * 3, grid)
+    out = enc(history)
+    assert out.shape == (5, grid.n_cells, 2)  # (hidden, cells, batch)
+    reference = enc.cells.from_planes(plane_conv_lstm(enc.lstm, history, grid.mask))
+    torch.testing.assert_close(out, reference)
+    assert torch.all(out != 0)
+
+
 def test_conv_lstm_information_travels_one_hex_ring_per_step(grid: HexGrid):
     """After L steps a change in the first frame reaches hex distance <= L, the last frame 1."""
+    cells = _GridCells(grid.ij, grid.shape)
     lstm = HexConvLSTM(2, 3)
     init_parameters_for_test(lstm)
-    frames = rand(1, 3, 2, 7, 7, seed=2)
-    base = lstm(frames)
-    centre = np.argwhere(grid.ring == 0)[0, 0]
-    ci, cj = (int(v) for v in grid.ij[centre])
-    rows, cols = np.meshgrid(np.arange(7), np.arange(7), indexing="ij")
-    dist = hex_distance(rows - ci, cols - cj)
-    for frame, radius in [(0, 3), (2, 1)]:
+    frames = cells.from_planes(rand(1, 3, 2, 7, 7, seed=2))  # (C, n, L, B)
+    base = lstm(frames, cells)
+    centre = int(np.argwhere(grid.ring == 0)[0, 0])
+    for step, radius in [(0, 3), (2, 1)]:
         bumped = frames.clone()
-        bumped[0, frame, :, ci, cj] += 1.0
-        reached = changed_positions(base, lstm(bumped))
-        assert reached, frame
-        assert max(int(dist[i, j]) for i, j in reached) == radius
+        bumped[:, centre, step] += 1.0
+        changed = (lstm(bumped, cells) - base).abs().sum(dim=(0, 2)) > 1e-7
+        reached = np.flatnonzero(changed.numpy())
+        assert len(reached), step
+        assert grid.distance[centre, reached].max() == radius
 
 
 def init_parameters_for_test(module: torch.nn.Module) -> None:
@@ -109,15 +161,6 @@ def init_parameters_for_test(module: torch.nn.Module) -> None:
     with torch.no_grad():
         for p in module.parameters():
             p.uniform_(-0.5, 0.5, generator=g)
-
-
-def test_grid_encoder_zeroes_cells_off_the_grid(grid: HexGrid):
-    enc = GridEncoder(len(CHANNELS), grid.mask, hidden_channels=5)
-    init_parameters_for_test(enc)
-    out = enc(rand(2, 4, len(CHANNELS), 7, 7) * 3)
-    assert out.shape == (2, 5, 7, 7)
-    assert torch.all(out[:, :, ~torch.tensor(grid.mask.copy())] == 0)
-    assert torch.all(out[:, :, torch.tensor(grid.mask.copy())] != 0)
 
 
 def test_grid_scaling_takes_log1p_of_counts_only():
@@ -141,8 +184,11 @@ def test_box_scaling_maps_finite_bounds_onto_unit_interval():
 
 
 def grid_networks(grid: HexGrid, hidden: int = 6, shared: bool = False) -> tuple[Actor, Critic]:
-    critic = Critic.for_grid(GridEncoder(12, grid.mask, hidden), hidden, grid.ij, grid.shape)
-    own = None if shared else GridEncoder(12, grid.mask, hidden)
+    def encoder() -> GridEncoder:
+        return GridEncoder(12, grid.ij, grid.shape, hidden)
+
+    critic = Critic.for_grid(encoder(), hidden, grid.ij, grid.shape)
+    own = None if shared else encoder()
     actor = Actor.for_grid(own, hidden, grid.ij, grid.shape)
     g = torch.Generator().manual_seed(3)
     init_parameters(critic, g)
@@ -172,10 +218,23 @@ def test_critic_head_reuses_the_encoding_and_reads_the_action_per_cell(grid: Hex
     action.requires_grad_(True)
     (grad,) = torch.autograd.grad(critic.head(encoding.detach(), action).sum(), action)
     assert torch.all(grad != 0)
-    # scattering puts action k at cell_ij[k]
-    plane = critic.cells.scatter(torch.arange(grid.n_cells, dtype=torch.float32)[None])
-    assert plane[0, 0, grid.ij[5, 0], grid.ij[5, 1]] == 5
-    assert plane[0, 0][~torch.tensor(grid.mask.copy())].abs().sum() == 0
+
+
+def test_heads_equal_their_plane_computation(grid: HexGrid):
+    # The heads on per-cell values equal the same layers on planes: the action k scattered
+    # to cell_ij[k], the hex and 1x1 convolutions, Q summed over the grid's cells.
+    actor, critic = grid_networks(grid, shared=True)
+    history = on_grid(rand(3, 4, len(CHANNELS), 7, 7) * 20, grid)
+    action = rand(3, grid.n_cells, seed=1)
+    encoding = critic.encode(history)  # (hidden, n, B)
+    planes = torch.zeros(3, len(encoding) + 1, *grid.shape)
+    rows, cols = torch.tensor(grid.ij[:, 0].tolist()), torch.tensor(grid.ij[:, 1].tolist())
+    planes[:, :-1, rows, cols] = encoding.permute(2, 0, 1)
+    planes[:, -1, rows, cols] = 2 * action - 1
+    per_cell = critic.output(critic.body(planes))[:, 0, rows, cols]
+    torch.testing.assert_close(critic.head(encoding, action), per_cell.sum(dim=1))
+    pre = actor.output(actor.body(planes[:, :-1]))[:, 0, rows, cols]
+    torch.testing.assert_close(actor.head(encoding), 0.5 * (torch.tanh(pre) + 1))
 
 
 def test_action_head_equals_the_head_and_its_gradient(grid: HexGrid):
