@@ -440,11 +440,12 @@ class DDPG(Agent):
             )
 
         encoding = self.critic.encode(history)
-        td = target - self.critic.head(encoding, action)
+        response = self.critic.encoding_response(encoding)  # shared by both heads below
+        td = target - self.critic.head_at(response, action)
         critic_loss = (weights * td.square()).mean()  # eq. (weighted loss)
         # eq. (policy gradient with memory), through the critic's head only (detached encoding).
-        fixed = encoding.detach()
-        actor_loss = -self.critic.head(fixed, self._actor_action(history, fixed)).mean()
+        mu = self._actor_action(history, encoding.detach())
+        actor_loss = -self.critic.head_at(response.detach(), mu).mean()
 
         critic_params = list(self.critic.parameters())
         actor_params = list(self.actor.parameters())

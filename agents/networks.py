@@ -313,17 +313,22 @@ class _GridCells(nn.Module):
         return flat.index_select(1, self.flat_index)
 
     def conv(
-        self, x: torch.Tensor, layer: HexConv2d, channels: slice = slice(None)
+        self,
+        x: torch.Tensor,
+        layer: HexConv2d,
+        channels: slice = slice(None),
+        bias: bool = True,
     ) -> torch.Tensor:
-        """``layer`` (its input ``channels``) on per-cell inputs: (in, n_cells, ...) ->
-        (out, n_cells, ...), equal to ``layer`` on planes (zero off the grid) read at the
-        cells; the dimensions after the cells (a batch, or a history's steps and batch) are
-        the batch."""
+        """``layer`` (its input ``channels``; its bias if ``bias``) on per-cell inputs:
+        (in, n_cells, ...) -> (out, n_cells, ...), equal to ``layer`` on planes (zero off the
+        grid) read at the cells; the dimensions after the cells (a batch, or a history's
+        steps and batch) are the batch."""
         width, n_cells, *batch = x.shape
         padded = F.pad(x.reshape(width, n_cells, -1), (0, 0, 0, 1))  # one more, zero, cell
         # (in, 7, n_cells, batch): as a matrix, rows (in, tap), columns (cell, batch).
         taps = padded.index_select(1, self.neighbours.flatten()).view(width * _HEX_TAPS, -1)
-        return _linear(layer.cell_weight(channels), taps, layer.bias).view(-1, n_cells, *batch)
+        out = _linear(layer.cell_weight(channels), taps, layer.bias if bias else None)
+        return out.view(-1, n_cells, *batch)
 
     def response(self, kernel: torch.Tensor) -> torch.Tensor:
         """(n_cells, n_cells, out) the output at cell c of a 3x3 layer with ``kernel``
@@ -457,11 +462,32 @@ class Critic(nn.Module):
 
     def head(self, encoding: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """(encoding, action (B, n_actions) in [0, 1]) -> Q (B,)."""
+        return self.head_at(self.encoding_response(encoding), action)
+
+    def encoding_response(self, encoding: torch.Tensor) -> torch.Tensor:
+        """The head's first layer applied to the encoding alone, bias included.
+
+        The first layer is linear in (encoding, action), so this part of ``head`` can be
+        reused for several actions (``head_at``): the update evaluates the stored action and
+        the actor's on the same encoding.
+        """
+        first = self.body[0]
+        if self.cells is None:
+            n_enc = encoding.shape[1]
+            return F.linear(encoding, first.weight[:, :n_enc], first.bias)
+        return self.cells.conv(encoding, first, slice(0, len(encoding)))
+
+    def head_at(self, response: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Q (B,) from ``encoding_response(encoding)`` and an action (B, n_actions) in [0, 1]."""
+        first = self.body[0]
         centred = 2.0 * action - 1.0
         if self.cells is None:
-            return self.output(self.body(torch.cat([encoding, centred], dim=1)))[:, 0]
-        joint = torch.cat([encoding, centred.T[None]])
-        return _on_cells([*self.body, self.output], joint, self.cells)[0].sum(dim=0)
+            n_enc = first.in_features - centred.shape[1]
+            joint = response + F.linear(centred, first.weight[:, n_enc:])
+            return self.output(self.body[1:](joint))[:, 0]
+        n_enc = first.in_channels - 1
+        joint = response + self.cells.conv(centred.T[None], first, slice(n_enc, None), bias=False)
+        return _on_cells([*self.body[1:], self.output], joint, self.cells)[0].sum(dim=0)
 
     def forward(self, history: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(history), action)
@@ -496,15 +522,15 @@ class ActionHead:
     def __init__(self, critic: Critic, encoding: torch.Tensor) -> None:
         first = critic.body[0]
         with torch.no_grad():
+            fixed = critic.encoding_response(encoding)
             if critic.cells is None:
                 n_enc = encoding.shape[1]
-                fixed = F.linear(encoding, first.weight[:, :n_enc], first.bias)[:, None, :]
+                fixed = fixed[:, None, :]
                 basis = first.weight[:, n_enc:].T[:, None, :]  # (n_actions, 1, width)
             else:
-                cells = critic.cells
-                n_enc = len(encoding)
-                fixed = cells.conv(encoding, first, slice(0, n_enc)).permute(2, 1, 0)
-                basis = cells.response(first.masked_weight()[:, n_enc])  # (n_actions, n, width)
+                fixed = fixed.permute(2, 1, 0)  # (B, n, width)
+                kernel = first.masked_weight()[:, len(encoding)]
+                basis = critic.cells.response(kernel)  # (n_actions, n, width)
             self.positions, self.width = fixed.shape[1], fixed.shape[2]
             # The action enters centred, as 2a - 1: fold the 2 and the -1 in once.
             basis = basis.reshape(len(basis), -1)
