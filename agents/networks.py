@@ -325,8 +325,12 @@ class _GridCells(nn.Module):
         steps and batch) are the batch."""
         width, n_cells, *batch = x.shape
         padded = F.pad(x.reshape(width, n_cells, -1), (0, 0, 0, 1))  # one more, zero, cell
-        # (in, 7, n_cells, batch): as a matrix, rows (in, tap), columns (cell, batch).
-        taps = padded.index_select(1, self.neighbours.flatten()).view(width * _HEX_TAPS, -1)
+        # Rows (channel, cell) of the padded input picked for rows (channel, tap, cell): whole
+        # rows of a matrix, twice as fast as picking along the cells' dimension of (in, n, B).
+        rows = self.neighbours.flatten() + (n_cells + 1) * torch.arange(width)[:, None]
+        taps = padded.view(width * (n_cells + 1), -1).index_select(0, rows.flatten())
+        # As a matrix, (in, 7, n_cells, batch) is rows (in, tap), columns (cell, batch).
+        taps = taps.view(width * _HEX_TAPS, -1)
         out = _linear(layer.cell_weight(channels), taps, layer.bias if bias else None)
         return out.view(-1, n_cells, *batch)
 

@@ -12,8 +12,11 @@ the ratio pi-DDPG / DDPG, and counts the floating-point work of one interval wit
 ``torch.utils.flop_counter.FlopCounterMode`` (convolutions and matrix products; element-wise
 work is not counted) to give the FLOP rate achieved.
 
+``--profile`` also prints where pi-DDPG's intervals spend their time: the operations with the
+most CPU time over one repetition, from ``torch.profiler`` (which slows them somewhat).
+
 Usage: ``.venv/bin/python benchmarks/bench_train.py [--intervals 40] [--repeats 5]
-[--threads 2] [--separate-encoders] [--hidden-channels H] [--batch-size N]``
+[--threads 2] [--separate-encoders] [--hidden-channels H] [--batch-size N] [--profile]``
 """
 
 from __future__ import annotations
@@ -115,6 +118,9 @@ def main() -> None:
     defaults = agents.param_defaults("pi_ddpg")
     parser.add_argument("--hidden-channels", type=int, default=defaults["hidden_channels"])
     parser.add_argument("--batch-size", type=int, default=defaults["batch_size"])
+    parser.add_argument(
+        "--profile", action="store_true", help="print pi-DDPG's most expensive operations"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -166,6 +172,29 @@ def main() -> None:
     for kind in kinds:
         hours = 96_000 * overall[kind] / 3600
         print(f"  the paper's 1,000 days (96,000 intervals) of {kind}: {hours:.2f} h")
+    if args.profile:
+        print_profile(learners["pi_ddpg"], pool, args.intervals)
+
+
+def print_profile(agent: agents.Agent, pool: np.ndarray, n: int, rows: int = 15) -> None:
+    """The operations with the most CPU time (their own, not their callees') over n intervals,
+    grouped by input shapes, per interval."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        time_intervals(agent, pool, n, 0)
+    events = sorted(
+        prof.key_averages(group_by_input_shape=True),
+        key=lambda e: e.self_cpu_time_total,
+        reverse=True,
+    )
+    total = sum(e.self_cpu_time_total for e in events)
+    print(f"pi_ddpg, {n} intervals under torch.profiler: {total / n / 1e3:.1f} ms CPU per interval")
+    for e in events[:rows]:
+        share = e.self_cpu_time_total / total
+        per = e.self_cpu_time_total / n / 1e3
+        shapes = str(e.input_shapes)[:60]
+        print(f"  {share:6.1%} {per:6.2f} ms  {e.count / n:5.1f} calls  {e.key:24s} {shapes}")
 
 
 if __name__ == "__main__":
