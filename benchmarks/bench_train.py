@@ -6,11 +6,12 @@ the default market's (12, 7, 7) grid with 37 cells, history L = 4, the learners'
 network sizes (``--hidden-channels`` and ``--batch-size`` override them), two threads.
 Observations are synthetic (Poisson counts), which costs the networks the same.
 
-Both agents run in the same process, alternating repetitions so that drift in the machine's
-speed affects both alike; the script prints each repetition's median, the overall medians and
-the ratio pi-DDPG / DDPG, and counts the floating-point work of one interval with
-``torch.utils.flop_counter.FlopCounterMode`` (convolutions and matrix products; element-wise
-work is not counted) to give the FLOP rate achieved.
+Both agents run in the same process, alternating interval by interval so that drift in the
+machine's speed (which moves within seconds on a shared host) affects both alike; the script
+prints each repetition's median, the overall medians and the ratio pi-DDPG / DDPG, and counts
+the floating-point work of one interval with ``torch.utils.flop_counter.FlopCounterMode``
+(convolutions and matrix products; element-wise work is not counted) to give the FLOP rate
+achieved.
 
 ``--profile`` also prints where pi-DDPG's intervals spend their time: the operations with the
 most CPU time over one repetition, from ``torch.profiler`` (which slows them somewhat).
@@ -139,11 +140,15 @@ def main() -> None:
     cpu: dict[str, float] = {kind: 0.0 for kind in kinds}
     load_before = os.getloadavg()[0]
     for rep in range(args.repeats):
+        times: dict[str, list[float]] = {kind: [] for kind in kinds}
+        for k in range(rep * args.intervals, (rep + 1) * args.intervals):
+            for kind in kinds:
+                c0, t0 = time.process_time(), time.perf_counter()
+                interval(learners[kind], pool, k)
+                times[kind].append(time.perf_counter() - t0)
+                cpu[kind] += (time.process_time() - c0) / (args.intervals * args.repeats)
         for kind in kinds:
-            c0 = time.process_time()
-            times = time_intervals(learners[kind], pool, args.intervals, rep * args.intervals)
-            cpu[kind] += (time.process_time() - c0) / (args.intervals * args.repeats)
-            medians[kind].append(statistics.median(times))
+            medians[kind].append(statistics.median(times[kind]))
     load_after = os.getloadavg()[0]
 
     p = learners["ddpg"].params

@@ -92,9 +92,9 @@ RUNNER_ARRAYS = "runner.npz"  # in a checkpoint: the running sums of traces.npz
 RUNNER_STATE_VERSION = 1
 REFERENCE_AGENT = "always_accept"
 # torch threads unless --threads says otherwise. One, not the core count: a training interval
-# is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: ~60 against
-# ~82 ms), but two threads run 2.5-7x slower than one when other processes hold the cores
-# (OpenMP threads wait for each other); docs/training.md has the measurements.
+# is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: 3.3 against
+# 4.45 s per episode), but two threads run 2.5-7x slower than one when other processes hold
+# the cores (OpenMP threads wait for each other); docs/training.md has the measurements.
 DEFAULT_THREADS = 1
 
 

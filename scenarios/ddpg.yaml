@@ -39,8 +39,9 @@ platforms:                    # one entry per platform; `default:` covers any pl
     params: {ratio: 0.3}      # 30% of idle drivers accept Discount Express orders
 
 training:
-  # Measured 7-10 s per training episode of the whole day (one torch thread, 2-core machine;
-  # docs/training.md), so 100 episodes plus the evaluation take 12-17 minutes.
+  # pi-DDPG takes 3.3-4.5 s per training episode of the whole day (2-core machine, 2026-12-14;
+  # docs/training.md) and DDPG a little less, so 100 episodes plus the evaluation take about
+  # 6 minutes.
   episodes: 100               # days played by `marketsim run`
   checkpoint_every: 10        # episodes between checkpoints (also at the end and on Ctrl-C)
 

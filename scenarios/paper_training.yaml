@@ -4,7 +4,8 @@
 # K_max = 10, eta = 0.1, batch 128, tau 0.005, learning rates 1e-4 / 3e-4). The paper gives no
 # discount factor; gamma 0.5 is the one that learned this market (docs/training.md).
 #
-# About 2-3 h on 2 cores (7-10 s per episode, one torch thread; docs/training.md).
+# About 1.2 h at the runner's one torch thread (4.5 s per episode), 0.9 h with --threads 2 on a
+# 2-core machine of your own (3.3 s; docs/training.md).
 # Checkpoints every 10 episodes; stop at any time with Ctrl-C (or let it be killed) and
 # continue with
 #
