@@ -39,7 +39,8 @@ platforms:
     params: {ratio: 0.3}
 
 training:
-  # Two learners cost about twice one: ~15-20 s per full-day episode on 2 cores.
+  # Two learners cost about twice one: ~8.5 s per full-day episode at one torch thread
+  # (40 episodes in 5 min 42 s on 2 cores, 2026-12-14; docs/tournaments.md).
   episodes: 40
   checkpoint_every: 10
 

@@ -1,4 +1,4 @@
-# Resolved scenario of the run in this folder (2026-12-13 18:20:42).
+# Resolved scenario of the run in this folder (2026-12-14 03:18:46).
 # `marketsim run config.yaml --out NEW_DIR` repeats it; `marketsim run --out THIS_DIR --resume` continues it.
 name: two_learn
 seed: 0
@@ -12,9 +12,11 @@ platforms:
   platform_1:
     agent: pi_ddpg
     params:
+      refine_steps_max: 10
+      refine_lr: 0.1
       actor_lr: 0.0001
       critic_lr: 0.0003
-      gamma: 0.99
+      gamma: 0.5
       tau: 0.005
       batch_size: 128
       buffer_size: 50000
@@ -25,21 +27,21 @@ platforms:
       per_beta0: 0.5
       per_beta_steps: 3840
       history_length: 4
-      hidden_channels: 16
+      hidden_channels: 12
       hidden_sizes:
       - 256
       - 256
       reward_scale: 0.01
       shared_encoder: true
-      refine_steps_max: 10
-      refine_lr: 0.1
     learn: true
   platform_2:
     agent: pi_ddpg
     params:
+      refine_steps_max: 10
+      refine_lr: 0.1
       actor_lr: 0.0001
       critic_lr: 0.0003
-      gamma: 0.99
+      gamma: 0.5
       tau: 0.005
       batch_size: 128
       buffer_size: 50000
@@ -50,14 +52,12 @@ platforms:
       per_beta0: 0.5
       per_beta_steps: 3840
       history_length: 4
-      hidden_channels: 16
+      hidden_channels: 12
       hidden_sizes:
       - 256
       - 256
       reward_scale: 0.01
       shared_encoder: true
-      refine_steps_max: 10
-      refine_lr: 0.1
     learn: true
   platform_3:
     agent: fixed_ratio
