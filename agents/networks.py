@@ -327,7 +327,8 @@ class _GridCells(nn.Module):
         padded = F.pad(x.reshape(width, n_cells, -1), (0, 0, 0, 1))  # one more, zero, cell
         # Rows (channel, cell) of the padded input picked for rows (channel, tap, cell): whole
         # rows of a matrix, twice as fast as picking along the cells' dimension of (in, n, B).
-        rows = self.neighbours.flatten() + (n_cells + 1) * torch.arange(width)[:, None]
+        channel = torch.arange(width, device=self.neighbours.device)[:, None]
+        rows = self.neighbours.flatten() + (n_cells + 1) * channel
         taps = padded.view(width * (n_cells + 1), -1).index_select(0, rows.flatten())
         # As a matrix, (in, 7, n_cells, batch) is rows (in, tap), columns (cell, batch).
         taps = taps.view(width * _HEX_TAPS, -1)
