@@ -46,8 +46,8 @@ RUN_FILES = (
 # metrics.csv column of learning platforms: revenue of always_accept in the seat, same seed.
 REFERENCE_COLUMN = "always_accept_revenue"
 
-# A platform's figures for one day (``DayLog.day_rows``): metrics.csv's and evaluation.csv's.
-DAY_COLUMNS = (
+# Per-platform infos summed over the day.
+SUMMED = (
     "revenue",
     "revenue_standard",
     "revenue_discount",
@@ -55,8 +55,13 @@ DAY_COLUMNS = (
     "matched_2",
     "matched_3",
     "idle_drivers",
-    "option_on",
-    "online_drivers",
+)
+# Per-platform infos averaged over the intervals (they are levels, not flows).
+AVERAGED = ("option_on", "online_drivers")
+# A platform's figures for one day (``DayLog.day_rows``): metrics.csv's and evaluation.csv's.
+DAY_COLUMNS = (
+    *SUMMED,
+    *AVERAGED,
     "match_rate",
     "share",
     "orders_1",
@@ -70,18 +75,6 @@ DAY_COLUMNS = (
 )
 # Columns every row has, in order; agents' statistics follow, in the order they first appear.
 METRIC_COLUMNS = ("episode", "platform", "agent", "learn", "env_seed", "reward", *DAY_COLUMNS)
-# Per-platform infos summed over the day.
-SUMMED = (
-    "revenue",
-    "revenue_standard",
-    "revenue_discount",
-    "matched_1",
-    "matched_2",
-    "matched_3",
-    "idle_drivers",
-)
-# Per-platform infos averaged over the intervals (they are levels, not flows).
-AVERAGED = ("option_on", "online_drivers")
 ORDER_TYPES = (1, 2, 3)
 
 

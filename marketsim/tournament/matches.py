@@ -35,24 +35,13 @@ from pathlib import Path
 from typing import Any
 
 from marketsim.files import fsync_dir
+from marketsim.runfiles import AVERAGED, SUMMED
 from marketsim.tournament.config import Match, Tournament
 
 MATCHES_DIR = "matches"
 RECORD_VERSION = 1
 # Day figures of the focal platform (metrics.csv columns of the same name, prefixed focal_).
-FOCAL_COLUMNS = (
-    "revenue",
-    "revenue_standard",
-    "revenue_discount",
-    "matched_1",
-    "matched_2",
-    "matched_3",
-    "idle_drivers",
-    "match_rate",
-    "share",
-    "option_on",
-    "online_drivers",
-)
+FOCAL_COLUMNS = (*SUMMED, "match_rate", "share", *AVERAGED)
 MARKET_TYPES = (1, 2, 3)
 RESULT_COLUMNS = (
     "entrant",
