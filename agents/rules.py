@@ -68,14 +68,17 @@ class Threshold(Agent):
     cells at the peaks, where drivers are short and every driver gets an order anyway) and turns
     the option on everywhere else (the periphery and the night, where idle drivers wait and only
     type 1 orders would reach them). On the built-in ``beijing`` profile, against four platforms
-    at 0.3, the defaults earn about 6% more than always accepting (``docs/model.md``, fact 4).
+    at 0.3, the defaults earn about 4.5% more than always accepting (``docs/model.md``, fact 4;
+    ``tools/tune_threshold.py`` tunes ``share`` and ``floor`` on training days and reports the
+    tuned rule on held-out days). On the sparse ``beijing_sparse`` profile, where a cell holds
+    one driver or none, ``share=1`` does better.
 
     Needs a grid observation with the channels ``idle_on``, ``idle_off``, ``orders_2`` and
     ``orders_3`` (``layout``).
 
     Args:
         share: drivers kept off per waiting type 2 or 3 order in the cell, >= 0 (rivals' option-
-            off drivers compete for the same orders; 0 gives always-accept).
+            off drivers compete for the same orders, so less than one; 0 gives always-accept).
         floor: lowest ratio the rule sets, in [0, 1].
     """
 
@@ -85,7 +88,7 @@ class Threshold(Agent):
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
-        share: float = 1.0,
+        share: float = 0.5,
         floor: float = 0.0,
     ) -> None:
         super().__init__(observation_space, action_space, seed, layout)

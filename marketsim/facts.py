@@ -15,7 +15,7 @@ The functions are used by ``tests/test_facts.py`` and by ``tools/make_model_figu
 - ``threshold_gain``: the ``threshold`` rule against always-accept, paired (fact 4);
 - ``hourly_shapes`` and ``sparse_fleet``: peaks of demand and supply, and how thinly the
   smallest fleet covers the cells (fact 5);
-- ``measure_all``: all five facts as one table.
+- ``platform_density``: how many idle drivers each platform holds in a cell (fact 6).
 
 Constant policies run on ``Market`` directly (no observation is built, about 7x faster);
 ``agents.Agent`` policies run through ``MarketEnv``, exactly as a user would run them. Both give
@@ -424,14 +424,89 @@ def peaks(profile: str | Profile = "beijing") -> dict[str, float]:
     }
 
 
+def idle_histogram(
+    profile: str | Profile = "beijing",
+    seeds: Sequence[int] = range(10),
+    hours: tuple[float, float] = (0.0, 24.0),
+    rivals_ratio: float = RIVALS_RATIO,
+) -> np.ndarray:
+    """How many idle drivers each platform holds per cell at decision time, with the focal
+    platform always accepting and the others at ``rivals_ratio``.
+
+    Args:
+        hours: the part of the day counted, [start, end) in hours (fact 6: 6:00 to 22:00).
+
+    Returns:
+        (P, K) counts: entry [p, k] is the number of cell-intervals (over the seeds' days and
+        the hours' intervals) in which platform p held exactly k idle drivers.
+    """
+    prof = _profile(profile)
+    m = Market(prof)
+    P, n = m.n_platforms, m.n_cells
+    ratios = np.full((P, n), float(rivals_ratio))
+    ratios[FOCAL] = 1.0
+    per_hour = 60 / prof.interval_minutes
+    first, last = int(round(hours[0] * per_hour)), int(round(hours[1] * per_hour))
+    rows = []
+    for s in seeds:
+        m.reset(int(s))
+        while not m.done:
+            t = m.t
+            iv = m.step(ratios)
+            if first <= t < last:
+                rows.append(iv.idle.sum(axis=2))  # (P, n)
+    k = np.stack(rows, axis=1).reshape(P, -1)  # (P, cell-intervals)
+    width = int(k.max()) + 1
+    return np.stack([np.bincount(k[p], minlength=width) for p in range(P)])
+
+
+@dataclass(frozen=True)
+class Density:
+    """How densely one platform's idle drivers cover the cells (from ``idle_histogram``).
+
+    Attributes:
+        held: share of cell-intervals where it holds any idle driver.
+        median: median count among those (the lower median: the smallest k such that at least
+            half of them hold k or fewer).
+        one_of_held: among those, the share holding exactly one: there its ratio acts as a 0-1
+            switch.
+        zero_or_one: share of all cell-intervals holding 0 or 1.
+        mean: mean idle drivers per cell-interval.
+    """
+
+    held: float
+    median: int
+    one_of_held: float
+    zero_or_one: float
+    mean: float
+
+
+def density(histogram: np.ndarray) -> list[Density]:
+    """Per platform, the ``Density`` of a (P, K) histogram of ``idle_histogram``."""
+    out = []
+    for h in np.asarray(histogram, dtype=np.int64):
+        total, held = int(h.sum()), int(h[1:].sum())
+        cum = np.cumsum(h[1:])
+        out.append(
+            Density(
+                held=held / total,
+                median=int(np.searchsorted(cum, held / 2.0) + 1) if held else 0,
+                one_of_held=int(h[1]) / held if held else 0.0,
+                zero_or_one=int(h[:2].sum()) / total,
+                mean=float(np.dot(np.arange(h.size), h)) / total,
+            )
+        )
+    return out
+
+
 def sparse_fleet(
     profile: str | Profile = "beijing",
     seeds: Sequence[int] = range(10),
     platform: int | None = None,
     rivals_ratio: float = RIVALS_RATIO,
 ) -> dict[str, float]:
-    """How thinly a platform's idle drivers cover the cells, with the focal platform always
-    accepting and the others at ``rivals_ratio``.
+    """How thinly a platform's idle drivers cover the cells over the whole day, with the focal
+    platform always accepting and the others at ``rivals_ratio``.
 
     Args:
         platform: index of the platform (default: the one with the smallest fleet).
@@ -445,25 +520,28 @@ def sparse_fleet(
     prof = _profile(profile)
     if platform is None:
         platform = int(np.argmin(prof.supply.sum(axis=1)))
-    m = Market(prof)
-    P, n = m.n_platforms, m.n_cells
-    ratios = np.full((P, n), float(rivals_ratio))
-    ratios[FOCAL] = 1.0
-    le1 = held = one = cells = 0
-    idle_sum = 0.0
-    for s in seeds:
-        m.reset(int(s))
-        while not m.done:
-            iv = m.step(ratios)
-            k = iv.idle[platform].sum(axis=1)
-            le1 += int((k <= 1).sum())
-            held += int((k >= 1).sum())
-            one += int((k == 1).sum())
-            cells += n
-            idle_sum += float(k.sum())
+    d = density(idle_histogram(prof, seeds, rivals_ratio=rivals_ratio))[platform]
     return {
         "platform": platform,
-        "zero_or_one": le1 / cells,
-        "one_of_held": one / held if held else 0.0,
-        "mean_idle_per_cell": idle_sum / cells,
+        "zero_or_one": d.zero_or_one,
+        "one_of_held": d.one_of_held,
+        "mean_idle_per_cell": d.mean,
     }
+
+
+# --- fact 6: dense and sparse platforms -------------------------------------------------------
+
+DENSE_HOURS = (6.0, 22.0)  # fact 6 counts the day from 6:00 to 22:00
+DENSE_MIN_MEDIAN = 3  # platform 1: median idle drivers in a cell holding any
+DENSE_MAX_ONE = 0.25  # platform 1: at most this share of such cells hold exactly one
+SPARSE_MIN_ONE = 0.40  # platform 5: at least this share hold exactly one
+
+
+def platform_density(
+    profile: str | Profile = "beijing",
+    seeds: Sequence[int] = range(10),
+    hours: tuple[float, float] = DENSE_HOURS,
+    rivals_ratio: float = RIVALS_RATIO,
+) -> list[Density]:
+    """Fact 6: per platform, how densely its idle drivers cover the cells from 6:00 to 22:00."""
+    return density(idle_histogram(profile, seeds, hours, rivals_ratio))

@@ -33,7 +33,7 @@ from marketsim.grid import DEFAULT_CENTER, DEFAULT_RESOLUTION, HexGrid
 PROFILE_FORMAT = "marketsim-profile"
 PROFILE_VERSION = 1
 N_TYPES = 3  # 1 = Discount Express only, 2 = Standard Express only, 3 = either
-BUILTIN = ("beijing",)
+BUILTIN = ("beijing", "beijing_sparse")
 
 
 class ProfileError(ValueError):
@@ -296,6 +296,11 @@ def beijing() -> Profile:
     return builtin("beijing")
 
 
+def beijing_sparse() -> Profile:
+    """The same 37 cells at a tenth of the volume: every platform is sparse (``SPARSE_PARAMS``)."""
+    return builtin("beijing_sparse")
+
+
 # --- synthetic markets -------------------------------------------------------------------------
 
 # Hour-of-day shapes, as mixtures of Gaussian bumps (hour, width in hours, weight).
@@ -310,29 +315,58 @@ class SyntheticParams:
     """Parameters of ``synthetic_profile`` (defaults: the ``beijing`` profile).
 
     Densities are per cell at the busiest interval, so a larger radius means a larger city
-    with the same density (radius 20 with ``supply_scale=40``: about 2.0 x 1,261 x 40 = 100,000
-    drivers at the peak).
+    with the same density (radius 20: about 27 x 1,261 = 34,000 drivers at the peak;
+    ``supply_scale=3`` and ``demand_scale=3`` give 100,000).
 
-    Why the defaults (measured in ``docs/model.md`` and ``tests/test_facts.py``): type shares
-    0.747/0.163/0.090 give the paper's 83.7% of orders requesting Discount Express; demand is
-    concentrated in the centre (``demand_decay``) more than drivers are, because trips end
-    near their origin (``od_decay``) and only weakly follow the busy cells (``od_pull`` < 1);
-    the peaks hold more orders than there are drivers (``peak_orders_per_cell`` against
-    ``peak_drivers_per_cell``, and supply does not follow the evening peak), while the night
-    (``SUPPLY_NIGHT`` against ``DEMAND_NIGHT``) and the periphery have drivers to spare. Then a
-    platform always accepting matches about 79% of its idle drivers, always accepting beats
-    every other constant ratio, and a state-dependent rule beats always accepting.
+    Why the defaults (measured in ``docs/model.md`` and ``tests/test_facts.py``):
+
+    - volume: about 39,000 orders a day and 1,000 drivers online at the peak in 37 cells of
+      central Beijing, the scale of an integrator's five biggest platforms there; platform 1
+      (a third of the fleet) holds several idle drivers in most cells, platform 5 (7%) one or
+      none, as in the paper's contrast between its dense and sparse platforms (fact 6);
+    - type shares 0.812/0.163/0.025 give the paper's 83.7% of orders requesting Discount
+      Express; Standard-only riders are concentrated in the centre (``standard_decay``: about
+      half the centre cell's orders, 4% of the outer ring's), a modelling choice the paper
+      does not state but its story needs: the centre is rich in Standard-paying riders and
+      short of drivers, the periphery holds discount riders and drivers to spare;
+    - demand is concentrated in the centre (``demand_decay``) more than drivers are, because
+      trips end near their origin (``od_decay``) and only weakly follow the busy cells
+      (``od_pull`` < 1); the peaks hold more orders than there are drivers (supply does not
+      follow the evening peak), while the night (``SUPPLY_NIGHT`` against ``DEMAND_NIGHT``)
+      and the periphery have drivers to spare.
+
+    Then a platform always accepting matches about 80% of its idle drivers, always accepting
+    beats every other constant ratio, and a state-dependent rule beats always accepting by
+    about 4.5%. ``SPARSE_PARAMS`` are the first profile's, a tenth of the volume
+    (``beijing_sparse``).
     """
 
-    peak_orders_per_cell: float = 2.3
-    peak_drivers_per_cell: float = 2.0
-    type_shares: tuple[float, float, float] = (0.747, 0.163, 0.090)
-    platform_shares: tuple[float, ...] = (0.30, 0.25, 0.20, 0.15, 0.10)
-    demand_decay: float = 0.4  # demand weight exp(-ring / (demand_decay * radius))
+    peak_orders_per_cell: float = 25.0
+    peak_drivers_per_cell: float = 27.0
+    type_shares: tuple[float, float, float] = (0.812, 0.163, 0.025)
+    platform_shares: tuple[float, ...] = (0.32, 0.27, 0.20, 0.14, 0.07)
+    demand_decay: float = 0.33  # demand weight exp(-ring / (demand_decay * radius))
     od_decay: float = 0.8  # destination weight exp(-distance / od_decay) * demand weight ** od_pull
-    od_pull: float = 0.35  # how strongly destinations follow the demand weights (0: not at all)
+    od_pull: float = 0.25  # how strongly destinations follow the demand weights (0: not at all)
     cell_noise: float = 0.25  # lognormal sigma of per-cell demand weights
     trip_per_distance: float = 0.7
+    # Standard-only (type 2) share of a cell's orders falls as exp(-ring / (standard_decay *
+    # radius)), scaled so that the demand-weighted mean is type_shares[1]; types 1 and 3 share
+    # the rest in their ratio. None: the same type mix in every cell.
+    standard_decay: float | None = 0.45
+
+
+# The first ``beijing`` profile, kept as ``beijing_sparse``: 3,600 orders and 74 drivers at the
+# peak, so every platform holds zero or one idle driver in most cells (the paper's platform 5).
+SPARSE_PARAMS = SyntheticParams(
+    peak_orders_per_cell=2.3,
+    peak_drivers_per_cell=2.0,
+    type_shares=(0.747, 0.163, 0.090),
+    platform_shares=(0.30, 0.25, 0.20, 0.15, 0.10),
+    demand_decay=0.4,
+    od_pull=0.35,
+    standard_decay=None,
+)
 
 
 def hourly_shape(bumps: tuple[tuple[float, float, float], ...], floor: float, n: int) -> np.ndarray:
@@ -343,6 +377,32 @@ def hourly_shape(bumps: tuple[tuple[float, float, float], ...], floor: float, n:
         gap = np.minimum(np.abs(hours - centre), 24.0 - np.abs(hours - centre))
         shape += weight * np.exp(-0.5 * (gap / width) ** 2)
     return shape / shape.max()
+
+
+def type_mix(p: SyntheticParams, ring_share: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """(n, 3) shares of order types 1, 2, 3 in each cell.
+
+    Args:
+        p: the parameters (``type_shares``, ``standard_decay``).
+        ring_share: each cell's ring level over the grid's radius, in [0, 1].
+        weight: each cell's demand weight; the demand-weighted mean of the mix is
+            ``type_shares`` (normalised) whatever ``standard_decay`` is.
+    """
+    shares = np.asarray(p.type_shares, dtype=np.float64)
+    shares = shares / shares.sum()
+    if p.standard_decay is None:
+        return np.tile(shares, (ring_share.size, 1))
+    if not p.standard_decay > 0:
+        raise ValueError(f"standard_decay must be > 0 or None, got {p.standard_decay}")
+    standard = np.exp(-ring_share / p.standard_decay)
+    standard *= shares[1] * weight.sum() / (weight @ standard)
+    if standard.max() >= 1.0:
+        raise ValueError(
+            f"standard_decay {p.standard_decay} puts every order of the centre cell on type 2"
+        )
+    discount = shares[[0, 2]] / (shares[0] + shares[2])
+    rest = 1.0 - standard
+    return np.stack([rest * discount[0], standard, rest * discount[1]], axis=1)
 
 
 def synthetic_profile(
@@ -387,14 +447,13 @@ def synthetic_profile(
     weight /= weight.mean()
 
     t_shape = hourly_shape(DEMAND_BUMPS, DEMAND_NIGHT, n_intervals)
-    shares = np.asarray(p.type_shares, dtype=np.float64)
-    shares = shares / shares.sum()
+    mix = type_mix(p, ring / max(radius, 1), weight)
     demand = (
         demand_scale
         * p.peak_orders_per_cell
         * t_shape[:, None, None]
         * weight[None, :, None]
-        * shares[None, None, :]
+        * mix[None, :, :]
     )
 
     attract = weight[None, :] ** p.od_pull * np.exp(-grid.distance / p.od_decay)

@@ -14,11 +14,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marketsim import facts
+from marketsim import facts, profiles
 from marketsim.profiles import beijing
 
 SEEDS = range(10)
-SWEEP_SEEDS = range(20)  # fact 3: 1.0 vs 0.9 is close, so more seeds than the others
+SWEEP_SEEDS = range(10)  # fact 3: every constant ratio (all but 0.9 are far below 1.0)
+NEIGHBOUR_SEEDS = range(40)  # fact 3: 1.0 against 0.9 and 0.8, close, so 40 paired days
 THRESHOLD_SEEDS = range(20)
 SLOW_SWEEP_SEEDS = range(200)
 
@@ -48,20 +49,22 @@ def test_fact2_match_rate_always_accepting(profile):
     assert np.all((rates > lo - 0.05) & (rates < hi + 0.05)), rates  # no seed far outside
 
 
-def _check_constant_ratios(profile, seeds, min_t):
-    revenue = facts.constant_ratio_sweep(seeds, facts.RATIOS, profile)
+def _check_constant_ratios(profile, seeds, min_t, ratios=facts.RATIOS):
+    revenue = facts.constant_ratio_sweep(seeds, ratios, profile)
     means = revenue.mean(axis=1)
-    assert facts.RATIOS[int(np.argmax(means))] == 1.0, dict(zip(facts.RATIOS, means, strict=True))
-    # 0.9 competes with 1.0: the paired difference must be significantly positive.
+    assert ratios[int(np.argmax(means))] == 1.0, dict(zip(ratios, means, strict=True))
+    # The neighbour 0.9 competes with 1.0: the paired difference must be significantly positive.
     diff = facts.paired(revenue[-1], revenue[-2])
     assert diff.mean > 0 and diff.t > min_t, diff
-    for k in range(len(facts.RATIOS) - 1):
-        assert facts.paired(revenue[-1], revenue[k]).t > min_t, facts.RATIOS[k]
+    for k in range(len(ratios) - 1):
+        assert facts.paired(revenue[-1], revenue[k]).t > min_t, ratios[k]
 
 
 def test_fact3_always_accept_is_the_best_constant(profile):
-    """Among constant ratios 0, 0.1, ..., 1 for platform 1, 1.0 earns the most (20 seeds)."""
+    """Among constant ratios 0, 0.1, ..., 1 for platform 1, 1.0 earns the most (10 seeds), and
+    beats its neighbours 0.9 and 0.8 over 40 paired seeds."""
     _check_constant_ratios(profile, SWEEP_SEEDS, min_t=3.0)
+    _check_constant_ratios(profile, NEIGHBOUR_SEEDS, min_t=5.0, ratios=(0.8, 0.9, 1.0))
 
 
 @pytest.mark.slow
@@ -75,13 +78,16 @@ def test_fact4_threshold_rule_beats_always_accept(profile):
     p = result["paired"]
     assert p.relative >= facts.MIN_THRESHOLD_GAIN, p
     assert p.relative_ci()[0] >= facts.MIN_THRESHOLD_GAIN, p  # and not by luck
-    # It is state-dependent: ratios below 1 in the centre at the peaks, about 1 at night.
+    # It is state-dependent: ratios low in the centre at the evening peak, near 1 in the
+    # periphery at night.
     ratio = np.mean([d["ratio_t"] for d in result["threshold_days"]], axis=0)  # (T, n)
     per_hour = 60 // profile.interval_minutes
     hourly = ratio.reshape(24, per_hour, -1).mean(axis=1)
     centre = profile.grid.ring <= 1
     assert hourly[17:20, centre].mean() < 0.85
-    assert hourly[1:5].mean() > 0.95
+    assert hourly[17:20, centre].mean() < hourly[17:20, ~centre].mean() - 0.05
+    assert hourly[1:5, profile.grid.ring >= 2].mean() > 0.9
+    assert hourly[1:5].mean() > hourly[17:20].mean() + 0.05
 
 
 def test_fact5_peaks_and_thin_fleet(profile):
@@ -101,7 +107,42 @@ def test_fact5_peaks_and_thin_fleet(profile):
     thin = facts.sparse_fleet(profile, SEEDS)
     assert thin["platform"] == 4
     assert thin["zero_or_one"] >= 0.5, thin
-    assert thin["one_of_held"] >= 0.5, thin
+    assert thin["one_of_held"] >= facts.SPARSE_MIN_ONE, thin
+
+
+def test_fact6_dense_and_sparse_platforms(profile):
+    """From 6:00 to 22:00: where platform 1 holds idle drivers, the median is at least 3 and at
+    most 25% hold exactly one; platform 5 holds exactly one in at least 40% of its cells. The
+    volume is tens of thousands of orders a day."""
+    dens = facts.platform_density(profile, SEEDS)
+    dense, sparse = dens[0], dens[4]
+    assert dense.median >= facts.DENSE_MIN_MEDIAN, dense
+    assert dense.one_of_held <= facts.DENSE_MAX_ONE, dense
+    assert sparse.one_of_held >= facts.SPARSE_MIN_ONE, sparse
+    # Denser the larger the fleet: platform 1 to platform 5.
+    assert [d.mean for d in dens] == sorted((d.mean for d in dens), reverse=True), dens
+    assert profile.demand.sum() >= 10_000, profile.demand.sum()
+
+
+def test_density_statistics():
+    # Platform 0: 4 cell-intervals with 0, 2 with 1, 3 with 2, 1 with 5 idle drivers.
+    hist = np.array([[4, 2, 3, 0, 0, 1], [10, 0, 0, 0, 0, 0]])
+    d, empty = facts.density(hist)
+    assert d.held == pytest.approx(0.6)
+    assert d.one_of_held == pytest.approx(2 / 6)
+    assert d.zero_or_one == pytest.approx(0.6)
+    assert d.median == 2  # of 1, 1, 2, 2, 2, 5
+    assert d.mean == pytest.approx((2 + 6 + 5) / 10)
+    assert (empty.held, empty.median, empty.one_of_held) == (0.0, 0, 0.0)
+
+
+def test_sparse_profile_keeps_the_first_regime():
+    """``beijing_sparse``: the same cells, a tenth of the volume, every platform sparse."""
+    sparse = profiles.beijing_sparse()
+    assert sparse.cells == profiles.beijing().cells
+    assert 3_000 <= sparse.demand.sum() <= 4_500
+    dens = facts.platform_density(sparse, range(3))
+    assert dens[0].median == 1 and dens[0].one_of_held >= 0.6, dens[0]
 
 
 def test_agent_and_constant_paths_agree(profile):

@@ -224,7 +224,7 @@ def test_defaults_fill_the_lineup_and_params() -> None:
     bare = Scenario.from_dict({"platforms": {"default": {"agent": "threshold"}}}, name="bare")
     assert bare.name == "bare" and bare.seed == 0 and bare.focal == "platform_1"
     assert bare.market.horizon is None and bare.market.matching == "priority"
-    assert bare.platforms["platform_3"].params == {"share": 1.0, "floor": 0.0}
+    assert bare.platforms["platform_3"].params == {"share": 0.5, "floor": 0.0}
 
 
 def test_yaml_errors_give_the_line(tmp_path: Path) -> None:
