@@ -100,6 +100,7 @@ class Market:
         self._trip = trip_intervals(distances, profile.trip_per_distance)
         self.t = 0
         self.fleet = Fleet(self.n_platforms, self.n_cells)
+        self._now = _NowCache()
 
     # -- episode -------------------------------------------------------------------------------
 
@@ -120,19 +121,35 @@ class Market:
         self.w_dest = self.day.dest[s]
         self.w_type = self.day.otype[s]
         self.w_arrived = np.zeros(s.stop - s.start, dtype=np.int64)
+        self._now = _NowCache()
 
     @property
     def done(self) -> bool:
         return self.t >= self.horizon
 
     def waiting_orders(self) -> np.ndarray:
-        """(n, 3) orders waiting per cell and type."""
-        key = self.w_origin * N_TYPES + (self.w_type - 1)
-        return np.bincount(key, minlength=self.n_cells * N_TYPES).reshape(self.n_cells, N_TYPES)
+        """(n, 3) orders waiting per cell and type (read-only)."""
+        now = self._now
+        if now.orders_t != self.t:
+            key = self.w_origin * N_TYPES + (self.w_type - 1)
+            counts = np.bincount(key, minlength=self.n_cells * N_TYPES)
+            now.orders = counts.reshape(self.n_cells, N_TYPES)
+            now.orders.flags.writeable = False
+            now.orders_t = self.t
+        return now.orders
+
+    def idle_drivers(self) -> np.ndarray:
+        """Fleet indices of the drivers idle now (read-only)."""
+        now = self._now
+        if now.idle_t != self.t:
+            now.idle = self.fleet.idle(self.t)
+            now.idle.flags.writeable = False
+            now.idle_t = self.t
+        return now.idle
 
     def idle_counts(self) -> np.ndarray:
         """(P, n, 2) idle drivers per platform, cell and option (off, on)."""
-        return self.fleet.counts(self.fleet.idle(self.t))
+        return self.fleet.counts(self.idle_drivers())
 
     # -- one interval --------------------------------------------------------------------------
 
@@ -144,7 +161,7 @@ class Market:
         fleet = self.fleet
         P, n = self.n_platforms, self.n_cells
 
-        idle = fleet.idle(t)
+        idle = self.idle_drivers()
         idle_counts = fleet.set_options(idle, ratios, self.rng_match)
         online = np.bincount(fleet.platform, minlength=P)
         orders = self.waiting_orders()
@@ -225,6 +242,18 @@ class Market:
         mean_off = total[0] / count[0] if count[0] else float("nan")
         mean_on = total[1] / count[1] if count[1] else float("nan")
         return mean_on, mean_off
+
+
+class _NowCache:
+    """What ``Market`` counted at interval ``*_t`` (-1: nothing yet). The observation and the
+    step of an interval both need the idle drivers and the waiting orders, which change only
+    when the market moves on (``_advance``) or a day starts (``reset``, a new cache)."""
+
+    __slots__ = ("idle", "idle_t", "orders", "orders_t")
+
+    def __init__(self) -> None:
+        self.idle_t = self.orders_t = -1
+        self.idle = self.orders = np.zeros(0, dtype=np.int64)
 
 
 def gini(values: np.ndarray) -> float:
