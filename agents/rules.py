@@ -68,7 +68,7 @@ class Threshold(Agent):
     cells at the peaks, where drivers are short and every driver gets an order anyway) and turns
     the option on everywhere else (the periphery and the night, where idle drivers wait and only
     type 1 orders would reach them). On the built-in ``beijing`` profile, against four platforms
-    at 0.3, the defaults earn about 4.5% more than always accepting (``docs/model.md``, fact 4;
+    at 0.3, the defaults earn about 4.3% more than always accepting (``docs/model.md``, fact 4;
     ``tools/tune_threshold.py`` tunes ``share`` and ``floor`` on training days and reports the
     tuned rule on held-out days). On the sparse ``beijing_sparse`` profile, where a cell holds
     one driver or none, ``share=1`` does better.

@@ -326,7 +326,7 @@ class SyntheticParams:
       none, as in the paper's contrast between its dense and sparse platforms (fact 6);
     - type shares 0.812/0.163/0.025 give the paper's 83.7% of orders requesting Discount
       Express; Standard-only riders are concentrated in the centre (``standard_decay``: about
-      half the centre cell's orders, 4% of the outer ring's), a modelling choice the paper
+      40% of the centre cell's orders, 4% of the outer ring's), a modelling choice the paper
       does not state but its story needs: the centre is rich in Standard-paying riders and
       short of drivers, the periphery holds discount riders and drivers to spare;
     - demand is concentrated in the centre (``demand_decay``) more than drivers are, because
@@ -337,7 +337,7 @@ class SyntheticParams:
 
     Then a platform always accepting matches about 80% of its idle drivers, always accepting
     beats every other constant ratio, and a state-dependent rule beats always accepting by
-    about 4.5%. ``SPARSE_PARAMS`` are the first profile's, a tenth of the volume
+    about 4.3%. ``SPARSE_PARAMS`` are the first profile's, a tenth of the volume
     (``beijing_sparse``).
     """
 

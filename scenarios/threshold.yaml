@@ -2,7 +2,7 @@
 # `threshold` keeps off the discount option only as many idle drivers as the cell's waiting
 # Standard-paying orders (types 2 and 3) can absorb (`share` drivers per such order); the rest
 # take discount orders. So the option is partly off in the centre at peak hours and on in the
-# periphery and at night. On the beijing profile it earns about 4.5% more than always-accept
+# periphery and at night. On the beijing profile it earns about 4.3% more than always-accept
 # (docs/model.md, fact 4); share 0.5 is near the best of tools/tune_threshold.py's sweep there.
 # On beijing_sparse, where a cell holds one driver or none, share 1.0 does better.
 #

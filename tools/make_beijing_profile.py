@@ -21,6 +21,11 @@ from pathlib import Path
 from marketsim.profiles import SPARSE_PARAMS, SyntheticParams, save, synthetic_profile
 
 SEED = 20240401  # the first day of the paper's data window
+# The days the default's parameters were chosen on: a random search over SyntheticParams
+# (demand and supply density, type 3 share, standard_decay, demand_decay, od_pull), each
+# candidate measured on these days for facts 2, 3, 4 and 6, then the round numbers checked
+# on all 40. docs/model.md and tests/test_facts.py report on other days (seeds 0-99).
+TUNING_SEEDS = range(1000, 1040)
 PROFILES = {
     # name: (parameters, what the description says of it)
     "beijing": (SyntheticParams(), "five platforms, about 39,000 orders a day"),
