@@ -15,6 +15,7 @@ child process that reports its wall time and its peak resident set size
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import subprocess
@@ -44,7 +45,7 @@ print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_mb,
 
 
 def generate(folder: Path, scale: float) -> tuple[Path, Path]:
-    from marketsim.profiles import SyntheticParams, synthetic_profile
+    from marketsim.profiles import SPARSE_PARAMS, synthetic_profile
     from marketsim.synthlogs import synth_logs
 
     orders, drivers = folder / "orders.csv", folder / "drivers.csv"
@@ -54,7 +55,7 @@ def generate(folder: Path, scale: float) -> tuple[Path, Path]:
         RADIUS,
         resolution=RESOLUTION,
         center=CENTER,
-        params=SyntheticParams(platform_shares=(0.5, 0.3, 0.2)),
+        params=dataclasses.replace(SPARSE_PARAMS, platform_shares=(0.5, 0.3, 0.2)),
     )
     per_day_orders = float(base.demand.sum())
     per_day_snapshots = float(base.supply.sum()) * base.interval_minutes / 5
@@ -64,7 +65,7 @@ def generate(folder: Path, scale: float) -> tuple[Path, Path]:
         demand_scale=scale * ORDERS / (DAYS * per_day_orders),
         resolution=RESOLUTION,
         center=CENTER,
-        params=SyntheticParams(platform_shares=(0.5, 0.3, 0.2)),
+        params=dataclasses.replace(SPARSE_PARAMS, platform_shares=(0.5, 0.3, 0.2)),
         name="bench",
     )
     print(f"generating about {scale * ORDERS:,.0f} orders and {scale * SNAPSHOTS:,.0f} snapshots")

@@ -18,6 +18,7 @@ standard errors that follow from the sample size (docs/calibration.md, "How exac
 from __future__ import annotations
 
 import csv
+import dataclasses
 from datetime import date
 from pathlib import Path
 
@@ -27,18 +28,20 @@ import pytest
 
 from marketsim.calibrate import CalibrationOptions, calibrate
 from marketsim.logs import CalibrationError, read_drivers, read_orders
-from marketsim.profiles import SyntheticParams, synthetic_profile
+from marketsim.profiles import SPARSE_PARAMS, synthetic_profile
 from marketsim.synthlogs import DURATION_SIGMA, CellSampler, synth_logs
 from marketsim.synthlogs import main as synth_main
 
 DAYS = 20
 K = 4.0  # standard errors allowed
+# A small city at the sparse profile's densities (a few hundred orders a day keep the logs
+# small), with three platforms.
 TRUTH = synthetic_profile(
     radius=2,
     seed=3,
     resolution=7,
     center=(22.5431, 114.0579),
-    params=SyntheticParams(platform_shares=(0.5, 0.3, 0.2)),
+    params=dataclasses.replace(SPARSE_PARAMS, platform_shares=(0.5, 0.3, 0.2)),
     name="truth",
 )
 ZONE = "Asia/Shanghai"
