@@ -2,6 +2,10 @@
 
     .venv/bin/python benchmarks/bench_env.py                 # default + scaled markets
     .venv/bin/python benchmarks/bench_env.py --quick         # fewer repetitions
+    .venv/bin/python benchmarks/bench_env.py --only default --only sparse   # some markets
+
+The default ``beijing`` market and the first, sparse one (``beijing_sparse``, a tenth of the
+volume) are measured in the same run, so their ratio is free of the host's drift.
 
 One "step" is one ``ParallelEnv.step`` with all platforms acting (one 15-minute interval),
 including observations and infos. Every market is measured ``--repeats`` times in one process,
@@ -23,24 +27,26 @@ import time
 import numpy as np
 
 MARKETS = {
-    # name: (radius, supply_scale, demand_scale, days per repetition)
-    "default (beijing, 37 cells)": (None, 1.0, 1.0, 10),
-    "radius 6 (127 cells), x4": (6, 4.0, 4.0, 2),
-    "radius 12 (469 cells), x16": (12, 16.0, 16.0, 1),
-    "radius 20 (1,261 cells), x40": (20, 40.0, 40.0, 1),
+    # name: (built-in profile, or radius of a synthetic one at the default's densities times
+    # supply_scale and demand_scale; days per repetition)
+    "default (beijing, 37 cells)": ("beijing", 1.0, 1.0, 10),
+    "beijing_sparse (37 cells)": ("beijing_sparse", 1.0, 1.0, 10),
+    "radius 6 (127 cells)": (6, 1.0, 1.0, 2),
+    "radius 12 (469 cells)": (12, 1.0, 1.0, 1),
+    "radius 20 (1,261 cells), x3": (20, 3.0, 3.0, 1),  # about 100,000 drivers at the peak
 }
 
 
-def make_env(radius: int | None, supply: float, demand: float):
+def make_env(market: str | int, supply: float, demand: float):
     from marketsim import MarketEnv, synthetic_profile
 
-    if radius is None:
-        return MarketEnv()
-    return MarketEnv(profile=synthetic_profile(radius, supply, demand, seed=0))
+    if isinstance(market, str):
+        return MarketEnv(profile=market)
+    return MarketEnv(profile=synthetic_profile(market, supply, demand, seed=0))
 
 
-def measure(radius: int | None, supply: float, demand: float, days: int, repeats: int) -> dict:
-    env = make_env(radius, supply, demand)
+def measure(market: str | int, supply: float, demand: float, days: int, repeats: int) -> dict:
+    env = make_env(market, supply, demand)
     n = env.grid.n_cells
     actions = {a: np.full(n, 0.3, dtype=np.float32) for a in env.possible_agents}
     rates, drivers = [], []
@@ -69,19 +75,28 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="2 repetitions")
+    parser.add_argument(
+        "--only",
+        action="append",
+        metavar="WORD",
+        help="measure only the markets whose name contains WORD (repeatable)",
+    )
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
     if args.child:
-        radius, supply, demand, days = MARKETS[args.child]
-        print(json.dumps(measure(radius, supply, demand, days, repeats)))
+        market, supply, demand, days = MARKETS[args.child]
+        print(json.dumps(measure(market, supply, demand, days, repeats)))
         return
     print(f"MarketEnv steps per second, fixed actions (0.3 everywhere); median of {repeats}")
     print(
         f"{'market':<32}{'cells':>7}{'drivers':>9}{'orders':>8}{'steps/s':>10}"
         f"{'min-max':>16}{'peak RSS':>10}"
     )
-    for name in MARKETS:
+    names = [n for n in MARKETS if not args.only or any(w in n for w in args.only)]
+    if not names:
+        parser.error(f"--only matches no market; markets: {', '.join(MARKETS)}")
+    for name in names:
         out = subprocess.run(
             [sys.executable, __file__, "--child", name, "--repeats", str(repeats)],
             capture_output=True,
