@@ -23,9 +23,10 @@ needs ~35 ms per interval on two cores; ``benchmarks/bench_train.py`` measures i
   at the start of the update, then both optimisers step (as OpenAI Baselines' DDPG does).
   Algorithm 1 lists the critic step first; taking the actor's gradient after it would cost one
   more pass of the ConvLSTM over the batch for a critic that has moved by one Adam step.
-* Rewards are multiplied by ``reward_scale`` (default 0.01) before learning: the market pays
-  5-60 per interval, so Q would otherwise reach ~2,000 and the refiner's step eta = 0.1 on
-  dQ/da would throw actions straight to a bound. Reported Q values (``q_actor``,
+* Rewards are multiplied by ``reward_scale`` (default 0.01) before learning: the default
+  market pays platform 1 about 20-170 per interval (8,000 a day), so Q would otherwise reach
+  hundreds (gamma 0.5) to thousands (0.99) and the refiner's step eta = 0.1 on dQ/da would
+  throw actions straight to a bound. Reported Q values (``q_actor``,
   ``q_refined``) are divided back, in reward units.
 * Actions are learned and stored normalised to [0, 1] (the paper's proportions); ``act``
   maps them affinely onto the action space's bounds, ``observe`` maps them back.

@@ -32,8 +32,8 @@ Observation scaling (``ObservationScaler``: fixed and deterministic, rebuilt fro
 the observation space that the checkpoint stores; the agent applies it once per observation):
 
 * grid: channels holding counts (every channel except ``last_action``, ``time_sin``,
-  ``time_cos`` and ``mask``) become log1p(x), which maps the market's 0-60 drivers or orders
-  per cell onto 0-4.1 and keeps one driver distinguishable from none (computed as
+  ``time_cos`` and ``mask``) become log1p(x), which maps the default market's 0-140 orders
+  or 0-30 drivers per cell onto 0-5 and keeps one driver distinguishable from none (computed as
   sign(x) log1p(|x|), so a stray negative value gives no NaN); the other channels are already
   in [-1, 1] and pass unchanged.
 * flat: each dimension with finite Box bounds is mapped affinely onto [-1, 1]; a dimension with
