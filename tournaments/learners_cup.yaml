@@ -1,10 +1,12 @@
 # Learners against the rules: DDPG and pi-DDPG train in their seat in every match (the other
 # four platforms on the background), then all entrants are evaluated greedily on the same days.
 #
-#   marketsim tournament tournaments/learners_cup.yaml --workers 2     # ~7 min on 2 cores
+#   marketsim tournament tournaments/learners_cup.yaml --workers 2     # 7-18 min on 2 cores
 #
 # 5 entrants x 2 seats x 2 backgrounds x 2 seeds = 40 matches; the 16 learning ones train for
-# 15 full days each (~3-5 s a day with one torch thread). A modest budget: the paper trains
+# 15 full days each (3-10 s a day with one torch thread, as fast as the host is: 7 min in
+# all on 2026-12-14, 17 min 41 s on 2026-12-16, when one training interval took twice as
+# long; docs/performance.md). A modest budget: the paper trains
 # for 1,000 days, so read the learners' rows as "after 15 days", not as what they can reach.
 # An interrupted run resumes where it stopped with the same command.
 
