@@ -39,8 +39,9 @@ platforms:
     params: {ratio: 0.3}
 
 training:
-  # Two learners cost about twice one: ~8.5 s per full-day episode at one torch thread
-  # (40 episodes in 5 min 42 s on 2 cores, 2026-12-14; docs/tournaments.md).
+  # Two learners cost about twice one: 8.5-21 s per full-day episode at one torch thread,
+  # as fast as the host is (40 episodes in 5 min 42 s on 2026-12-14, 13 min 58 s beside other
+  # jobs on 2026-12-16; docs/tournaments.md).
   episodes: 40
   checkpoint_every: 10
 

@@ -1,4 +1,4 @@
-# Resolved scenario of the run in this folder (2026-12-14 03:18:46).
+# Resolved scenario of the run in this folder (2026-12-16 17:11:56).
 # `marketsim run config.yaml --out NEW_DIR` repeats it; `marketsim run --out THIS_DIR --resume` continues it.
 name: two_learn
 seed: 0
