@@ -39,14 +39,18 @@ Episode
 Info (``infos[platform]``)
     ``revenue``, ``revenue_standard``, ``revenue_discount``, ``matched_1..3``, ``idle_drivers``,
     ``match_rate`` (matched idle drivers / idle drivers), ``option_on`` (idle drivers with the
-    option on), ``online_drivers``, ``interval``, and ``market``: ``orders_1..3``,
+    option on), ``online_drivers``, ``interval``, ``revenue_by_cell`` (float64 array of
+    n_cells: the fares of the platform's drivers matched in each cell, the cell the driver was
+    in when matched, in action order; it sums to ``revenue`` up to rounding: the per-cell
+    credit of the paper's per-grid matching results), and ``market``: ``orders_1..3``,
     ``served_1..3``, ``service_rate_1..3``, ``service_rate``, ``share`` (each platform's share of
     the interval's matches), ``gini`` (of online drivers' earnings today), ``earnings_on`` and
     ``earnings_off`` (mean earnings today of online drivers with the option on / off). The
     ``market`` dict is one object shared by all platforms' infos.
 
 Version history
-    v0: first release.
+    v0: first release. Since 2026-12-16 the infos also hold ``revenue_by_cell`` (an addition;
+    nothing else changed).
 """
 
 from __future__ import annotations
@@ -289,6 +293,7 @@ class MarketEnv(ParallelEnv):
         market["earnings_off"] = earnings_off
         revenue = iv.revenue.tolist()
         discount = iv.revenue_discount.tolist()
+        by_cell = iv.revenue_by_cell
         idle = [off + on for off, on in idle_by_option]
         online = iv.online.tolist()
         infos = {}
@@ -305,6 +310,7 @@ class MarketEnv(ParallelEnv):
                 "option_on": idle_by_option[k][1],
                 "online_drivers": online[k],
                 "interval": iv.t,
+                "revenue_by_cell": by_cell[k],
                 "market": market,
             }
         return infos

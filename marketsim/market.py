@@ -42,6 +42,9 @@ class Interval:
         matched: (P, n, 3) matches per platform, driver's cell and order type.
         revenue: (P,) fares earned.
         revenue_discount: (P,) the part billed as Discount Express.
+        revenue_by_cell: (P, n) the fares per platform and the cell its driver was matched in
+            (each row sums to ``revenue`` up to rounding): the per-grid matching results that
+            a platform learns per-cell credit from (paper section 4.1, b_{i,t}).
     """
 
     t: int
@@ -52,6 +55,7 @@ class Interval:
     matched: np.ndarray
     revenue: np.ndarray
     revenue_discount: np.ndarray
+    revenue_by_cell: np.ndarray
 
     @property
     def revenue_standard(self) -> np.ndarray:
@@ -179,7 +183,9 @@ class Market:
         plat = fleet.platform[drv]
         revenue = np.bincount(plat, weights=fare, minlength=P)
         revenue_discount = np.bincount(plat, weights=fare * discounted, minlength=P)
-        key = (plat * n + fleet.cell[drv]) * N_TYPES + (otype - 1)
+        plat_cell = plat * n + fleet.cell[drv]
+        revenue_by_cell = np.bincount(plat_cell, weights=fare, minlength=P * n).reshape(P, n)
+        key = plat_cell * N_TYPES + (otype - 1)
         matched = np.bincount(key, minlength=P * n * N_TYPES).reshape(P, n, N_TYPES)
         served = np.bincount(otype - 1, minlength=N_TYPES)
 
@@ -201,6 +207,7 @@ class Market:
             matched=matched,
             revenue=revenue,
             revenue_discount=revenue_discount,
+            revenue_by_cell=revenue_by_cell,
         )
 
     def _advance(self, keep: np.ndarray) -> None:

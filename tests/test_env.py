@@ -402,6 +402,7 @@ INFO_KEYS = {
     "option_on",
     "online_drivers",
     "interval",
+    "revenue_by_cell",
     "market",
 }
 MARKET_KEYS = {
@@ -431,8 +432,9 @@ def test_info_keys_exactly_as_documented() -> None:
         assert set(infos[a]) == INFO_KEYS
         assert set(infos[a]["market"]) == MARKET_KEYS
         assert set(infos[a]["market"]["share"]) == set(AGENTS)
-        for key in INFO_KEYS - {"market"}:
+        for key in INFO_KEYS - {"market", "revenue_by_cell"}:
             assert isinstance(infos[a][key], int | float), key
+        assert infos[a]["revenue_by_cell"].shape == (env.grid.n_cells,)
     # The docstring lists them all.
     doc = MarketEnv.__module__ and importlib.import_module(MarketEnv.__module__).__doc__
     for key in INFO_KEYS | MARKET_KEYS:
@@ -492,3 +494,19 @@ def test_supersuit_vector_env() -> None:
         total += float(rewards.sum())
     assert total > 0
     vec.close()
+
+
+def test_revenue_by_cell_sums_to_the_reward_and_follows_the_matched_drivers() -> None:
+    """Per-cell fares: each platform's sum is its reward; a cell earns only where the
+    platform had a driver matched there."""
+    env = MarketEnv()
+    env.reset(seed=4)
+    rng = np.random.default_rng(4)
+    for step in range(40):
+        _, rewards, _, _, infos = env.step(random_actions(env, rng))
+        matched = env._last.matched.sum(axis=2)  # (P, n) matches by the driver's cell
+        for k, a in enumerate(AGENTS):
+            by_cell = infos[a]["revenue_by_cell"]
+            assert by_cell.sum() == pytest.approx(rewards[a], rel=1e-12, abs=1e-9), step
+            assert np.all(by_cell >= 0)
+            np.testing.assert_array_equal(by_cell > 0, matched[k] > 0, err_msg=f"step {step}")
