@@ -374,6 +374,25 @@ class DDPG(Agent):
                 self._stats["q_actor"].append(float(q[0]) / self.params["reward_scale"])
         return action[0].numpy()
 
+    def critic_gradient(self, action: np.ndarray) -> tuple[float, np.ndarray]:
+        """The critic's Q and dQ/da at the current history (that of the last ``act``) and
+        ``action`` (in the action space's units), in reward units: what the actor's gradient
+        and the refiner follow. ``tools/probe_critic.py`` compares dQ/da with the market's
+        true effect of each dimension.
+
+        Returns:
+            (Q, dQ/da): a float and an array of the action's shape.
+        """
+        norm = (np.asarray(action, dtype=np.float32).ravel() - self._low) / self._span
+        a = torch.from_numpy(np.clip(norm, 0.0, 1.0)[None]).requires_grad_(True)
+        with torch.no_grad():
+            encoding = self.critic.encode(torch.from_numpy(self._history[None]))
+        q = self.critic.head(encoding, a)
+        (grad,) = torch.autograd.grad(q.sum(), a)
+        scale = self.params["reward_scale"]
+        per_unit = grad[0].numpy() / self._span / scale  # d(normalised)/d(action) = 1 / span
+        return float(q[0].detach()) / scale, per_unit.reshape(self.action_space.shape)
+
     # --- learning -------------------------------------------------------------------------
 
     def observe(

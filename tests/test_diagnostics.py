@@ -1,0 +1,121 @@
+"""The learners' diagnostics: the per-cell reference (tools/percell_reference.py) and the critic
+probe (tools/probe_critic.py), on small markets."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import agents
+from marketsim import MarketEnv, synthetic_profile
+from marketsim.market import Market
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+
+
+def _tool(name: str):
+    sys.path.insert(0, str(TOOLS))
+    spec = importlib.util.spec_from_file_location(name, TOOLS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+reference = _tool("percell_reference")
+probe = _tool("probe_critic")
+
+
+def _ddpg(env: MarketEnv, seed: int = 0):
+    name = env.possible_agents[0]
+    layout = agents.ObservationLayout(
+        channels=tuple(env.observation_channels), cell_ij=env.grid.ij, shape=env.grid.shape
+    )
+    return agents.make(
+        "ddpg", env.observation_space(name), env.action_space(name), seed=seed, layout=layout
+    )
+
+
+def test_true_effects_use_copies_and_vanish_where_the_platform_has_no_idle_driver() -> None:
+    market = Market(synthetic_profile(radius=2, seed=1))
+    market.reset(3)
+    ratios = np.full((market.n_platforms, market.n_cells), 0.3)
+    for _ in range(30):  # into the morning, when cells hold drivers
+        market.step(ratios)
+    before = copy.deepcopy(market)
+    idle = market.idle_counts()[0].sum(axis=1)
+    cells = np.arange(market.n_cells)
+    effects = probe.true_effects(market, ratios, 0, cells, 0.3)
+    assert market.t == before.t and np.array_equal(market.fleet.cell, before.fleet.cell)
+    assert np.all(effects[idle == 0] == 0.0)  # no driver of the platform: nothing to move
+    # Same draws: the effect of one cell is what two copies stepped by hand give.
+    k = int(np.flatnonzero(idle > 0)[0])
+    moved = ratios.copy()
+    moved[0, k] += 0.3
+    with_move = copy.deepcopy(market).step(moved).revenue[0]
+    without = copy.deepcopy(market).step(ratios).revenue[0]
+    assert effects[k] == pytest.approx((with_move - without) / 0.3)
+
+
+def test_critic_gradient_is_the_derivative_of_the_critics_q() -> None:
+    env = MarketEnv(synthetic_profile(radius=1, seed=0))
+    obs, _ = env.reset(seed=0)
+    learner = _ddpg(env)
+    learner.begin_episode()
+    action = learner.act(obs["platform_1"])
+    q, grad = learner.critic_gradient(action)
+    assert grad.shape == action.shape
+    # Central differences of the critic's Q in each dimension, from the same history.
+    eps = 1e-3
+    for k in range(action.size):
+        up, down = action.copy(), action.copy()
+        up[k] += eps
+        down[k] -= eps
+        numeric = (learner.critic_gradient(up)[0] - learner.critic_gradient(down)[0]) / (2 * eps)
+        assert grad[k] == pytest.approx(numeric, rel=2e-2, abs=1e-3)
+    assert np.isfinite(q)
+
+
+def test_probe_pairs_the_critic_with_the_market_on_cells_holding_drivers() -> None:
+    torch.manual_seed(0)
+    env = MarketEnv(synthetic_profile(radius=1, seed=0), horizon=40)
+    lineup = {a: _ddpg(env, seed=k) for k, a in enumerate(env.possible_agents)}
+    result = probe.probe(env, lineup, "platform_1", days=[0], states=4, delta=0.3)
+    assert result.states == 4
+    assert result.critic.shape == result.effect.shape and result.critic.size > 0
+    assert 0.0 <= result.sign_agreement <= 1.0
+    assert -1.0 <= result.correlation <= 1.0
+    # A perfect critic agrees with itself; a reversed one never does.
+    exact = probe.Probe(result.effect.copy(), result.effect, 1)
+    assert exact.sign_agreement == 1.0 or not exact.moved.any()
+    reversed_ = probe.Probe(-result.effect, result.effect, 1)
+    assert reversed_.sign_agreement == 0.0
+
+
+def test_reference_fit_predicts_and_chooses_from_the_grid() -> None:
+    profile = synthetic_profile(radius=1, seed=0)
+    ref = reference.fit(profile, days=2)
+    assert 0.0 < ref.r2 <= 1.0
+    market = Market(profile)
+    market.reset(11)
+    phi = reference.cell_features(market)
+    best = ref.best_ratios(phi)
+    assert set(np.round(best, 1)) <= set(reference.GRID)
+    # The chosen ratio's prediction is the highest on the grid, cell by cell.
+    for k in range(len(best)):
+        values = [ref.predict(phi[k : k + 1], np.array([a]))[0] for a in reference.GRID]
+        assert ref.predict(phi[k : k + 1], np.array([best[k]]))[0] == pytest.approx(max(values))
+
+
+def test_reference_finds_a_gain_over_always_accept_on_the_default_market() -> None:
+    """What per-cell credit can reach: fitted on 20 random days, the greedy reference beats
+    always-accept on 4 other days (it gains about 3.5% when fitted on 100)."""
+    ref = reference.fit("beijing", days=20)
+    result = reference.evaluate(ref, "beijing", seeds=range(4))
+    assert result["paired"].relative > 0.01, result["paired"]
