@@ -86,8 +86,13 @@ class Agent:
         next_obs: np.ndarray,
         terminated: bool,
         truncated: bool,
+        reward_by_cell: np.ndarray | None = None,
     ) -> dict[str, float]:
-        """Store a transition and learn from it. Returns training statistics (may be empty)."""
+        """Store a transition and learn from it. Returns training statistics (may be empty).
+
+        ``reward_by_cell`` is the reward per action dimension (``infos[p]["revenue_by_cell"]``),
+        for learners that assign credit per cell; others ignore it.
+        """
         return {}
 
     def begin_episode(self) -> None:

@@ -30,6 +30,15 @@ needs ~35 ms per interval on two cores; ``benchmarks/bench_train.py`` measures i
   ``q_refined``) are divided back, in reward units.
 * Actions are learned and stored normalised to [0, 1] (the paper's proportions); ``act``
   maps them affinely onto the action space's bounds, ``observe`` maps them back.
+* ``per_cell_credit=True`` (grid only; off by default, the paper's configuration): the grid
+  critic's Q is already a sum of per-cell values, each seeing its hex neighbourhood's encoding
+  and actions; with per-cell credit each cell's value is trained on that cell's own reward
+  (``observe(..., reward_by_cell=infos[p]["revenue_by_cell"])``): per cell, the TD target
+  r_i + gamma Q'_i(s', mu'(s')), and the loss the importance-weighted sum over cells of the
+  squared per-cell errors. The cells' errors sum to the total TD error, which stays the
+  transition's priority. The actor and the refiner follow the summed Q as before; the
+  gradient for a cell's ratio then comes from the values of that cell and its neighbours,
+  trained on their own fares, instead of one scalar shared by all cells.
 
 Observations are checked and scaled (``agents.networks.ObservationScaler``) once, as they enter
 ``act`` or ``observe``; histories and stored frames hold scaled observations.
@@ -190,6 +199,8 @@ class DDPG(Agent):
         hidden_sizes: MLP widths for flat observations; the first is the encoder's.
         reward_scale: rewards are multiplied by this before learning (module docstring).
         shared_encoder: the actor reads the critic's encoding instead of its own.
+        per_cell_credit: train the grid critic's per-cell values on per-cell rewards (module
+            docstring); ``observe`` then needs ``reward_by_cell``.
     """
 
     learns = True
@@ -217,6 +228,7 @@ class DDPG(Agent):
         hidden_sizes: Sequence[int] = (256, 256),
         reward_scale: float = 0.01,
         shared_encoder: bool = True,
+        per_cell_credit: bool = False,
     ) -> None:
         super().__init__(observation_space, action_space, seed, layout)
         if not isinstance(observation_space, spaces.Box):
@@ -242,6 +254,7 @@ class DDPG(Agent):
             hidden_sizes=hidden_sizes,
             reward_scale=reward_scale,
             shared_encoder=shared_encoder,
+            per_cell_credit=per_cell_credit,
         )
         low = np.asarray(action_space.low, dtype=np.float32)
         high = np.asarray(action_space.high, dtype=np.float32)
@@ -257,6 +270,8 @@ class DDPG(Agent):
             self.scaler = ObservationScaler.for_grid(layout.channels, layout.shape)
         else:
             self.scaler = ObservationScaler.for_box(observation_space.low, observation_space.high)
+        if self.params["per_cell_credit"] and not self.grid:
+            raise ValueError(f"{self.kind}: per_cell_credit needs a grid observation (a layout)")
 
         seeds = np.random.SeedSequence(seed).spawn(3)
         self._init_generator = torch.Generator().manual_seed(
@@ -287,6 +302,8 @@ class DDPG(Agent):
             "reward": ((), np.float32),
             "terminated": ((), np.bool_),
         }
+        if p["per_cell_credit"]:
+            fields["reward_cells"] = ((self.n_actions,), np.float32)
         self.replay = RankPrioritizedReplay(
             p["buffer_size"],
             fields,
@@ -403,9 +420,28 @@ class DDPG(Agent):
         next_obs: np.ndarray,
         terminated: bool,
         truncated: bool,
+        reward_by_cell: np.ndarray | None = None,
     ) -> dict[str, float]:
+        """Store the transition and run one update (Algorithm 1).
+
+        ``reward_by_cell``: the reward per action dimension (the env's
+        ``infos[p]["revenue_by_cell"]``), needed with ``per_cell_credit`` and ignored without.
+        """
         obs = self._scaled_obs(obs)
         next_obs = self._scaled_obs(next_obs)
+        extra = {}
+        if self.params["per_cell_credit"]:
+            if reward_by_cell is None:
+                raise ValueError(
+                    f"{self.kind}: per_cell_credit needs reward_by_cell "
+                    "(infos[platform]['revenue_by_cell'])"
+                )
+            cells = np.asarray(reward_by_cell, dtype=np.float32).ravel()
+            if cells.shape != (self.n_actions,) or not np.all(np.isfinite(cells)):
+                raise ValueError(
+                    f"{self.kind}: reward_by_cell must be {self.n_actions} finite numbers"
+                )
+            extra["reward_cells"] = cells
         norm = (np.asarray(action, dtype=np.float32).ravel() - self._low) / self._span
         norm = np.clip(norm, 0.0, 1.0)
         length = self.params["history_length"]
@@ -422,6 +458,7 @@ class DDPG(Agent):
             action=norm,
             reward=np.float32(reward),
             terminated=bool(terminated),
+            **extra,
         )
         self.frames.reference(slot, frame - min(depth, length - 1))
         if terminated or truncated:
@@ -448,6 +485,7 @@ class DDPG(Agent):
         not_done = torch.from_numpy(~f["terminated"]).to(torch.float32)
         weights = torch.from_numpy(batch.weights)
 
+        per_cell = p["per_cell_credit"]
         with torch.no_grad():
             # eq. (target Q value with memory): no bootstrap past the day's last interval.
             next_encoding = self.critic_target.encode(next_history)
@@ -455,14 +493,25 @@ class DDPG(Agent):
                 next_action = self.actor_target.head(next_encoding)
             else:
                 next_action = self.actor_target(next_history)
-            target = reward + p["gamma"] * not_done * self.critic_target.head(
-                next_encoding, next_action
-            )
+            if per_cell:  # per cell: r_i + gamma Q'_i, as (n, B)
+                reward_cells = torch.from_numpy(f["reward_cells"]).T * p["reward_scale"]
+                target = reward_cells + p["gamma"] * not_done * self.critic_target.head_cells(
+                    next_encoding, next_action
+                )
+            else:
+                target = reward + p["gamma"] * not_done * self.critic_target.head(
+                    next_encoding, next_action
+                )
 
         encoding = self.critic.encode(history)
         response = self.critic.encoding_response(encoding)  # shared by both heads below
-        td = target - self.critic.head_at(response, action)
-        critic_loss = (weights * td.square()).mean()  # eq. (weighted loss)
+        if per_cell:
+            td_cells = target - self.critic.cells_at(response, action)
+            critic_loss = (weights * td_cells.square().sum(dim=0)).mean()
+            td = td_cells.sum(dim=0)  # the total TD error: the transition's priority
+        else:
+            td = target - self.critic.head_at(response, action)
+            critic_loss = (weights * td.square()).mean()  # eq. (weighted loss)
         # eq. (policy gradient with memory), through the critic's head only (detached encoding).
         mu = self._actor_action(history, encoding.detach())
         actor_loss = -self.critic.head_at(response.detach(), mu).mean()
@@ -730,4 +779,9 @@ def _validated(kind: str, **params: Any) -> dict[str, Any]:
             f"{kind}: shared_encoder must be true or false, got {params['shared_encoder']!r}"
         )
     out["shared_encoder"] = bool(params["shared_encoder"])
+    if not isinstance(params["per_cell_credit"], bool | np.bool_):
+        raise ValueError(
+            f"{kind}: per_cell_credit must be true or false, got {params['per_cell_credit']!r}"
+        )
+    out["per_cell_credit"] = bool(params["per_cell_credit"])
     return out

@@ -484,15 +484,28 @@ class Critic(nn.Module):
 
     def head_at(self, response: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q (B,) from ``encoding_response(encoding)`` and an action (B, n_actions) in [0, 1]."""
-        first = self.body[0]
-        centred = 2.0 * action - 1.0
         if self.cells is None:
+            first = self.body[0]
+            centred = 2.0 * action - 1.0
             n_enc = first.in_features - centred.shape[1]
             joint = response + F.linear(centred, first.weight[:, n_enc:])
             return self.output(self.body[1:](joint))[:, 0]
+        return self.cells_at(response, action).sum(dim=0)
+
+    def cells_at(self, response: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The grid critic's per-cell values (n, B), whose sum over the cells is Q: what a
+        per-cell critic trains on each cell's own reward (``DDPG(per_cell_credit=True)``)."""
+        if self.cells is None:
+            raise TypeError("per-cell values need a grid critic")
+        first = self.body[0]
+        centred = 2.0 * action - 1.0
         n_enc = first.in_channels - 1
         joint = response + self.cells.conv(centred.T[None], first, slice(n_enc, None), bias=False)
-        return _on_cells([*self.body[1:], self.output], joint, self.cells)[0].sum(dim=0)
+        return _on_cells([*self.body[1:], self.output], joint, self.cells)[0]
+
+    def head_cells(self, encoding: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Per-cell values (n, B) of (encoding, action); ``head`` is their sum."""
+        return self.cells_at(self.encoding_response(encoding), action)
 
     def forward(self, history: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(history), action)

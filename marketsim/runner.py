@@ -364,6 +364,7 @@ class Runner:
                         next_obs.get(p, obs[p]),  # the env may drop finished agents' obs
                         bool(terms[p]),
                         bool(truncs[p]),
+                        reward_by_cell=infos[p]["revenue_by_cell"],
                     )
                     log.add_stats(p, stats)
             log.add_step(actions, rewards, infos)

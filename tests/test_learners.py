@@ -406,3 +406,109 @@ def test_ddpg_learns_pendulum():
             done = terminated or truncated
         returns.append(total)
     assert np.mean(returns) > -400, returns
+
+
+# --- per-cell credit ----------------------------------------------------------------------
+
+
+def test_the_grid_critics_cells_sum_to_its_q(market):
+    obs_space, act_space, layout, pool = market
+    agent = agents.make("ddpg", obs_space, act_space, seed=1, layout=layout, **SMALL_GRID)
+    history = torch.from_numpy(np.stack([agent.scaler(pool[k : k + 4]) for k in range(3)]))
+    action = torch.rand(3, 37, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        encoding = agent.critic.encode(history)
+        cells = agent.critic.head_cells(encoding, action)
+        q = agent.critic.head(encoding, action)
+    assert cells.shape == (37, 3)
+    torch.testing.assert_close(cells.sum(dim=0), q)
+
+
+def test_per_cell_credit_needs_a_grid_and_the_rewards_per_cell(market):
+    obs_space, act_space, layout, pool = market
+    with pytest.raises(ValueError, match="per_cell_credit needs a grid"):
+        agents.make("ddpg", spaces.Box(-1, 1, (3,)), spaces.Box(0, 1, (2,)), per_cell_credit=True)
+    with pytest.raises(ValueError, match="per_cell_credit must be true or false"):
+        agents.make("ddpg", obs_space, act_space, layout=layout, per_cell_credit=1)
+    agent = agents.make(
+        "pi_ddpg", obs_space, act_space, seed=0, layout=layout, per_cell_credit=True, **SMALL_GRID
+    )
+    agent.begin_episode()
+    a = agent.act(pool[0], explore=True)
+    with pytest.raises(ValueError, match="reward_by_cell"):
+        agent.observe(pool[0], a, 1.0, pool[1], False, False)
+    with pytest.raises(ValueError, match="37 finite numbers"):
+        agent.observe(pool[0], a, 1.0, pool[1], False, False, reward_by_cell=np.ones(5))
+
+
+def test_per_cell_credit_trains_each_cells_value_on_its_own_reward(market):
+    """One-step days with a fixed reward pattern over the cells: trained per cell, each cell's
+    value learns its own reward; trained on the total, only their sum is pinned down."""
+    obs_space, act_space, layout, pool = market
+    pattern = np.linspace(0.0, 2.0, 37).astype(np.float32)  # cell i always earns pattern[i]
+    errors = {}
+    for per_cell in (True, False):
+        agent = agents.make(
+            "ddpg",
+            obs_space,
+            act_space,
+            seed=2,
+            layout=layout,
+            per_cell_credit=per_cell,
+            reward_scale=1.0,
+            critic_lr=3e-3,
+            history_length=2,
+            **SMALL_GRID,
+        )
+        for k in range(300):
+            agent.begin_episode()
+            a = agent.act(pool[k % 16], explore=True)
+            agent.observe(
+                pool[k % 16], a, float(pattern.sum()), pool[0], True, False, reward_by_cell=pattern
+            )
+            agent.end_episode()
+        agent.begin_episode()
+        a = agent.act(pool[3])
+        with torch.no_grad():
+            history = torch.from_numpy(agent._history[None])
+            cells = agent.critic.head_cells(agent.critic.encode(history), torch.from_numpy(a)[None])
+        errors[per_cell] = float(np.abs(cells[:, 0].numpy() - pattern).mean())
+        total = float(cells.sum())
+        assert total == pytest.approx(float(pattern.sum()), rel=0.15), (per_cell, total)
+    assert errors[True] < 0.15, errors
+    assert errors[True] < 0.5 * errors[False], errors
+
+
+def test_per_cell_credit_saves_and_loads_its_per_cell_rewards(market, tmp_path):
+    obs_space, act_space, layout, pool = market
+    agent = agents.make(
+        "ddpg", obs_space, act_space, seed=4, layout=layout, per_cell_credit=True, **SMALL_GRID
+    )
+
+    def run(agent, start):
+        actions = []
+        for k in range(start, start + 8):
+            t = k % 6
+            if t == 0:
+                agent.begin_episode()
+            a = agent.act(pool[k % 16], explore=True)
+            cells = np.full(37, 0.1, dtype=np.float32) * (1 + k % 3)
+            agent.observe(
+                pool[k % 16],
+                a,
+                float(cells.sum()),
+                pool[(k + 1) % 16],
+                t == 5,
+                False,
+                reward_by_cell=cells,
+            )
+            if t == 5:
+                agent.end_episode()
+            actions.append(a)
+        return np.array(actions)
+
+    run(agent, 0)
+    agent.save(tmp_path / "ckpt")
+    restored = agents.load(tmp_path / "ckpt")
+    assert restored.params["per_cell_credit"] is True
+    np.testing.assert_array_equal(run(agent, 8), run(restored, 8))
