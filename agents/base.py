@@ -59,6 +59,12 @@ class Agent:
     kind: ClassVar[str] = ""
     learns: ClassVar[bool] = False
 
+    @property
+    def uses_reward_by_cell(self) -> bool:
+        """Whether ``observe`` wants ``reward_by_cell``; the runner passes it only then, so an
+        agent written to the six-argument ``observe`` keeps working."""
+        return False
+
     def __init__(
         self,
         observation_space: spaces.Space,

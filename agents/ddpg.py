@@ -391,6 +391,10 @@ class DDPG(Agent):
                 self._stats["q_actor"].append(float(q[0]) / self.params["reward_scale"])
         return action[0].numpy()
 
+    @property
+    def uses_reward_by_cell(self) -> bool:
+        return self.params["per_cell_credit"]
+
     def critic_gradient(self, action: np.ndarray) -> tuple[float, np.ndarray]:
         """The critic's Q and dQ/da at the current history (that of the last ``act``) and
         ``action`` (in the action space's units), in reward units: what the actor's gradient

@@ -356,15 +356,21 @@ class Runner:
             next_obs, rewards, terms, truncs, infos = env.step(actions)
             for p in live:
                 if learn[p]:
+                    agent = self.agents[p]
+                    per_cell = (
+                        {"reward_by_cell": infos[p]["revenue_by_cell"]}
+                        if agent.uses_reward_by_cell
+                        else {}
+                    )
                     # Algorithm 1: store the transition and run one update per interval.
-                    stats = self.agents[p].observe(
+                    stats = agent.observe(
                         obs[p],
                         actions[p],
                         float(rewards[p]),
                         next_obs.get(p, obs[p]),  # the env may drop finished agents' obs
                         bool(terms[p]),
                         bool(truncs[p]),
-                        reward_by_cell=infos[p]["revenue_by_cell"],
+                        **per_cell,
                     )
                     log.add_stats(p, stats)
             log.add_step(actions, rewards, infos)

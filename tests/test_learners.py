@@ -512,3 +512,14 @@ def test_per_cell_credit_saves_and_loads_its_per_cell_rewards(market, tmp_path):
     restored = agents.load(tmp_path / "ckpt")
     assert restored.params["per_cell_credit"] is True
     np.testing.assert_array_equal(run(agent, 8), run(restored, 8))
+
+
+def test_only_per_cell_learners_ask_for_the_rewards_per_cell(market):
+    obs_space, act_space, layout, _ = market
+    plain = agents.make("ddpg", obs_space, act_space, layout=layout, **SMALL_GRID)
+    per_cell = agents.make(
+        "pi_ddpg", obs_space, act_space, layout=layout, per_cell_credit=True, **SMALL_GRID
+    )
+    rule = agents.make("fixed_ratio", obs_space, act_space)
+    assert (plain.uses_reward_by_cell, per_cell.uses_reward_by_cell) == (False, True)
+    assert rule.uses_reward_by_cell is False

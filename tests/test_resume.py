@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
+import agents
 from marketsim.checkpoints import list_checkpoints, newest_checkpoint
 from marketsim.runfiles import REFERENCE_COLUMN
 from marketsim.runner import _StopRequests, run_scenario
@@ -299,6 +300,28 @@ def test_two_platforms_learn_at_once_each_with_its_own_checkpoint(tmp_path: Path
         assert kind.read_text().strip() == agent
     assert all(r["q_refined"] == "" for r in rows if r["platform"] == "platform_2")
     assert not (out / "evaluation.csv").exists()  # evaluation.episodes: 0 skips it
+
+
+def test_a_per_cell_learner_trains_through_the_runner_on_the_cells_fares(tmp_path: Path) -> None:
+    """``per_cell_credit: true`` in a scenario: the runner hands the env's revenue_by_cell to
+    the learner, whose replay then holds each interval's fares per cell."""
+    scenario = load_scenario(tiny_learning_scenario(tmp_path))
+    data = scenario.to_dict()
+    data["platforms"]["platform_1"]["params"]["per_cell_credit"] = True
+    data["evaluation"] = {"episodes": 0}
+    path = tmp_path / "per_cell.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    out = run_scenario(path, episodes=3, out_dir=tmp_path / "pc", progress=False, threads=1)
+    with open(out / "metrics.csv", newline="") as fh:
+        mine = [r for r in csv.DictReader(fh) if r["platform"] == "platform_1"]
+    assert len(mine) == 3 and mine[-1]["critic_loss"] != ""
+    learner = agents.load(out / "checkpoints" / "ep-000003" / "platform_1")
+    assert learner.params["per_cell_credit"] is True
+    stored = learner.replay.state_dict()["data"]
+    assert stored["reward_cells"].shape == (len(stored["reward"]), 37)
+    np.testing.assert_allclose(
+        stored["reward_cells"].sum(axis=1), stored["reward"], rtol=1e-5, atol=1e-3
+    )
 
 
 def test_bad_resumes_are_one_line_errors(workdir: Path, reference: Path, tmp_path: Path) -> None:
