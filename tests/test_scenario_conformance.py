@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
@@ -38,7 +39,8 @@ def test_full_day_determinism(path: Path) -> None:
         outs = [env.step(actions) for env in envs]
         assert outs[0][1] == outs[1][1], f"step {step}: rewards"
         assert outs[0][2] == outs[1][2], f"step {step}: terminations"
-        assert outs[0][4] == outs[1][4], f"step {step}: infos"
+        # Infos hold arrays (revenue_by_cell): compared value by value, exactly.
+        assert data_equivalence(outs[0][4], outs[1][4], exact=True), f"step {step}: infos"
         step += 1
     assert step == envs[0].horizon
     assert not envs[1].agents
