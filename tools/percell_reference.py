@@ -35,6 +35,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))  # tune_threshold's seed parsing and figures of gain
+
+from tune_threshold import gain_text, parse_seeds, seed_span  # noqa: E402
 
 from marketsim import facts  # noqa: E402
 from marketsim.market import Market  # noqa: E402
@@ -169,8 +172,6 @@ def evaluate(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from tune_threshold import gain_text, parse_seeds, seed_span
-
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--profile", default="beijing", help="built-in name or profile .npz")
     parser.add_argument("--fit-days", type=int, default=100, help="random-play days to fit on")
@@ -208,5 +209,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     sys.exit(main())
