@@ -522,8 +522,11 @@ class DDPG(Agent):
 
         critic_params = list(self.critic.parameters())
         actor_params = list(self.actor.parameters())
-        critic_grads = torch.autograd.grad(critic_loss, critic_params)
-        actor_grads = torch.autograd.grad(actor_loss, actor_params)
+        # allow_unused: with history_length 1 the ConvLSTM's state-to-state convolution never
+        # runs (the first step's state is zero), so its weight gets no gradient (None: Adam
+        # leaves it alone).
+        critic_grads = torch.autograd.grad(critic_loss, critic_params, allow_unused=True)
+        actor_grads = torch.autograd.grad(actor_loss, actor_params, allow_unused=True)
         for param, grad in zip(critic_params, critic_grads, strict=True):
             param.grad = grad
         for param, grad in zip(actor_params, actor_grads, strict=True):

@@ -523,3 +523,16 @@ def test_only_per_cell_learners_ask_for_the_rewards_per_cell(market):
     rule = agents.make("fixed_ratio", obs_space, act_space)
     assert (plain.uses_reward_by_cell, per_cell.uses_reward_by_cell) == (False, True)
     assert rule.uses_reward_by_cell is False
+
+
+@pytest.mark.parametrize("kind", LEARNERS)
+def test_a_grid_learner_with_a_history_of_one_observation_updates(kind: str, market):
+    """With L = 1 the ConvLSTM's state convolution never runs; the update still works and
+    leaves that weight as it was."""
+    obs_space, act_space, layout, pool = market
+    params = dict(SMALL_GRID, history_length=1)
+    agent = agents.make(kind, obs_space, act_space, seed=0, layout=layout, **params)
+    state_conv = agent.critic.encoder.lstm.cell.state_conv.weight.detach().clone()
+    run_grid(agent, pool, 12)
+    assert agent.updates > 0
+    torch.testing.assert_close(agent.critic.encoder.lstm.cell.state_conv.weight, state_conv)
