@@ -380,20 +380,17 @@ def fig_density(r):
             color=colour[p],
             label=f"{prof.platforms[p]}: median {d.median}, {100 * d.one_of_held:.0f}% hold one",
         )
-    ax1.axhline(
-        100 * facts.DENSE_MAX_ONE,
-        color=colour[dense],
-        ls=":",
-        lw=1,
-        label=f"fact 6: {prof.platforms[dense]} at most this share at 1",
-    )
-    ax1.axhline(
-        100 * facts.SPARSE_MIN_ONE,
-        color=colour[sparse],
-        ls=":",
-        lw=1,
-        label=f"fact 6: {prof.platforms[sparse]} at least this share at 1",
-    )
+    for p, bound, word in (
+        (dense, facts.DENSE_MAX_ONE, "at most"),
+        (sparse, facts.SPARSE_MIN_ONE, "at least"),
+    ):
+        ax1.axhline(
+            100 * bound,
+            color=colour[p],
+            ls=":",
+            lw=1,
+            label=f"fact 6: {prof.platforms[p]} {word} this share at 1",
+        )
     last = int(np.max(np.flatnonzero(share[dense] >= 0.001))) + 2  # where the tail is empty
     ticks = np.arange(1, last + 1, max(1, last // 10))
     ax1.set_xlim(0.4, last + 0.6)
