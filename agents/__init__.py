@@ -14,6 +14,7 @@ from agents.base import (
     make,
     param_defaults,
     param_names,
+    presets,
 )
 
 __all__ = [
@@ -25,4 +26,5 @@ __all__ = [
     "make",
     "param_defaults",
     "param_names",
+    "presets",
 ]

@@ -58,6 +58,9 @@ class Agent:
 
     kind: ClassVar[str] = ""
     learns: ClassVar[bool] = False
+    # Named sets of parameter values (``preset: NAME`` among an agent's parameters): the
+    # preset's values replace the constructor's defaults; parameters given explicitly win.
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
 
     @property
     def uses_reward_by_cell(self) -> bool:
@@ -162,14 +165,30 @@ def agent_class(kind: str) -> type[Agent]:
 _COMMON = frozenset({"self", "observation_space", "action_space", "seed", "layout"})
 
 
-def param_defaults(kind: str) -> dict[str, Any]:
+def presets(kind: str) -> dict[str, dict[str, Any]]:
+    """The named parameter presets of ``kind`` (``Agent.PRESETS``), e.g. DDPG's ``paper``."""
+    return agent_class(kind).PRESETS
+
+
+def param_defaults(kind: str, preset: str | None = None) -> dict[str, Any]:
     """The parameters ``agents.make(kind, ...)`` accepts beyond the common ones, with their
-    defaults (``inspect.Parameter.empty`` for a required one).
+    defaults (``inspect.Parameter.empty`` for a required one), or with ``preset``'s values
+    where it sets them. A kind with presets also accepts ``preset`` (default None).
 
     A constructor that ends in ``**kwargs`` passes them to its base class (pi-DDPG adds the
     refiner's parameters to DDPG's), so the base classes' parameters count too.
+
+    Raises:
+        ValueError: ``preset`` is not one of the kind's presets.
     """
     defaults: dict[str, Any] = {}
+    named = presets(kind)
+    if named:
+        defaults["preset"] = None
+    if preset is not None and preset not in named:
+        raise ValueError(
+            f"{kind}: unknown preset {preset!r}; known: {', '.join(sorted(named)) or 'none'}"
+        )
     for cls in agent_class(kind).__mro__:
         init = cls.__dict__.get("__init__")
         if init is None:
@@ -181,6 +200,8 @@ def param_defaults(kind: str) -> dict[str, Any]:
             defaults.setdefault(name, p.default)
         if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
             break
+    if preset is not None:
+        defaults.update(named[preset])
     return defaults
 
 
@@ -198,7 +219,9 @@ def make(
 ) -> Agent:
     """Build an agent of ``kind``. Unknown parameters are a ValueError naming them.
 
-    ``layout`` (an ``ObservationLayout``) may be passed among ``params`` for grid observations.
+    ``layout`` (an ``ObservationLayout``) may be passed among ``params`` for grid observations;
+    ``preset`` (a name in ``presets(kind)``) sets the preset's values of the parameters not
+    given.
     """
     cls = agent_class(kind)
     layout = params.pop("layout", None)
@@ -208,6 +231,13 @@ def make(
             f"{kind}: unknown parameter(s) {', '.join(unknown)}; "
             f"known: {', '.join(param_names(kind)) or 'none'}"
         )
+    preset = params.pop("preset", None)
+    if preset is not None:
+        if not isinstance(preset, str) or preset not in cls.PRESETS:
+            raise ValueError(
+                f"{kind}: preset must be one of {', '.join(sorted(cls.PRESETS))}, got {preset!r}"
+            )
+        params = {**cls.PRESETS[preset], **params}
     return cls(observation_space, action_space, seed=seed, layout=layout, **params)
 
 

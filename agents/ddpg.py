@@ -39,6 +39,12 @@ needs ~35 ms per interval on two cores; ``benchmarks/bench_train.py`` measures i
   transition's priority. The actor and the refiner follow the summed Q as before; the
   gradient for a cell's ratio then comes from the values of that cell and its neighbours,
   trained on their own fares, instead of one scalar shared by all cells.
+* Confounding (``action_echo=False``; on by default, as in the paper): the market's observation
+  carries the platform's previous action twice, as the ``last_action`` channel and as the
+  split of its idle drivers between ``idle_on`` and ``idle_off``. A policy's actions change
+  slowly, so the critic can explain the revenue from that echo instead of from the action it
+  is asked about, and its dQ/da then says little. Without the echo the learner reads the
+  total of idle drivers (in ``idle_on``; ``idle_off`` and ``last_action`` are zero).
 
 Observations are checked and scaled (``agents.networks.ObservationScaler``) once, as they enter
 ``act`` or ``observe``; histories and stored frames hold scaled observations.
@@ -69,7 +75,7 @@ import pickle
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -201,9 +207,27 @@ class DDPG(Agent):
         shared_encoder: the actor reads the critic's encoding instead of its own.
         per_cell_credit: train the grid critic's per-cell values on per-cell rewards (module
             docstring); ``observe`` then needs ``reward_by_cell``.
+        cell_bias: give the grid actor's output and the critic's first layer a bias per cell
+            (``Actor.for_grid``, ``Critic.for_grid``), so a cell's place in the city can shape
+            its policy and its value.
+        action_echo: False removes the platform's own previous action from what the learner
+            reads (module docstring, "Confounding"): the ``last_action`` channel is zeroed and
+            ``idle_on`` holds all idle drivers, ``idle_off`` none.
     """
 
     learns = True
+    # ``preset: paper``: the paper's learner in every choice made beyond it here: one critic on
+    # the total reward, the market's observation as it is, no per-cell biases, rank-based
+    # replay, sigma 0.1. The hyperparameters the scenario sets (gamma, schedules) still apply.
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {
+            "per_cell_credit": False,
+            "cell_bias": False,
+            "action_echo": True,
+            "noise_sigma": 0.1,
+            "per_alpha": 0.7,
+        },
+    }
 
     def __init__(
         self,
@@ -229,6 +253,8 @@ class DDPG(Agent):
         reward_scale: float = 0.01,
         shared_encoder: bool = True,
         per_cell_credit: bool = False,
+        cell_bias: bool = False,
+        action_echo: bool = True,
     ) -> None:
         super().__init__(observation_space, action_space, seed, layout)
         if not isinstance(observation_space, spaces.Box):
@@ -255,6 +281,8 @@ class DDPG(Agent):
             reward_scale=reward_scale,
             shared_encoder=shared_encoder,
             per_cell_credit=per_cell_credit,
+            cell_bias=cell_bias,
+            action_echo=action_echo,
         )
         low = np.asarray(action_space.low, dtype=np.float32)
         high = np.asarray(action_space.high, dtype=np.float32)
@@ -270,8 +298,20 @@ class DDPG(Agent):
             self.scaler = ObservationScaler.for_grid(layout.channels, layout.shape)
         else:
             self.scaler = ObservationScaler.for_box(observation_space.low, observation_space.high)
-        if self.params["per_cell_credit"] and not self.grid:
-            raise ValueError(f"{self.kind}: per_cell_credit needs a grid observation (a layout)")
+        for name in ("per_cell_credit", "cell_bias"):
+            if self.params[name] and not self.grid:
+                raise ValueError(f"{self.kind}: {name} needs a grid observation (a layout)")
+        self._echo_channels: tuple[int, int, int] | None = None
+        if not self.params["action_echo"]:
+            needed = ("idle_on", "idle_off", "last_action")
+            channels = list(layout.channels) if self.grid and layout is not None else []
+            if not all(c in channels for c in needed):
+                raise ValueError(
+                    f"{self.kind}: action_echo false needs a grid observation with the channels "
+                    f"{', '.join(needed)}"
+                )
+            on, off, last = (channels.index(c) for c in needed)
+            self._echo_channels = (on, off, last)
 
         seeds = np.random.SeedSequence(seed).spawn(3)
         self._init_generator = torch.Generator().manual_seed(
@@ -338,9 +378,10 @@ class DDPG(Agent):
             def encoder() -> GridEncoder:
                 return GridEncoder(len(lay.channels), lay.cell_ij, lay.shape, hidden)
 
-            critic = Critic.for_grid(encoder(), hidden, lay.cell_ij, lay.shape)
+            bias = p["cell_bias"]
+            critic = Critic.for_grid(encoder(), hidden, lay.cell_ij, lay.shape, cell_bias=bias)
             own = None if p["shared_encoder"] else encoder()
-            actor = Actor.for_grid(own, hidden, lay.cell_ij, lay.shape)
+            actor = Actor.for_grid(own, hidden, lay.cell_ij, lay.shape, cell_bias=bias)
         else:
             space = self.observation_space
             sizes = p["hidden_sizes"]
@@ -577,6 +618,12 @@ class DDPG(Agent):
             raise ValueError(
                 f"{self.kind}: observation of shape {obs.shape}, expected {self.obs_shape}"
             )
+        if self._echo_channels is not None:
+            on, off, last = self._echo_channels
+            obs = obs.copy()
+            obs[on] += obs[off]
+            obs[off] = 0.0
+            obs[last] = 0.0
         return self.scaler(obs)
 
     # --- save and restore -----------------------------------------------------------------
@@ -781,14 +828,8 @@ def _validated(kind: str, **params: Any) -> dict[str, Any]:
             f"{kind}: hidden_sizes must be a non-empty list of integers >= 1, got {sizes!r}"
         )
     out["hidden_sizes"] = [int(s) for s in sizes]
-    if not isinstance(params["shared_encoder"], bool | np.bool_):
-        raise ValueError(
-            f"{kind}: shared_encoder must be true or false, got {params['shared_encoder']!r}"
-        )
-    out["shared_encoder"] = bool(params["shared_encoder"])
-    if not isinstance(params["per_cell_credit"], bool | np.bool_):
-        raise ValueError(
-            f"{kind}: per_cell_credit must be true or false, got {params['per_cell_credit']!r}"
-        )
-    out["per_cell_credit"] = bool(params["per_cell_credit"])
+    for name in ("shared_encoder", "per_cell_credit", "cell_bias", "action_echo"):
+        if not isinstance(params[name], bool | np.bool_):
+            raise ValueError(f"{kind}: {name} must be true or false, got {params[name]!r}")
+        out[name] = bool(params[name])
     return out

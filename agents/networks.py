@@ -381,6 +381,7 @@ class Actor(nn.Module):
         self.body = body
         self.output = output
         self.cells: _GridCells | None = None
+        self.cell_bias: nn.Parameter | None = None
 
     @classmethod
     def for_grid(
@@ -389,11 +390,19 @@ class Actor(nn.Module):
         hidden_channels: int,
         cell_ij: np.ndarray,
         shape: tuple[int, int],
+        cell_bias: bool = False,
     ) -> Actor:
-        """Hex conv + ReLU on the encoding, then a 1x1 conv with tanh, read at each cell."""
+        """Hex conv + ReLU on the encoding, then a 1x1 conv with tanh, read at each cell.
+
+        ``cell_bias``: each cell's output gets a bias of its own (zero at the start) besides
+        the 1x1 layer's, which all cells share: the hex layers are the same at every cell, so
+        without it a cell's place in the city reaches the actor only through what the
+        encoder makes of the grid's edge."""
         body = nn.Sequential(HexConv2d(hidden_channels, hidden_channels), nn.ReLU())
         actor = cls(encoder, body, nn.Conv2d(hidden_channels, 1, kernel_size=1))
         actor.cells = _GridCells(cell_ij, shape)
+        if cell_bias:
+            actor.cell_bias = nn.Parameter(torch.zeros(len(cell_ij)))
         return actor
 
     @classmethod
@@ -410,6 +419,8 @@ class Actor(nn.Module):
             pre = self.output(self.body(encoding))
         else:
             pre = _on_cells([*self.body, self.output], encoding, self.cells)[0].T
+            if self.cell_bias is not None:
+                pre = pre + self.cell_bias
         # Section 6.3: tanh output layer, mapped from [-1, 1] onto the [0, 1] ratio.
         return 0.5 * (torch.tanh(pre) + 1.0)
 
@@ -438,12 +449,22 @@ class Critic(nn.Module):
         self.body = body
         self.output = output
         self.cells: _GridCells | None = None
+        self.cell_bias: nn.Parameter | None = None
 
     @classmethod
     def for_grid(
-        cls, encoder: GridEncoder, hidden_channels: int, cell_ij: np.ndarray, shape: tuple[int, int]
+        cls,
+        encoder: GridEncoder,
+        hidden_channels: int,
+        cell_ij: np.ndarray,
+        shape: tuple[int, int],
+        cell_bias: bool = False,
     ) -> Critic:
-        """Hex conv on (encoding, action plane), a 1x1 ReLU layer, a 1x1 output per cell."""
+        """Hex conv on (encoding, action plane), a 1x1 ReLU layer, a 1x1 output per cell.
+
+        ``cell_bias``: the first layer gets a bias per cell and channel (zero at the start),
+        so each cell's value, and how it bends with the action through the ReLUs, can depend
+        on where the cell lies (as ``Actor.for_grid``'s)."""
         body = nn.Sequential(
             HexConv2d(hidden_channels + 1, hidden_channels),
             nn.ReLU(),
@@ -452,6 +473,8 @@ class Critic(nn.Module):
         )
         critic = cls(encoder, body, nn.Conv2d(hidden_channels, 1, kernel_size=1))
         critic.cells = _GridCells(cell_ij, shape)
+        if cell_bias:
+            critic.cell_bias = nn.Parameter(torch.zeros(hidden_channels, len(cell_ij), 1))
         return critic
 
     @classmethod
@@ -480,7 +503,8 @@ class Critic(nn.Module):
         if self.cells is None:
             n_enc = encoding.shape[1]
             return F.linear(encoding, first.weight[:, :n_enc], first.bias)
-        return self.cells.conv(encoding, first, slice(0, len(encoding)))
+        out = self.cells.conv(encoding, first, slice(0, len(encoding)))
+        return out if self.cell_bias is None else out + self.cell_bias
 
     def head_at(self, response: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q (B,) from ``encoding_response(encoding)`` and an action (B, n_actions) in [0, 1]."""

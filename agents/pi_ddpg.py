@@ -8,7 +8,7 @@ is what is executed and stored. Learning is DDPG's, unchanged.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -16,7 +16,7 @@ from gymnasium import spaces
 
 from agents.base import ObservationLayout, register
 from agents.ddpg import DDPG
-from agents.refiner import refine, refine_steps
+from agents.refiner import BOUNDS, refine, refine_steps
 
 
 @register("pi_ddpg")
@@ -26,7 +26,14 @@ class PiDDPG(DDPG):
     Args:
         refine_steps_max: K_max, the most refinement steps per decision (section 6.3: 10).
         refine_lr: eta, the refiner's gradient step (section 6.3: 0.1).
+        refine_bound: "freeze" (the paper's update: a ratio that reaches 0 or 1 stops
+            moving) or "project" (projected steps, unbiased at the bounds;
+            ``agents.refiner``).
     """
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {**DDPG.PRESETS["paper"], "refine_bound": "freeze"},
+    }
 
     def __init__(
         self,
@@ -36,6 +43,7 @@ class PiDDPG(DDPG):
         layout: ObservationLayout | None = None,
         refine_steps_max: int = 10,
         refine_lr: float = 0.1,
+        refine_bound: str = "freeze",
         **ddpg_params: Any,
     ) -> None:
         # Every DDPG parameter passes through unchanged (agents.param_defaults follows **).
@@ -50,7 +58,13 @@ class PiDDPG(DDPG):
             raise ValueError(f"{self.kind}: refine_lr must be a number, got {refine_lr!r}")
         if not (np.isfinite(refine_lr) and refine_lr >= 0):
             raise ValueError(f"{self.kind}: refine_lr must be finite and >= 0, got {refine_lr}")
+        if refine_bound not in BOUNDS:
+            raise ValueError(
+                f"{self.kind}: refine_bound must be one of {', '.join(BOUNDS)}, "
+                f"got {refine_bound!r}"
+            )
         self.params["refine_steps_max"] = int(refine_steps_max)
+        self.params["refine_bound"] = str(refine_bound)
         self.params["refine_lr"] = float(refine_lr)
 
     @property
@@ -67,6 +81,7 @@ class PiDDPG(DDPG):
             action,
             steps=self.refine_steps,
             lr=self.params["refine_lr"],
+            bound=self.params["refine_bound"],
         )
         if record:
             scale = self.params["reward_scale"]

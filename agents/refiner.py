@@ -4,7 +4,14 @@ Per decision an affine layer a' = clip(w * a + b, 0, 1) is put between the actor
 a frozen critic, starting from the identity (w = 1, b = 0), and K plain gradient-descent steps
 of size eta are taken on L = -Q(s, h, a'). Following the paper's update equations, the gradient
 with respect to w_i and b_i is zero wherever the pre-clip value w_i a_i + b_i is not strictly
-inside (0, 1), so a dimension that reaches a bound stops moving.
+inside (0, 1), so a dimension that reaches a bound stops moving (``bound="freeze"``).
+
+That freeze is biased near a bound: with the best constant ratio at 1, an upward step is
+capped at 1 - a while a downward one runs all K steps, so a critic's noisy slopes move actions
+near 1 down on average. ``bound="project"`` is projected gradient ascent instead: every
+dimension takes its step and the pre-clip value is put back into [0, 1] (by moving b), so a
+dimension at a bound stays there while its slope points outward and moves back as soon as it
+points inward.
 
 ``refine`` only needs a callable ``q(action) -> Q``, differentiated by autograd. pi-DDPG passes
 ``critic.action_head(encoding)``, the critic's head for an encoding computed once (and the
@@ -59,6 +66,9 @@ def _autograd_value_and_grad(
     return value_and_grad
 
 
+BOUNDS = ("freeze", "project")
+
+
 def refine_steps(episode: int, max_steps: int) -> int:
     """K_refine = min(ep, K_max) for the 1-based training episode ``episode`` (section 5.2)."""
     if episode < 0 or max_steps < 0:
@@ -71,6 +81,7 @@ def refine(
     action: torch.Tensor,
     steps: int,
     lr: float,
+    bound: str = "freeze",
 ) -> Refinement:
     """Algorithm 2: K gradient steps on the optimisation layer (w, b) against a frozen critic.
 
@@ -81,12 +92,17 @@ def refine(
         action: the actor's action a in [0, 1], e.g. (n_cells,) or (B, n_cells).
         steps: K, the number of gradient steps (>= 0).
         lr: eta, the step size.
+        bound: "freeze" (the paper's: a dimension outside (0, 1) stops) or "project"
+            (module docstring).
 
     Returns:
         The refined action and Q before and after (``Refinement``).
     """
     if steps < 0:
         raise ValueError(f"refine steps must be >= 0, got {steps}")
+    if bound not in BOUNDS:
+        raise ValueError(f"refine bound must be one of {', '.join(BOUNDS)}, got {bound!r}")
+    project = bound == "project"
     value_and_grad = getattr(q, "value_and_grad", None) or _autograd_value_and_grad(q)
     base = action.detach()
     # Algorithm 2, line 1: the layer starts as the identity.
@@ -100,9 +116,13 @@ def refine(
             q_before = value
         # Paper: da'/dw = a, da'/db = 1 only strictly inside (0, 1); zero where clipped.
         # Gradient descent on L = -Q: w <- w + eta dQ/da' da'/dw, b <- b + eta dQ/da' da'/db.
-        step = (lr * dq).mul_((pre > 0.0) & (pre < 1.0))
+        step = lr * dq
+        if not project:
+            step.mul_((pre > 0.0) & (pre < 1.0))
         w.addcmul_(step, base)
         b.add_(step)
+        if project:  # back into [0, 1]: b absorbs the overshoot
+            b.sub_(torch.addcmul(b, w, base).sub_(torch.addcmul(b, w, base).clamp_(0.0, 1.0)))
     final = torch.addcmul(b, w, base).clamp(0.0, 1.0)
     with torch.no_grad():
         q_after = q(final).detach()

@@ -146,6 +146,28 @@ def as_str(value: Any, path: str) -> str:
     return value
 
 
+def parse_seeds(text: str) -> list[int]:
+    """A list of seeds written ``"0-4"``, ``"0,3,7"`` or both (``"0-2,9"``), in that order.
+
+    Raises:
+        ValueError: not in that form, a seed below 0, a range running backwards, or a seed
+            given twice.
+    """
+    seeds: list[int] = []
+    for part in str(text).split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo, hi = int(first), int(last) if dash else int(first)
+        except ValueError:
+            raise ValueError(f"seeds must read like 0-4 or 0,3,7, got {text!r}") from None
+        if lo < 0 or hi < lo:
+            raise ValueError(f"seeds must be integers >= 0 with ranges low-high, got {text!r}")
+        seeds.extend(range(lo, hi + 1))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed is given twice in {text!r}")
+    return seeds
+
+
 def read_yaml(path: Path, what: str, error: type[ConfigError] = ScenarioError) -> Any:
     """The parsed content of the YAML file ``path`` (``{}`` for an empty file).
 

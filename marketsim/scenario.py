@@ -550,9 +550,16 @@ _PARAM_CHECKS: tuple[tuple[type, Callable[[Any, str], Any]], ...] = (
 def _parse_params(value: Any, path: str, kind: str) -> dict[str, Any]:
     import agents
 
-    defaults = agents.param_defaults(kind)
-    names = tuple(defaults)
+    names = tuple(agents.param_defaults(kind))
     given = as_mapping(value, path, names)
+    preset = given.get("preset")
+    if preset is not None:
+        preset = as_str(preset, f"{path}.preset")
+        known = agents.presets(kind)
+        if preset not in known:
+            raise ScenarioError(f"{path}.preset", unknown_message(preset, tuple(known), "preset"))
+    # A preset's values stand in for the defaults; the resolved params keep its name too.
+    defaults = agents.param_defaults(kind, preset)
     params: dict[str, Any] = {}
     for name in names:
         default = defaults[name]

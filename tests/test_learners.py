@@ -104,7 +104,8 @@ def test_kinds_are_registered_with_their_parameters():
     assert {"ddpg", "pi_ddpg"} <= set(agents.kinds())
     assert agents.agent_class("pi_ddpg") is PiDDPG and issubclass(PiDDPG, DDPG)
     names = agents.param_names("pi_ddpg")
-    assert set(agents.param_names("ddpg")) | {"refine_steps_max", "refine_lr"} == set(names)
+    refiner = {"refine_steps_max", "refine_lr", "refine_bound"}
+    assert set(agents.param_names("ddpg")) | refiner == set(names)
 
 
 # --- the grid observation -----------------------------------------------------------------
@@ -536,3 +537,91 @@ def test_a_grid_learner_with_a_history_of_one_observation_updates(kind: str, mar
     run_grid(agent, pool, 12)
     assert agent.updates > 0
     torch.testing.assert_close(agent.critic.encoder.lstm.cell.state_conv.weight, state_conv)
+
+
+# --- the mechanisms of issue 12: per-cell biases, the action echo, presets ---------------
+
+
+def test_cell_biases_are_parameters_that_move_each_cell_on_its_own(market):
+    obs_space, act_space, layout, pool = market
+    # (DDPG: pi-DDPG's refiner would pass one cell's change on to its neighbours.)
+    plain = agents.make("ddpg", obs_space, act_space, seed=0, layout=layout, **SMALL_GRID)
+    biased = agents.make(
+        "ddpg", obs_space, act_space, seed=0, layout=layout, cell_bias=True, **SMALL_GRID
+    )
+    names = {n for n, _ in biased.actor.named_parameters()}
+    assert "cell_bias" in names and "cell_bias" in dict(biased.critic.named_parameters())
+    assert "cell_bias" not in {n for n, _ in plain.actor.named_parameters()}
+    # Zero at the start: the same seed gives the same first action with or without them.
+    plain.begin_episode()
+    biased.begin_episode()
+    np.testing.assert_array_equal(plain.act(pool[0]), biased.act(pool[0]))
+    # A bias on one cell moves that cell's action only.
+    with torch.no_grad():
+        biased.actor.cell_bias[3] = 2.0
+    biased.begin_episode()
+    plain.begin_episode()
+    moved = biased.act(pool[0]) != plain.act(pool[0])
+    assert moved[3] and moved.sum() == 1
+    with pytest.raises(ValueError, match="cell_bias needs a grid"):
+        agents.make("ddpg", spaces.Box(-1, 1, (3,)), spaces.Box(0, 1, (2,)), cell_bias=True)
+
+
+def test_cell_biases_train_and_survive_save_and_load(market, tmp_path):
+    obs_space, act_space, layout, pool = market
+    agent = agents.make(
+        "ddpg", obs_space, act_space, seed=2, layout=layout, cell_bias=True, **SMALL_GRID
+    )
+    run_grid(agent, pool, 30)
+    assert torch.any(agent.actor.cell_bias != 0) and torch.any(agent.critic.cell_bias != 0)
+    agent.save(tmp_path / "a")
+    back = agents.load(tmp_path / "a")
+    torch.testing.assert_close(back.actor.cell_bias, agent.actor.cell_bias)
+    np.testing.assert_array_equal(run_grid(back, pool, 6, 30), run_grid(agent, pool, 6, 30))
+
+
+def test_without_the_action_echo_the_previous_action_cannot_be_read(market):
+    obs_space, act_space, layout, pool = market
+    agent = agents.make(
+        "ddpg", obs_space, act_space, seed=0, layout=layout, action_echo=False, **SMALL_GRID
+    )
+    on, off, last = (CHANNELS.index(c) for c in ("idle_on", "idle_off", "last_action"))
+    obs = pool[0].copy()
+    echo = obs.copy()
+    echo[last] = 0.9 * layout_mask(layout)  # another previous action...
+    echo[on], echo[off] = obs[on] + obs[off], 0.0  # ...and the same drivers, split otherwise
+    agent.begin_episode()
+    first = agent.act(obs)
+    agent.begin_episode()
+    np.testing.assert_array_equal(agent.act(echo), first)
+    seen = agent._scaled_obs(obs)
+    assert np.all(seen[last] == 0) and np.all(seen[off] == 0)
+    np.testing.assert_allclose(seen[on], np.log1p(obs[on] + obs[off]), rtol=1e-6)
+    with pytest.raises(ValueError, match="action_echo false needs a grid"):
+        agents.make("ddpg", spaces.Box(-1, 1, (3,)), spaces.Box(0, 1, (2,)), action_echo=False)
+
+
+def layout_mask(layout: ObservationLayout) -> np.ndarray:
+    mask = np.zeros(layout.shape, dtype=np.float32)
+    mask[layout.cell_ij[:, 0], layout.cell_ij[:, 1]] = 1.0
+    return mask
+
+
+def test_the_paper_preset_sets_the_papers_choices_and_given_values_win(market):
+    obs_space, act_space, layout, _ = market
+    assert set(agents.presets("pi_ddpg")) == {"paper"}
+    paper = agents.make(
+        "pi_ddpg", obs_space, act_space, layout=layout, preset="paper", **SMALL_GRID
+    )
+    expected = {**agents.presets("ddpg")["paper"], "refine_bound": "freeze"}
+    assert {k: paper.params[k] for k in expected} == expected
+    assert not paper.params["per_cell_credit"] and paper.params["action_echo"]
+    mixed = agents.make(
+        "ddpg", obs_space, act_space, layout=layout, preset="paper", noise_sigma=0.3, **SMALL_GRID
+    )
+    assert mixed.params["noise_sigma"] == 0.3 and mixed.params["per_alpha"] == 0.7
+    assert agents.param_defaults("ddpg", "paper")["noise_sigma"] == 0.1
+    with pytest.raises(ValueError, match="preset must be one of paper"):
+        agents.make("ddpg", obs_space, act_space, layout=layout, preset="papr")
+    with pytest.raises(ValueError, match="unknown preset 'papr'"):
+        agents.param_defaults("ddpg", "papr")

@@ -183,16 +183,22 @@ def test_box_scaling_maps_finite_bounds_onto_unit_interval():
     assert MLPEncoder(3, 2, 4)(torch.as_tensor(scaled)[None]).shape == (1, 4)
 
 
-def grid_networks(grid: HexGrid, hidden: int = 6, shared: bool = False) -> tuple[Actor, Critic]:
+def grid_networks(
+    grid: HexGrid, hidden: int = 6, shared: bool = False, cell_bias: bool = False
+) -> tuple[Actor, Critic]:
     def encoder() -> GridEncoder:
         return GridEncoder(12, grid.ij, grid.shape, hidden)
 
-    critic = Critic.for_grid(encoder(), hidden, grid.ij, grid.shape)
+    critic = Critic.for_grid(encoder(), hidden, grid.ij, grid.shape, cell_bias=cell_bias)
     own = None if shared else encoder()
-    actor = Actor.for_grid(own, hidden, grid.ij, grid.shape)
+    actor = Actor.for_grid(own, hidden, grid.ij, grid.shape, cell_bias=cell_bias)
     g = torch.Generator().manual_seed(3)
     init_parameters(critic, g)
     init_parameters(actor, g)
+    if cell_bias:  # not zero, so that the tests see them
+        with torch.no_grad():
+            critic.cell_bias.normal_(0.0, 0.5, generator=g)
+            actor.cell_bias.normal_(0.0, 0.5, generator=g)
     return actor, critic
 
 
@@ -237,10 +243,31 @@ def test_heads_equal_their_plane_computation(grid: HexGrid):
     torch.testing.assert_close(actor.head(encoding), 0.5 * (torch.tanh(pre) + 1))
 
 
-def test_action_head_equals_the_head_and_its_gradient(grid: HexGrid):
+def test_cell_biases_add_to_each_cells_first_layer_and_output(grid: HexGrid):
+    # With per-cell biases the heads are the plain heads plus the bias of each cell: the
+    # actor's before the tanh, the critic's after its first layer.
+    actor, critic = grid_networks(grid, shared=True, cell_bias=True)
+    plain_actor, plain_critic = grid_networks(grid, shared=True)
+    plain_critic.load_state_dict(critic.state_dict(), strict=False)
+    plain_actor.load_state_dict(actor.state_dict(), strict=False)
+    history = on_grid(rand(3, 4, len(CHANNELS), 7, 7) * 20, grid)
+    action = rand(3, grid.n_cells, seed=1)
+    with torch.no_grad():
+        encoding = critic.encode(history)
+        pre = torch.atanh(2 * plain_actor.head(encoding) - 1) + actor.cell_bias
+        torch.testing.assert_close(actor.head(encoding), 0.5 * (torch.tanh(pre) + 1))
+        first = plain_critic.encoding_response(encoding) + critic.cell_bias
+        torch.testing.assert_close(critic.head_at(first, action), critic.head(encoding, action))
+        torch.testing.assert_close(
+            plain_critic.head_at(first, action), critic.head(encoding, action)
+        )
+
+
+@pytest.mark.parametrize("cell_bias", [False, True])
+def test_action_head_equals_the_head_and_its_gradient(grid: HexGrid, cell_bias: bool):
     # The refiner's function of the action alone: same values and same dQ/da (by hand, no
     # autograd) as head(), for the grid critic and the MLP critic, on a batch of encodings.
-    _, grid_critic = grid_networks(grid)
+    _, grid_critic = grid_networks(grid, cell_bias=cell_bias)
     flat_critic = Critic.for_flat(MLPEncoder(5, 2, 16), [16, 8], n_actions=3)
     init_parameters(flat_critic, torch.Generator().manual_seed(2))
     cases = (

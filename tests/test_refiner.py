@@ -103,3 +103,34 @@ def test_hand_written_gradient_refines_as_autograd_does():
     assert not torch.equal(by_hand.action, start)  # the steps moved something
     for fast, slow in zip(by_hand, by_autograd, strict=True):
         torch.testing.assert_close(fast, slow)
+
+
+def test_projected_steps_leave_a_bound_when_the_slope_turns_inward():
+    # Q peaks at 0.5; the action starts at the bound 1.0. Frozen (the paper's update) it stays
+    # at 1; projected, it comes back to the peak.
+    q = concave(torch.tensor([0.5]))
+    frozen = refine(q, torch.tensor([1.0]), steps=60, lr=0.1)
+    projected = refine(q, torch.tensor([1.0]), steps=60, lr=0.1, bound="project")
+    assert float(frozen.action[0]) == 1.0
+    assert float(projected.action[0]) == pytest.approx(0.5, abs=1e-4)
+    assert projected.q_after > projected.q_before
+
+
+def test_projected_steps_stay_at_a_bound_the_slope_points_past():
+    # Maximiser outside the box: the projected action sits on the bound and w a + b never
+    # leaves [0, 1], so it answers the moment the slope turns.
+    q = concave(torch.tensor([1.4, -0.3, 0.6]))
+    result = refine(q, torch.tensor([0.9, 0.2, 0.1]), steps=50, lr=0.1, bound="project")
+    torch.testing.assert_close(result.action, torch.tensor([1.0, 0.0, 0.6]), atol=1e-4, rtol=0)
+    pre = result.w * torch.tensor([0.9, 0.2, 0.1]) + result.b
+    assert torch.all((pre >= -1e-6) & (pre <= 1 + 1e-6))  # up to float rounding
+    with pytest.raises(ValueError, match="refine bound"):
+        refine(q, torch.tensor([0.5, 0.5, 0.5]), steps=1, lr=0.1, bound="clip")
+
+
+def test_inside_the_box_both_bounds_rules_take_the_same_steps():
+    q = concave(torch.tensor([0.2, 0.5, 0.8]))
+    start = torch.tensor([0.4, 0.45, 0.6])
+    frozen = refine(q, start, steps=5, lr=0.1)
+    projected = refine(q, start, steps=5, lr=0.1, bound="project")
+    torch.testing.assert_close(frozen.action, projected.action)

@@ -352,3 +352,34 @@ def test_docs_state_the_rule_agents_parameter_defaults() -> None:
     for kind in ("fixed_ratio", "threshold"):
         for name, default in agents.param_defaults(kind).items():
             assert documented.get((kind, name)) == repr(default), (kind, name)
+
+
+def test_a_learner_preset_resolves_to_its_values_and_keeps_its_name() -> None:
+    entry = {"agent": "pi_ddpg", "learn": True, "params": {"preset": "paper", "gamma": 0.5}}
+    s = Scenario.from_dict(changed("platforms.platform_1", entry), name="t")
+    params = s.platforms["platform_1"].params
+    assert params["preset"] == "paper" and params["gamma"] == 0.5
+    for name, value in agents.presets("pi_ddpg")["paper"].items():
+        assert params[name] == value, name
+    entry["params"]["preset"] = "papr"
+    message = error_of(changed("platforms.platform_1", entry))
+    assert message.startswith("platforms.platform_1.params.preset: unknown preset 'papr'")
+    assert "did you mean 'paper'" in message
+
+
+@pytest.mark.parametrize(
+    "text, seeds",
+    [("0-4", [0, 1, 2, 3, 4]), ("0,3,7", [0, 3, 7]), ("0-2,9", [0, 1, 2, 9]), ("5", [5])],
+)
+def test_seed_lists_read_ranges_and_lists(text: str, seeds: list[int]) -> None:
+    from marketsim.fields import parse_seeds
+
+    assert parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["", "a", "3-1", "-1", "0,0", "0-2,1"])
+def test_bad_seed_lists_are_value_errors(text: str) -> None:
+    from marketsim.fields import parse_seeds
+
+    with pytest.raises(ValueError, match="seed"):
+        parse_seeds(text)

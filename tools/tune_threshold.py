@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from marketsim import facts  # noqa: E402
+from marketsim import facts, fields  # noqa: E402
 from marketsim.profiles import Profile  # noqa: E402
 from marketsim.profiles import get as get_profile  # noqa: E402
 
@@ -131,17 +131,11 @@ def report(result: Sweep, shares: Sequence[float], floors: Sequence[float]) -> s
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0-4"`` or ``"0,3,7"`` as a list of seeds."""
+    """``"0-4"`` or ``"0,3,7"`` as a list of seeds, at least two (a paired comparison)."""
     try:
-        if "-" in text:
-            first, last = (int(x) for x in text.split("-", 1))
-            seeds = list(range(first, last + 1))
-        else:
-            seeds = [int(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"seeds must read like 0-39 or 0,3,7, got {text!r}"
-        ) from None
+        seeds = fields.parse_seeds(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
     if len(seeds) < 2:
         raise argparse.ArgumentTypeError("need at least 2 seeds for a paired comparison")
     return seeds

@@ -1,0 +1,187 @@
+"""Stable-Baselines3's SAC and TD3 on one platform's seat, against always-accept.
+
+    .venv/bin/python benchmarks/bench_sb3.py                          # SAC and TD3, seeds 0-4
+    .venv/bin/python benchmarks/bench_sb3.py --algos sac --seeds 0-1 --episodes 20
+
+For each algorithm and training seed: SB3's ``MlpPolicy`` with its defaults (the observation
+flattened, no normalisation) except ``gamma``, which is the scenario learner's (0.5 in
+``scenarios/five_platforms.yaml``), is trained on ``SingleAgentMarketEnv`` for the scenario's
+seat for ``--episodes`` days of 96 intervals (default: the scenario's ``training.episodes``, the
+budget pi-DDPG gets in ``make run``), the rivals playing the scenario's rules. It is then
+evaluated greedily (``predict(deterministic=True)``) on ``--eval-days`` fresh days beside
+always-accept in the same seat, on the days ``marketsim evaluate`` would use for a run with
+that seed (``evaluation_seed(seed, d)``), so the figures pair with the learners' runs of the
+same seeds.
+
+Prints one row per run (gain over always-accept with its 95% interval, days won) and, per
+algorithm, the mean gain over seeds with its t interval and the count of seeds above
+always-accept; ``--json FILE`` writes the same. The training days of a run are SB3's: the env
+is seeded once with the run's seed and later days follow from it, so they differ from
+``marketsim run``'s training days (never from the evaluation days, which are spawned apart).
+
+SB3 is a development dependency (``pip install -e .[dev]``; ``make test`` installs it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import agents  # noqa: E402
+from marketsim import fields  # noqa: E402
+from marketsim.evaluation import BASELINE, play_greedy_day  # noqa: E402
+from marketsim.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
+from marketsim.single import SingleAgentMarketEnv  # noqa: E402
+from marketsim.stats import paired_difference, t_quantile  # noqa: E402
+
+ALGOS = ("sac", "td3")
+
+
+class _SB3Seat:
+    """An SB3 model in the shape of a marketsim agent, for ``play_greedy_day``."""
+
+    kind = "sb3"
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def begin_episode(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=not explore)
+        return action
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        return fields.parse_seeds(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def train(algo: str, scenario: Any, seat: str, seed: int, intervals: int, gamma: float) -> Any:
+    from stable_baselines3 import SAC, TD3
+
+    env = SingleAgentMarketEnv(scenario, seat)
+    env.reset(seed=seed)
+    cls = {"sac": SAC, "td3": TD3}[algo]
+    model = cls("MlpPolicy", env, gamma=gamma, seed=seed, verbose=0, device="cpu")
+    model.learn(total_timesteps=intervals)
+    return model
+
+
+def evaluate(model: Any, scenario: Any, seat: str, seed: int, days: int) -> dict[str, Any]:
+    """Greedy days of the model and of always-accept in ``seat``, the rivals as scenario."""
+    single = SingleAgentMarketEnv(scenario, seat)  # the env and the rivals' rule agents
+    env = single.market_env
+    baseline = agents.make(
+        BASELINE, env.observation_space(seat), env.action_space(seat), layout=agent_layout(env)
+    )
+    rivals = single.background
+    k = env.possible_agents.index(seat)
+    mine, base = [], []
+    for day in range(days):
+        env_seed = evaluation_seed(seed, day)
+        for agent, out in ((_SB3Seat(model), mine), (baseline, base)):
+            rows = play_greedy_day(env, {**rivals, seat: agent}, env_seed, scenario.focal)
+            out.append(rows[k]["revenue"])
+    diff = paired_difference(mine, base)
+    level = statistics.fmean(base)
+    return {
+        "seed": seed,
+        "revenue": statistics.fmean(mine),
+        "always_accept": level,
+        "gain": diff.mean,
+        "gain_pct": 100 * diff.mean / level,
+        "low_pct": 100 * diff.low / level,
+        "high_pct": 100 * diff.high / level,
+        "days_won": diff.wins,
+        "days": days,
+    }
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    gains = [r["gain_pct"] for r in rows]
+    mean = statistics.fmean(gains)
+    if len(gains) > 1:
+        half = t_quantile(0.975, len(gains) - 1) * statistics.stdev(gains) / math.sqrt(len(gains))
+    else:
+        half = math.nan
+    return {
+        "seeds": len(gains),
+        "mean_gain_pct": mean,
+        "low_pct": mean - half,
+        "high_pct": mean + half,
+        "seeds_above": sum(r["gain"] > 0 for r in rows),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "five_platforms.yaml"))
+    parser.add_argument("--algos", default="sac,td3", help="comma-separated: sac, td3")
+    parser.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0-4"))
+    parser.add_argument("--episodes", type=int, default=None, help="training days per run")
+    parser.add_argument("--eval-days", type=int, default=10)
+    parser.add_argument("--gamma", type=float, default=None, help="default: the learner's")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = parser.parse_args(argv)
+    algos = [a.strip().lower() for a in args.algos.split(",") if a.strip()]
+    unknown = sorted(set(algos) - set(ALGOS))
+    if unknown:
+        parser.error(f"unknown algorithm {unknown[0]!r}; known: {', '.join(ALGOS)}")
+    torch.set_num_threads(args.threads)
+
+    scenario = load_scenario(args.scenario)
+    seat = scenario.learners[0] if scenario.learners else scenario.focal
+    gamma = args.gamma
+    if gamma is None:
+        gamma = float(scenario.platforms[seat].params.get("gamma", 0.99))
+    episodes = args.episodes or scenario.training.episodes
+    intervals = episodes * int(SingleAgentMarketEnv(scenario, seat).market_env.horizon)
+    print(
+        f"{scenario.name}: seat {seat}, {episodes} training days ({intervals:,} intervals), "
+        f"gamma {gamma}, {args.eval_days} evaluation days per seed"
+    )
+    results: dict[str, Any] = {"scenario": args.scenario, "episodes": episodes, "runs": {}}
+    for algo in algos:
+        rows = []
+        for seed in args.seeds:
+            start = time.perf_counter()
+            model = train(algo, scenario, seat, seed, intervals, gamma)
+            row = evaluate(model, scenario, seat, seed, args.eval_days)
+            row["seconds"] = time.perf_counter() - start
+            rows.append(row)
+            print(
+                f"{algo.upper():4} seed {seed}: {row['gain']:+8.1f} ({row['gain_pct']:+.2f}%) "
+                f"[{row['low_pct']:+.2f}%, {row['high_pct']:+.2f}%] vs always_accept, "
+                f"{row['days_won']}/{row['days']} days won, {row['seconds']:.0f} s",
+                flush=True,
+            )
+        s = summary(rows)
+        results["runs"][algo] = {"rows": rows, "summary": s}
+        print(
+            f"{algo.upper():4} mean over {s['seeds']} seeds: {s['mean_gain_pct']:+.2f}% "
+            f"[{s['low_pct']:+.2f}%, {s['high_pct']:+.2f}%], "
+            f"{s['seeds_above']}/{s['seeds']} seeds above always_accept"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

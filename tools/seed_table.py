@@ -1,0 +1,252 @@
+"""Train a scenario's learner on several seeds, two at a time, and tabulate the result.
+
+    .venv/bin/python tools/seed_table.py scenarios/five_platforms.yaml --seeds 0-4 \\
+        --out runs/seeds/five_platforms --reference
+    .venv/bin/python tools/seed_table.py scenarios/five_platforms.yaml --seeds 0-4 \\
+        --out runs/seeds/five_platforms --table-only        # re-read finished runs
+
+Each seed s is one ordinary run, ``marketsim run SCENARIO --seed s --out OUT/seed-s --threads
+1``, then ``marketsim evaluate OUT/seed-s --episodes E`` (greedy, on E fresh days of that seed,
+beside always-accept, fixed 0.3 and threshold in the seat). ``--jobs`` runs side by side (2 on
+a 2-core machine, one torch thread each). A seed whose run folder already holds an evaluation
+of its last checkpoint is not run again; a cut run resumes from its newest checkpoint
+(``marketsim run --resume``). "Many seeds at once" (an open issue) will train such seeds as
+one batched population; until then this is the way to get a claim on five seeds.
+
+The table (printed, and written to ``OUT/table.md`` and ``OUT/table.json``): per seed the
+trained policy's gain over always-accept on its evaluation days with the 95% interval and the
+days won, and threshold's on the same days; then the mean gain over seeds with its t interval
+(seeds as the unit) and the count of seeds above always-accept. With ``--reference`` the
+per-cell reference (``tools/percell_reference.py``, fitted once on its own 100 random days) is
+played on every seed's evaluation days too, as the bar a learner is measured against; its
+always-accept days are checked against the evaluation's, so the two pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+from marketsim import fields  # noqa: E402
+from marketsim.evaluation import BASELINE, read_evaluation, summarize  # noqa: E402
+from marketsim.runfiles import CONFIG_FILE  # noqa: E402
+from marketsim.scenario import load_scenario  # noqa: E402
+from marketsim.stats import paired_difference, t_quantile  # noqa: E402
+
+MARKETSIM = [sys.executable, "-m", "marketsim"]
+
+
+def seed_dir(out: Path, seed: int) -> Path:
+    return out / f"seed-{seed}"
+
+
+def finished(run_dir: Path, episodes: int, eval_days: int) -> bool:
+    """Whether ``run_dir`` holds an evaluation of ``eval_days`` days after ``episodes``."""
+    rows = read_evaluation(run_dir)
+    return (
+        bool(rows)
+        and all(r["checkpoint_episodes"] == episodes for r in rows)
+        and (len({r["day"] for r in rows}) == eval_days)
+    )
+
+
+def run_seed(scenario: Path, seed: int, out: Path, episodes: int | None, eval_days: int) -> str:
+    """Train (or resume) and evaluate one seed; returns a line for the log."""
+    run_dir = seed_dir(out, seed)
+    log = out / f"seed-{seed}.log"
+    start = time.time()
+    common = ["--threads", "1", "--no-progress"]
+    with open(log, "a", encoding="utf-8") as fh:
+        if (run_dir / CONFIG_FILE).exists() and (run_dir / "checkpoints").is_dir():
+            cmd = [*MARKETSIM, "run", "--out", str(run_dir), "--resume", *common]
+        else:
+            if run_dir.exists():
+                shutil.rmtree(run_dir)  # started but nothing to resume from
+            cmd = [*MARKETSIM, "run", str(scenario), "--seed", str(seed), "--out", str(run_dir)]
+            cmd += common
+        if episodes is not None:
+            cmd += ["--episodes", str(episodes)]
+        subprocess.run(cmd, check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+        evaluate = [*MARKETSIM, "evaluate", str(run_dir), "--episodes", str(eval_days), *common]
+        subprocess.run(evaluate, check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+    return f"seed {seed}: trained and evaluated in {time.time() - start:.0f} s (log {log})"
+
+
+def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
+    """The seed's evaluation: the trained policy and threshold against always-accept."""
+    rows = read_evaluation(run_dir)
+    seat = rows[0]["seat"]
+    by_policy = {s.policy: s for s in summarize(rows) if s.seat == seat}
+    base = by_policy[BASELINE]
+    base_days = sorted(
+        (r for r in rows if r["seat"] == seat and r["policy"] == BASELINE), key=lambda r: r["day"]
+    )
+    row: dict[str, Any] = {
+        "seed": seed,
+        "seat": seat,
+        "days": base.days,
+        "always_accept": base.mean_revenue,
+        "env_seeds": [int(r["env_seed"]) for r in base_days],
+        "always_accept_days": [float(r["revenue"]) for r in base_days],
+    }
+    for label, policy in (("trained", "trained"), ("threshold", "threshold")):
+        vs = by_policy[policy].vs_baseline
+        row[label] = {
+            "gain": vs.mean,
+            "pct": 100 * vs.mean / base.mean_revenue,
+            "low_pct": 100 * vs.low / base.mean_revenue,
+            "high_pct": 100 * vs.high / base.mean_revenue,
+            "wins": vs.wins,
+            "match_rate": by_policy[policy].match_rate,
+        }
+    return row
+
+
+def add_reference(rows: list[dict[str, Any]], profile: str) -> None:
+    """Fit the per-cell reference once and play it on every seed's evaluation days."""
+    import percell_reference
+
+    reference = percell_reference.fit(profile)
+    for row in rows:
+        result = percell_reference.evaluate(reference, profile, row["env_seeds"])
+        always = [d["revenue"] for d in result["always_days"]]
+        if max(abs(a - b) for a, b in zip(always, row["always_accept_days"], strict=True)) > 1e-6:
+            raise SystemExit(
+                f"seed {row['seed']}: the reference's always-accept days differ from the "
+                "evaluation's (another market or rivals?); the reference would not pair"
+            )
+        mine = [d["revenue"] for d in result["reference_days"]]
+        vs = paired_difference(mine, always)
+        level = statistics.fmean(always)
+        row["reference"] = {
+            "gain": vs.mean,
+            "pct": 100 * vs.mean / level,
+            "low_pct": 100 * vs.low / level,
+            "high_pct": 100 * vs.high / level,
+            "wins": vs.wins,
+        }
+
+
+def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
+    mean = statistics.fmean(values)
+    if len(values) < 2:
+        return mean, math.nan, math.nan
+    half = t_quantile(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
+    return mean, mean - half, mean + half
+
+
+def table(rows: list[dict[str, Any]], title: str) -> tuple[str, dict[str, Any]]:
+    has_ref = all("reference" in r for r in rows)
+    head = "| seed | trained vs always_accept | 95% CI | days won | match rate | threshold |"
+    rule = "|---:|---:|---|---:|---:|---:|"
+    if has_ref:
+        head += " per-cell reference | trained - reference |"
+        rule += "---:|---:|"
+    lines = [f"### {title}", "", head, rule]
+    for r in rows:
+        t = r["trained"]
+        line = (
+            f"| {r['seed']} | {t['gain']:+.1f} ({t['pct']:+.2f}%) | "
+            f"[{t['low_pct']:+.2f}%, {t['high_pct']:+.2f}%] | {t['wins']}/{r['days']} | "
+            f"{100 * t['match_rate']:.1f}% | {r['threshold']['pct']:+.2f}% |"
+        )
+        if has_ref:
+            gap = t["pct"] - r["reference"]["pct"]
+            line += f" {r['reference']['pct']:+.2f}% | {gap:+.2f} points |"
+        lines.append(line)
+    summary: dict[str, Any] = {}
+    for label in ("trained", "threshold", *(["reference"] if has_ref else [])):
+        mean, lo, hi = mean_interval([r[label]["pct"] for r in rows])
+        summary[label] = {
+            "mean_pct": mean,
+            "low_pct": lo,
+            "high_pct": hi,
+            "seeds_above": sum(r[label]["gain"] > 0 for r in rows),
+        }
+    s = summary["trained"]
+    lines += [
+        "",
+        f"Over {len(rows)} seeds: trained **{s['mean_pct']:+.2f}%** (95% CI "
+        f"{s['low_pct']:+.2f}% to {s['high_pct']:+.2f}%), above always-accept on "
+        f"**{s['seeds_above']} of {len(rows)}** seeds; threshold "
+        f"{summary['threshold']['mean_pct']:+.2f}%"
+        + (
+            f"; per-cell reference {summary['reference']['mean_pct']:+.2f}% on the same days "
+            f"(trained - reference: {s['mean_pct'] - summary['reference']['mean_pct']:+.2f} "
+            "points)."
+            if has_ref
+            else "."
+        ),
+    ]
+    return "\n".join(lines) + "\n", summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("scenario", type=Path)
+    parser.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3,7 (default 0-4)")
+    parser.add_argument("--out", type=Path, required=True, help="folder of the seeds' runs")
+    parser.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
+    parser.add_argument("--episodes", type=int, default=None, help="training days per seed")
+    parser.add_argument("--eval-days", type=int, default=10, help="evaluation days per seed")
+    parser.add_argument("--reference", action="store_true", help="add the per-cell reference")
+    parser.add_argument("--table-only", action="store_true", help="run nothing, tabulate")
+    args = parser.parse_args(argv)
+    try:
+        seeds = fields.parse_seeds(args.seeds)
+    except ValueError as err:
+        parser.error(str(err))
+    if args.jobs < 1 or args.eval_days < 1:
+        parser.error("--jobs and --eval-days must be >= 1")
+    scenario = load_scenario(args.scenario)
+    episodes = args.episodes or scenario.training.episodes
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    todo = [s for s in seeds if not finished(seed_dir(args.out, s), episodes, args.eval_days)]
+    if todo and not args.table_only:
+        print(f"running seeds {', '.join(map(str, todo))}, {args.jobs} at a time", flush=True)
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            futures = [
+                pool.submit(
+                    run_seed, args.scenario.resolve(), s, args.out, args.episodes, args.eval_days
+                )
+                for s in todo
+            ]
+            for future in futures:
+                print(future.result(), flush=True)
+    missing = [s for s in seeds if not finished(seed_dir(args.out, s), episodes, args.eval_days)]
+    if missing:
+        print(f"not finished: seeds {', '.join(map(str, missing))}", file=sys.stderr)
+        return 1
+
+    rows = [seed_row(seed_dir(args.out, s), s) for s in seeds]
+    if args.reference:
+        add_reference(rows, scenario.market.profile)
+    title = (
+        f"{scenario.name}: {episodes} training days, seeds {args.seeds}, "
+        f"{args.eval_days} evaluation days each"
+    )
+    text, summary = table(rows, title)
+    print(text)
+    (args.out / "table.md").write_text(text, encoding="utf-8")
+    data = {"title": title, "rows": rows, "summary": summary}
+    (args.out / "table.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
