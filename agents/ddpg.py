@@ -45,6 +45,14 @@ needs ~35 ms per interval on two cores; ``benchmarks/bench_train.py`` measures i
   slowly, so the critic can explain the revenue from that echo instead of from the action it
   is asked about, and its dQ/da then says little. Without the echo the learner reads the
   total of idle drivers (in ``idle_on``; ``idle_off`` and ``last_action`` are zero).
+* Tanh at the bound (``actor_output="linear"``; tanh by default, section 6.3): where the best
+  ratio is 1, as it is in most of this market, the actor's tanh saturates (pre-activations of
+  3 to 10 after 100 days), its derivative vanishes, and no later gradient of the critic can
+  move the action down. The linear output is a = clip(0.5 pre + 0.5, 0, 1), trained with
+  inverted gradients (Hausknecht and Stone 2016, "Deep reinforcement learning in
+  parameterized action space"): the critic's dQ/da per dimension is scaled by the room left
+  towards the bound it points at, (1 - u) upwards and u downwards for the unclipped u, so u
+  approaches a bound without passing it and leaves it at full speed when the slope turns.
 
 Observations are checked and scaled (``agents.networks.ObservationScaler``) once, as they enter
 ``act`` or ``observe``; histories and stored frames hold scaled observations.
@@ -94,6 +102,7 @@ from agents.noise import DecayingGaussianNoise
 from agents.replay import RankPrioritizedReplay
 
 _CHECKPOINT_VERSION = 2
+ACTOR_OUTPUTS = ("tanh", "linear")
 # Version 1 also saved tables that the grid networks rebuild from the layout (the cell mask,
 # the cells' flat positions and a scatter matrix); loading one drops them.
 _LEGACY_KEYS = ("encoder.cell_mask", "cells.flat_index", "cells.onehot")
@@ -213,6 +222,8 @@ class DDPG(Agent):
         action_echo: False removes the platform's own previous action from what the learner
             reads (module docstring, "Confounding"): the ``last_action`` channel is zeroed and
             ``idle_on`` holds all idle drivers, ``idle_off`` none.
+        actor_output: "tanh" (section 6.3, onto [0, 1]) or "linear": 0.5 pre + 0.5 clipped to
+            [0, 1], trained with inverted gradients (module docstring).
     """
 
     learns = True
@@ -224,6 +235,7 @@ class DDPG(Agent):
             "per_cell_credit": False,
             "cell_bias": False,
             "action_echo": True,
+            "actor_output": "tanh",
             "noise_sigma": 0.1,
             "per_alpha": 0.7,
         },
@@ -255,6 +267,7 @@ class DDPG(Agent):
         per_cell_credit: bool = False,
         cell_bias: bool = False,
         action_echo: bool = True,
+        actor_output: str = "tanh",
     ) -> None:
         super().__init__(observation_space, action_space, seed, layout)
         if not isinstance(observation_space, spaces.Box):
@@ -283,6 +296,7 @@ class DDPG(Agent):
             per_cell_credit=per_cell_credit,
             cell_bias=cell_bias,
             action_echo=action_echo,
+            actor_output=actor_output,
         )
         low = np.asarray(action_space.low, dtype=np.float32)
         high = np.asarray(action_space.high, dtype=np.float32)
@@ -392,13 +406,15 @@ class DDPG(Agent):
             critic = Critic.for_flat(encoder(), sizes, self.n_actions)
             own = None if p["shared_encoder"] else encoder()
             actor = Actor.for_flat(own, sizes, self.n_actions)
+        actor.linear_output = p["actor_output"] == "linear"
         return actor, critic
 
     def _actor_action(self, history: torch.Tensor, encoding: torch.Tensor) -> torch.Tensor:
         """mu(s, h^L) in [0, 1]; ``encoding`` is the critic's (used if the encoder is shared)."""
-        if self.actor.encoder is None:
-            return self.actor.head(encoding)
-        return self.actor(history)
+        return self.actor.head(self._actor_encoding(history, encoding))
+
+    def _actor_encoding(self, history: torch.Tensor, encoding: torch.Tensor) -> torch.Tensor:
+        return encoding if self.actor.encoder is None else self.actor.encode(history)
 
     # --- acting ---------------------------------------------------------------------------
 
@@ -558,8 +574,12 @@ class DDPG(Agent):
             td = target - self.critic.head_at(response, action)
             critic_loss = (weights * td.square()).mean()  # eq. (weighted loss)
         # eq. (policy gradient with memory), through the critic's head only (detached encoding).
-        mu = self._actor_action(history, encoding.detach())
-        actor_loss = -self.critic.head_at(response.detach(), mu).mean()
+        actor_encoding = self._actor_encoding(history, encoding.detach())
+        if p["actor_output"] == "linear":
+            actor_loss = self._inverted_gradient_loss(actor_encoding, response.detach())
+        else:
+            mu = self.actor.head(actor_encoding)
+            actor_loss = -self.critic.head_at(response.detach(), mu).mean()
 
         critic_params = list(self.critic.parameters())
         actor_params = list(self.actor.parameters())
@@ -581,6 +601,23 @@ class DDPG(Agent):
         stats = {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item()}
         self._stats["critic_loss"].append(stats["critic_loss"])
         return stats
+
+    def _inverted_gradient_loss(
+        self, actor_encoding: torch.Tensor, response: torch.Tensor
+    ) -> torch.Tensor:
+        """A surrogate loss whose gradient is the actor's, with inverted gradients.
+
+        The critic's dQ/da at the clipped action, per action dimension, scaled by the room
+        left towards the bound it points at ((1 - u) upwards, u downwards, u the unclipped
+        action), and pushed back through u. Its value is -Q of the clipped action."""
+        unclipped = self.actor.unclipped(actor_encoding)
+        action = unclipped.detach().clamp(0.0, 1.0).requires_grad_(True)
+        q = self.critic.head_at(response, action)
+        (dq,) = torch.autograd.grad(q.sum(), action)
+        room = torch.where(dq > 0, 1.0 - unclipped, unclipped).detach()
+        # d(loss)/du = -dq * room / B, and the value is -mean Q.
+        step = (dq * room).detach()
+        return -q.detach().mean() - ((step * (unclipped - unclipped.detach())).sum() / len(q))
 
     @torch.no_grad()
     def _soft_update(self) -> None:
@@ -832,4 +869,10 @@ def _validated(kind: str, **params: Any) -> dict[str, Any]:
         if not isinstance(params[name], bool | np.bool_):
             raise ValueError(f"{kind}: {name} must be true or false, got {params[name]!r}")
         out[name] = bool(params[name])
+    if params["actor_output"] not in ACTOR_OUTPUTS:
+        raise ValueError(
+            f"{kind}: actor_output must be one of {', '.join(ACTOR_OUTPUTS)}, "
+            f"got {params['actor_output']!r}"
+        )
+    out["actor_output"] = str(params["actor_output"])
     return out

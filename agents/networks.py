@@ -382,6 +382,8 @@ class Actor(nn.Module):
         self.output = output
         self.cells: _GridCells | None = None
         self.cell_bias: nn.Parameter | None = None
+        # False: tanh onto [0, 1] (the paper's); True: 0.5 pre + 0.5 clipped to [0, 1].
+        self.linear_output = False
 
     @classmethod
     def for_grid(
@@ -415,19 +417,32 @@ class Actor(nn.Module):
 
     def head(self, encoding: torch.Tensor) -> torch.Tensor:
         """Encoding -> (B, n_actions) in [0, 1]."""
-        if self.cells is None:
-            pre = self.output(self.body(encoding))
-        else:
-            pre = _on_cells([*self.body, self.output], encoding, self.cells)[0].T
-            if self.cell_bias is not None:
-                pre = pre + self.cell_bias
+        pre = self.pre_activation(encoding)
+        if self.linear_output:
+            return (0.5 * pre + 0.5).clamp(0.0, 1.0)
         # Section 6.3: tanh output layer, mapped from [-1, 1] onto the [0, 1] ratio.
         return 0.5 * (torch.tanh(pre) + 1.0)
 
+    def unclipped(self, encoding: torch.Tensor) -> torch.Tensor:
+        """A linear output's action before the clip to [0, 1]: 0.5 pre + 0.5, (B, n_actions),
+        what inverted gradients train (``DDPG(actor_output="linear")``)."""
+        return 0.5 * self.pre_activation(encoding) + 0.5
+
+    def pre_activation(self, encoding: torch.Tensor) -> torch.Tensor:
+        """The output layer's value (B, n_actions) before tanh, or before the clip."""
+        if self.cells is None:
+            return self.output(self.body(encoding))
+        pre = _on_cells([*self.body, self.output], encoding, self.cells)[0].T
+        return pre if self.cell_bias is None else pre + self.cell_bias
+
     def forward(self, history: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(history))
+
+    def encode(self, history: torch.Tensor) -> torch.Tensor:
+        """The actor's own encoding of a history."""
         if self.encoder is None:
             raise RuntimeError("this actor shares the critic's encoder: call head(encoding)")
-        return self.head(self.encoder(history))
+        return self.encoder(history)
 
     def output_layers(self) -> Iterator[nn.Module]:
         yield self.output

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 import torch
+import yaml
 from gymnasium import spaces
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -68,7 +69,7 @@ def make_agent(kind: str, obs_space, act_space, layout, pool: np.ndarray, **para
     for k in range(PREFILL):
         obs, nxt = pool[k % len(pool)], pool[(k + 1) % len(pool)]
         action = agent.act(obs, explore=True)
-        agent.observe(obs, action, 20.0, nxt, terminated=False, truncated=False)
+        observe(agent, obs, action, nxt)
     agent.params["learning_starts"] = 1
     if kind == "pi_ddpg":
         agent.episode = 9  # episode 10: K_refine = min(10, K_max) = K_max = 10 steps
@@ -78,7 +79,15 @@ def make_agent(kind: str, obs_space, act_space, layout, pool: np.ndarray, **para
 def interval(agent: agents.Agent, pool: np.ndarray, k: int) -> None:
     obs, nxt = pool[k % len(pool)], pool[(k + 1) % len(pool)]
     action = agent.act(obs, explore=True)
-    agent.observe(obs, action, 20.0, nxt, terminated=False, truncated=False)
+    observe(agent, obs, action, nxt)
+
+
+def observe(agent: agents.Agent, obs: np.ndarray, action: np.ndarray, nxt: np.ndarray) -> None:
+    """A reward of 20, spread evenly over the cells for a learner that wants it per cell."""
+    extra = {}
+    if agent.uses_reward_by_cell:
+        extra["reward_by_cell"] = np.full(len(action), 20.0 / len(action), dtype=np.float32)
+    agent.observe(obs, action, 20.0, nxt, terminated=False, truncated=False, **extra)
 
 
 def time_intervals(agent: agents.Agent, pool: np.ndarray, n: int, start: int) -> list[float]:
@@ -120,6 +129,13 @@ def main() -> None:
     parser.add_argument("--hidden-channels", type=int, default=defaults["hidden_channels"])
     parser.add_argument("--batch-size", type=int, default=defaults["batch_size"])
     parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a learner parameter (YAML value), e.g. --param per_cell_credit=true; repeatable",
+    )
+    parser.add_argument(
         "--profile", action="store_true", help="print pi-DDPG's most expensive operations"
     )
     args = parser.parse_args()
@@ -130,8 +146,23 @@ def main() -> None:
     params = {"hidden_channels": args.hidden_channels, "batch_size": args.batch_size}
     if args.separate_encoders:
         params["shared_encoder"] = False
+    for item in args.param:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--param takes KEY=VALUE, got {item!r}")
+        params[key] = yaml.safe_load(value)
+    set_by_param = {item.partition("=")[0] for item in args.param}
+    refiner_only = {k for k in params if k not in agents.param_names("ddpg")}
     learners = {
-        kind: make_agent(kind, obs_space, act_space, layout, pool, **params) for kind in kinds
+        kind: make_agent(
+            kind,
+            obs_space,
+            act_space,
+            layout,
+            pool,
+            **{k: v for k, v in params.items() if kind == "pi_ddpg" or k not in refiner_only},
+        )
+        for kind in kinds
     }
     for kind in kinds:  # warm-up: first calls allocate and pick kernels
         time_intervals(learners[kind], pool, 10, 0)
@@ -156,6 +187,7 @@ def main() -> None:
         f"one training interval, grid {obs_space.shape}, {act_space.shape[0]} cells, "
         f"batch {p['batch_size']}, L = {p['history_length']}, "
         f"{p['hidden_channels']} hidden channels, shared_encoder = {p['shared_encoder']}, "
+        f"{''.join(f'{k} = {v}, ' for k, v in params.items() if k in set_by_param)}"
         f"{torch.get_num_threads()} threads, {args.repeats} x {args.intervals} intervals; "
         f"1-min load average {load_before:.2f} before, {load_after:.2f} after "
         f"(other processes on the {os.cpu_count()} cores slow small parallel ops a lot)"

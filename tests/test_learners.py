@@ -261,7 +261,9 @@ def test_pi_ddpg_refines_with_k_equal_min_of_episode_and_k_max():
 OPTIMUM = np.array([0.7, 0.3, 0.55], np.float32)
 
 
-def train_bandit(kind: str, episodes: int, seed: int) -> tuple[agents.Agent, dict[str, float]]:
+def train_bandit(
+    kind: str, episodes: int, seed: int, optimum: np.ndarray = OPTIMUM, **params
+) -> tuple[agents.Agent, dict[str, float]]:
     agent = agents.make(
         kind,
         spaces.Box(-1.0, 1.0, (2,)),
@@ -276,13 +278,14 @@ def train_bandit(kind: str, episodes: int, seed: int) -> tuple[agents.Agent, dic
         history_length=1,
         buffer_size=2_000,
         reward_scale=0.1,  # dQ/da ~ 0.1: the refiner's eta = 0.1 moves by ~0.015 a step
+        **params,
     )
     obs = np.array([0.5, -0.5], np.float32)
     stats: dict[str, float] = {}
     for _ in range(episodes):
         agent.begin_episode()
         action = agent.act(obs, explore=True)
-        reward = 1.0 - float(np.abs(action - OPTIMUM).sum())
+        reward = 1.0 - float(np.abs(action - optimum).sum())
         agent.observe(obs, action, reward, obs, terminated=True, truncated=False)
         stats = agent.end_episode()
     agent.begin_episode()
@@ -296,6 +299,49 @@ def test_learns_the_optimum_of_a_one_step_problem(kind: str):
     assert np.abs(greedy - OPTIMUM).max() < 0.05, greedy
     # terminated transitions are not bootstrapped: Q of the optimum is its reward, 1
     assert last["q_actor"] == pytest.approx(1.0, abs=0.1)
+
+
+def test_a_linear_actor_reaches_optima_on_and_inside_the_bounds():
+    # Inverted gradients: the unclipped action approaches a bound without passing it, so
+    # optima at 0 and 1 are reached as well as one inside.
+    optimum = np.array([1.0, 0.0, 0.4], np.float32)
+    agent, _ = train_bandit("ddpg", 1_500, seed=2, optimum=optimum, actor_output="linear")
+    greedy = agent.act(np.array([0.5, -0.5], np.float32))
+    assert np.abs(greedy - optimum).max() < 0.05, greedy
+    with torch.no_grad():
+        encoding = agent.critic.encode(torch.from_numpy(agent._history[None]))
+        unclipped = agent.actor.unclipped(encoding)[0].numpy()
+    assert np.all((unclipped > -0.05) & (unclipped < 1.05)), unclipped
+
+
+def test_inverted_gradients_scale_the_critics_slope_by_the_room_to_the_bound():
+    agent = agents.make(
+        "ddpg",
+        spaces.Box(-1.0, 1.0, (2,)),
+        spaces.Box(0.0, 1.0, (3,)),
+        seed=0,
+        actor_output="linear",
+        history_length=1,
+        hidden_sizes=(8, 8),
+    )
+    history = torch.tensor([[[0.5, -0.5]], [[0.1, 0.2]]])
+    encoding = agent.critic.encode(history)
+    response = agent.critic.encoding_response(encoding).detach()
+    actor_encoding = agent._actor_encoding(history, encoding.detach())
+    loss = agent._inverted_gradient_loss(actor_encoding, response)
+    (bias_grad,) = torch.autograd.grad(loss, agent.actor.output.bias)
+    with torch.no_grad():
+        unclipped = agent.actor.unclipped(actor_encoding)
+    action = unclipped.clamp(0, 1).requires_grad_(True)
+    q = agent.critic.head_at(response, action)
+    (dq,) = torch.autograd.grad(q.sum(), action)
+    room = torch.where(dq > 0, 1 - unclipped, unclipped)
+    # unclipped = 0.5 pre + 0.5 and the output bias adds to pre: d loss / d bias_j is
+    # -0.5 sum_b dq room / B
+    torch.testing.assert_close(bias_grad, -0.5 * (dq * room).sum(dim=0) / 2)
+    assert float(loss.detach()) == pytest.approx(-float(q.detach().mean()))
+    with pytest.raises(ValueError, match="actor_output must be one of tanh, linear"):
+        agents.make("ddpg", spaces.Box(-1, 1, (2,)), spaces.Box(0, 1, (3,)), actor_output="relu")
 
 
 # --- determinism and checkpoints ----------------------------------------------------------
