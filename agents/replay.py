@@ -436,5 +436,38 @@ def _benchmark(capacity: int = 100_000, batch_size: int = 128, steps: int = 5000
     )
 
 
+def recency(
+    alpha: float, days: int = 100, day: int = 96, batch_size: int = 128, seed: int = 0
+) -> tuple[float, float]:
+    """How much of a batch comes from the last day's transitions, one update per interval as
+    the learners do, with |TD| errors drawn as |N(0, 1)| (``python -m agents.replay
+    --recency``). Returns the mean share over all updates and over the last fifth of them;
+    uniform sampling would give day / stored transitions."""
+    rng = np.random.default_rng(seed)
+    buf = RankPrioritizedReplay(
+        50_000, {"t": ((), np.int64)}, np.random.default_rng(seed + 1), alpha=alpha
+    )
+    shares = []
+    for t in range(days * day):
+        buf.add(t=np.int64(t))
+        if len(buf) < batch_size:
+            continue
+        batch = buf.sample(batch_size)
+        shares.append(float(np.mean(batch.fields["t"] > t - day)))
+        buf.update_priorities(batch.indices, np.abs(rng.standard_normal(batch_size)))
+    tail = shares[-len(shares) // 5 :]
+    return float(np.mean(shares)), float(np.mean(tail))
+
+
 if __name__ == "__main__":
-    _benchmark()
+    import sys
+
+    if "--recency" in sys.argv:
+        for a in (0.7, 0.0):
+            share, late = recency(a)
+            print(
+                f"alpha {a}: {100 * share:.1f}% of each batch from the last 96 transitions "
+                f"(last 20 of 100 days: {100 * late:.1f}%)"
+            )
+    else:
+        _benchmark()

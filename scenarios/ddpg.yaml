@@ -29,11 +29,18 @@ platforms:                    # one entry per platform; `default:` covers any pl
     learn: true               # explore and learn during the run: one update per interval
     params:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
-      # Section 6.3 values are the defaults (learning rates, tau, batch 128, sigma 0.1;
-      # no refiner). The schedules are fitted to this run's budget of 100 episodes
+      # Section 6.3 values are the defaults (learning rates, tau, batch 128; no refiner). The schedules are fitted to this run's budget of 100 episodes
       # instead of the paper's 1,000, so exploration still ends and beta still reaches 1:
-      noise_decay_episodes: 100  # sigma falls linearly from 0.1 to 0 over the 100 episodes
+      noise_decay_episodes: 100  # sigma falls linearly to 0 over the 100 episodes
       per_beta_steps: 9600      # importance-sampling beta reaches 1 after 100 x 96 updates
+      # What makes the learner learn this market (docs/training.md, "Learners that learn");
+      # `preset: paper` instead gives the paper's choices:
+      actor_output: linear      # a clipped linear output with inverted gradients, not tanh
+      per_cell_credit: true     # each cell's value trained on that cell's own fares
+      noise_sigma: 0.3          # wider exploration per cell (the paper: 0.1)
+      cell_bias: true           # a bias per cell in the actor and the critic
+      action_echo: false        # the learner does not read its own previous action
+      per_alpha: 0.0            # uniform replay: prioritised replay fills batches with the last day
   default:                    # platforms 2 to 5
     agent: fixed_ratio
     params: {ratio: 0.3}      # 30% of idle drivers accept Discount Express orders
@@ -46,7 +53,7 @@ training:
   checkpoint_every: 10        # episodes between checkpoints (also at the end and on Ctrl-C)
 
 evaluation:
-  episodes: 5                 # greedy evaluation days at the end of the run (0 = skip)
+  episodes: 10                # greedy evaluation days at the end of the run (0 = skip)
 
 output:
   dir: runs                   # run folders go to runs/<name>/<date-time>/ (relative to where you run)

@@ -266,6 +266,14 @@ def test_shipped_scenarios_are_the_documented_lineups() -> None:
     assert {"five_platforms", "baseline", "threshold"} <= set(by_name)
     five = by_name["five_platforms"].platforms
     assert five["platform_1"].agent == "pi_ddpg" and five["platform_1"].learn
+    shipped = five["platform_1"].params
+    assert shipped["per_cell_credit"] and shipped["actor_output"] == "linear"
+    paper_preset = by_name["five_platforms_paper"].platforms["platform_1"].params
+    assert paper_preset["preset"] == "paper" and not paper_preset["per_cell_credit"]
+    # The two differ in the learner's choices only: same market, seed, budget, schedules.
+    same = ("gamma", "noise_decay_episodes", "per_beta_steps", "refine_steps_max")
+    assert all(shipped[k] == paper_preset[k] for k in same)
+    assert by_name["five_platforms_paper"].market == by_name["five_platforms"].market
     assert by_name["ddpg"].platforms["platform_1"].agent == "ddpg"
     paper = by_name["paper_training"]
     assert paper.training.episodes == 1000 and paper.platforms["platform_1"].learn
