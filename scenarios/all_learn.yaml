@@ -26,6 +26,14 @@ platforms:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 20  # exploration ends within the run's 20 episodes
       per_beta_steps: 1920      # 20 x 96 updates
+      # the shipped learner's choices (docs/training.md, "Learners that learn")
+      actor_output: linear
+      per_cell_credit: true
+      noise_sigma: 0.3
+      cell_bias: true
+      action_echo: false
+      per_alpha: 0.0
+      refine_bound: project
 
 training:
   episodes: 20

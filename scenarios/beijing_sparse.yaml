@@ -30,6 +30,14 @@ platforms:
       gamma: 0.5                # as in five_platforms.yaml (docs/training.md, "Discounting")
       noise_decay_episodes: 100  # sigma falls linearly from 0.1 to 0 over the 100 episodes
       per_beta_steps: 9600      # importance-sampling beta reaches 1 after 100 x 96 updates
+      # the shipped learner's choices (docs/training.md, "Learners that learn")
+      actor_output: linear
+      per_cell_credit: true
+      noise_sigma: 0.3
+      cell_bias: true
+      action_echo: false
+      per_alpha: 0.0
+      refine_bound: project
   default:                    # platforms 2 to 5
     agent: fixed_ratio
     params: {ratio: 0.3}

@@ -27,6 +27,14 @@ platforms:
       # fits them to 100): exploration ends and beta reaches 1 within the run.
       noise_decay_episodes: 40
       per_beta_steps: 3840      # 40 x 96 updates
+      # the shipped learner's choices (docs/training.md, "Learners that learn")
+      actor_output: linear
+      per_cell_credit: true
+      noise_sigma: 0.3
+      cell_bias: true
+      action_echo: false
+      per_alpha: 0.0
+      refine_bound: project
   platform_2:
     agent: pi_ddpg
     learn: true
@@ -34,6 +42,13 @@ platforms:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 40
       per_beta_steps: 3840
+      actor_output: linear
+      per_cell_credit: true
+      noise_sigma: 0.3
+      cell_bias: true
+      action_echo: false
+      per_alpha: 0.0
+      refine_bound: project
   default:                    # platforms 3 to 5
     agent: fixed_ratio
     params: {ratio: 0.3}

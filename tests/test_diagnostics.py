@@ -119,3 +119,56 @@ def test_reference_finds_a_gain_over_always_accept_on_the_default_market() -> No
     ref = reference.fit("beijing", days=20)
     result = reference.evaluate(ref, "beijing", seeds=range(4))
     assert result["paired"].relative > 0.01, result["paired"]
+
+
+seed_table = _tool("seed_table")
+
+
+def _seed_row(seed: int, pct: float) -> dict:
+    stats = {"gain": 80 * pct, "pct": pct, "low_pct": pct - 1, "high_pct": pct + 1, "wins": 6}
+    return {
+        "seed": seed,
+        "days": 10,
+        "trained": {**stats, "match_rate": 0.8},
+        "threshold": {**stats, "pct": 4.0, "gain": 320.0},
+        "reference": {**stats, "pct": 3.0, "gain": 240.0},
+        "refiner_positive": 0.95,
+    }
+
+
+def test_the_seed_table_counts_seeds_above_always_accept_with_a_t_interval():
+    rows = [_seed_row(s, pct) for s, pct in enumerate([1.0, 2.0, -0.5, 1.5, 3.0])]
+    text, summary = seed_table.table(rows, "t")
+    assert summary["trained"]["seeds_above"] == 4
+    assert summary["trained"]["mean_pct"] == pytest.approx(1.4)
+    # t(0.975, 4) = 2.776; sd of the five gains 1.294
+    half = 2.7764 * np.std([1.0, 2.0, -0.5, 1.5, 3.0], ddof=1) / np.sqrt(5)
+    assert summary["trained"]["low_pct"] == pytest.approx(1.4 - half, abs=1e-3)
+    assert "above always-accept on **4 of 5** seeds" in text
+    assert "trained - reference: -1.60 points" in text
+    assert text.count("\n| ") == 6  # the header and one line per seed
+
+
+@pytest.mark.slow
+def test_the_seed_table_runs_seeds_resumes_and_tabulates(tmp_path):
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    data = yaml.safe_load((root / "scenarios" / "ddpg.yaml").read_text())
+    data["market"]["horizon"] = 6
+    data["training"]["episodes"] = 2
+    data["platforms"]["platform_1"]["params"].update(
+        hidden_channels=4, batch_size=8, learning_starts=8, buffer_size=64
+    )
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    out = tmp_path / "seeds"
+    args = [str(path), "--seeds", "0,3", "--out", str(out), "--eval-days", "2"]
+    assert seed_table.main(args) == 0
+    data = __import__("json").loads((out / "table.json").read_text())
+    assert [r["seed"] for r in data["rows"]] == [0, 3]
+    assert all(r["days"] == 2 and r["refiner_positive"] is None for r in data["rows"])
+    # Finished seeds are not run again: the table is rebuilt from the folders alone.
+    stamp = (out / "seed-0" / "evaluation.csv").stat().st_mtime_ns
+    assert seed_table.main(args) == 0
+    assert (out / "seed-0" / "evaluation.csv").stat().st_mtime_ns == stamp

@@ -25,6 +25,7 @@ always-accept days are checked against the evaluation's, so the two pair.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import shutil
@@ -43,7 +44,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from marketsim import fields  # noqa: E402
 from marketsim.evaluation import BASELINE, read_evaluation, summarize  # noqa: E402
-from marketsim.runfiles import CONFIG_FILE  # noqa: E402
+from marketsim.runfiles import CONFIG_FILE, METRICS_FILE  # noqa: E402
 from marketsim.scenario import load_scenario  # noqa: E402
 from marketsim.stats import paired_difference, t_quantile  # noqa: E402
 
@@ -103,6 +104,7 @@ def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
         "env_seeds": [int(r["env_seed"]) for r in base_days],
         "always_accept_days": [float(r["revenue"]) for r in base_days],
     }
+    row["refiner_positive"] = refiner_positive(run_dir, seat)
     for label, policy in (("trained", "trained"), ("threshold", "threshold")):
         vs = by_policy[policy].vs_baseline
         row[label] = {
@@ -114,6 +116,18 @@ def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
             "match_rate": by_policy[policy].match_rate,
         }
     return row
+
+
+def refiner_positive(run_dir: Path, seat: str) -> float | None:
+    """Share of training episodes whose mean refined Q beat the actor's (pi-DDPG's
+    ``q_refined > q_actor`` in ``metrics.csv``); None for a learner without a refiner."""
+    with open(run_dir / METRICS_FILE, newline="", encoding="utf-8") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["platform"] == seat]
+    pairs = [(r.get("q_actor"), r.get("q_refined")) for r in rows]
+    pairs = [(float(a), float(b)) for a, b in pairs if a and b]
+    if not pairs:
+        return None
+    return sum(b > a for a, b in pairs) / len(pairs)
 
 
 def add_reference(rows: list[dict[str, Any]], profile: str) -> None:
@@ -151,18 +165,24 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
 
 def table(rows: list[dict[str, Any]], title: str) -> tuple[str, dict[str, Any]]:
     has_ref = all("reference" in r for r in rows)
-    head = "| seed | trained vs always_accept | 95% CI | days won | match rate | threshold |"
-    rule = "|---:|---:|---|---:|---:|---:|"
+    head = (
+        "| seed | trained vs always_accept | 95% CI | days won | match rate | threshold "
+        "| refiner gain > 0 |"
+    )
+    rule = "|---:|---:|---|---:|---:|---:|---:|"
     if has_ref:
         head += " per-cell reference | trained - reference |"
         rule += "---:|---:|"
     lines = [f"### {title}", "", head, rule]
     for r in rows:
         t = r["trained"]
+        share = r["refiner_positive"]
+        refiner = "-" if share is None else f"{100 * share:.0f}%"
         line = (
             f"| {r['seed']} | {t['gain']:+.1f} ({t['pct']:+.2f}%) | "
             f"[{t['low_pct']:+.2f}%, {t['high_pct']:+.2f}%] | {t['wins']}/{r['days']} | "
-            f"{100 * t['match_rate']:.1f}% | {r['threshold']['pct']:+.2f}% |"
+            f"{100 * t['match_rate']:.1f}% | {r['threshold']['pct']:+.2f}% | "
+            f"{refiner} |"
         )
         if has_ref:
             gap = t["pct"] - r["reference"]["pct"]

@@ -23,6 +23,13 @@ entrants:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 15  # exploration noise reaches 0 within the 15 days
       per_beta_steps: 1440      # importance-sampling beta reaches 1 after 15 x 96 updates
+      # the shipped learner's choices (docs/training.md, "Learners that learn")
+      actor_output: linear
+      per_cell_credit: true
+      noise_sigma: 0.3
+      cell_bias: true
+      action_echo: false
+      per_alpha: 0.0
   pi_ddpg:
     agent: pi_ddpg
     train_episodes: 15
@@ -30,6 +37,13 @@ entrants:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       noise_decay_episodes: 15
       per_beta_steps: 1440
+      actor_output: linear
+      per_cell_credit: true
+      noise_sigma: 0.3
+      cell_bias: true
+      action_echo: false
+      per_alpha: 0.0
+      refine_bound: project
   threshold: {agent: threshold}
   always: {agent: always_accept}
   fixed_low: {agent: fixed_ratio, params: {ratio: 0.3}}
