@@ -15,7 +15,9 @@ same seeds.
 
 Prints one row per run (gain over always-accept with its 95% interval, days won) and, per
 algorithm, the mean gain over seeds with its t interval and the count of seeds above
-always-accept; ``--json FILE`` writes the same. The training days of a run are SB3's: the env
+always-accept; ``--json FILE`` writes the same, after every run, and a rerun with the same
+``--json`` keeps the runs it holds (same scenario, budget and evaluation days) and runs the
+rest, so a cut benchmark resumes. The training days of a run are SB3's: the env
 is seeded once with the run's seed and later days follow from it, so they differ from
 ``marketsim run``'s training days (never from the evaluation days, which are spawned apart).
 
@@ -158,14 +160,29 @@ def main(argv: list[str] | None = None) -> None:
         f"gamma {gamma}, {args.eval_days} evaluation days per seed"
     )
     results: dict[str, Any] = {"scenario": args.scenario, "episodes": episodes, "runs": {}}
+    done: dict[tuple[str, int], dict[str, Any]] = {}
+    if args.json and args.json.exists():  # resume: keep the runs of the same budget
+        old = json.loads(args.json.read_text())
+        if (old.get("scenario"), old.get("episodes")) == (args.scenario, episodes):
+            for algo, run in old["runs"].items():
+                for row in run["rows"]:
+                    if row.get("days") == args.eval_days:
+                        done[(algo, int(row["seed"]))] = row
     for algo in algos:
         rows = []
         for seed in args.seeds:
+            if (algo, seed) in done:
+                rows.append(done[(algo, seed)])
+                print(f"{algo.upper():4} seed {seed}: from {args.json}", flush=True)
+                continue
             start = time.perf_counter()
             model = train(algo, scenario, seat, seed, intervals, gamma)
             row = evaluate(model, scenario, seat, seed, args.eval_days)
             row["seconds"] = time.perf_counter() - start
             rows.append(row)
+            done[(algo, seed)] = row
+            if args.json:
+                _write(args.json, args.scenario, episodes, done)
             print(
                 f"{algo.upper():4} seed {seed}: {row['gain']:+8.1f} ({row['gain_pct']:+.2f}%) "
                 f"[{row['low_pct']:+.2f}%, {row['high_pct']:+.2f}%] vs always_accept, "
@@ -180,7 +197,28 @@ def main(argv: list[str] | None = None) -> None:
             f"{s['seeds_above']}/{s['seeds']} seeds above always_accept"
         )
     if args.json:
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
+        for algo, run in results["runs"].items():
+            for row in run["rows"]:
+                done[(algo, int(row["seed"]))] = row
+        _write(args.json, args.scenario, episodes, done, results["runs"])
+
+
+def _write(
+    path: Path,
+    scenario: str,
+    episodes: int,
+    done: dict[tuple[str, int], dict[str, Any]],
+    summaries: dict[str, Any] | None = None,
+) -> None:
+    """Every finished run (and the summaries, once there are any), written after each run so
+    that a cut benchmark resumes with ``--json`` from where it stopped."""
+    runs: dict[str, Any] = {}
+    for (algo, _), row in sorted(done.items()):
+        runs.setdefault(algo, {"rows": []})["rows"].append(row)
+    for algo, run in (summaries or {}).items():
+        runs[algo]["summary"] = run["summary"]
+    data = {"scenario": scenario, "episodes": episodes, "runs": runs}
+    path.write_text(json.dumps(data, indent=2) + "\n")
 
 
 if __name__ == "__main__":
