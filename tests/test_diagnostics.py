@@ -172,3 +172,8 @@ def test_the_seed_table_runs_seeds_resumes_and_tabulates(tmp_path):
     stamp = (out / "seed-0" / "evaluation.csv").stat().st_mtime_ns
     assert seed_table.main(args) == 0
     assert (out / "seed-0" / "evaluation.csv").stat().st_mtime_ns == stamp
+    # The policy's structure, read from the same run: a (T, n) mean of ratios in [0, 1].
+    structure = _tool("policy_structure")
+    ratio, env = structure.greedy_ratios(out / "seed-0", None, days=1)
+    assert ratio.shape == (6, env.grid.n_cells) and np.all((ratio >= 0) & (ratio <= 1))
+    assert structure.main([str(out / "seed-0"), "--days", "1"]) == 0

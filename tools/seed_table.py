@@ -82,8 +82,12 @@ def run_seed(scenario: Path, seed: int, out: Path, episodes: int | None, eval_da
         if episodes is not None:
             cmd += ["--episodes", str(episodes)]
         subprocess.run(cmd, check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
-        evaluate = [*MARKETSIM, "evaluate", str(run_dir), "--episodes", str(eval_days), *common]
-        subprocess.run(evaluate, check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+        trained = load_scenario(run_dir / CONFIG_FILE).training.episodes
+        if not finished(run_dir, episodes or trained, eval_days):  # the run's own may do
+            evaluate = [*MARKETSIM, "evaluate", str(run_dir), "--episodes", str(eval_days)]
+            subprocess.run(
+                [*evaluate, *common], check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT
+            )
     return f"seed {seed}: trained and evaluated in {time.time() - start:.0f} s (log {log})"
 
 
