@@ -136,6 +136,13 @@ def main() -> None:
         help="a learner parameter (YAML value), e.g. --param per_cell_credit=true; repeatable",
     )
     parser.add_argument(
+        "--against-preset",
+        default=None,
+        metavar="NAME",
+        help="also time both learners with preset NAME (e.g. paper), interleaved, and print "
+        "the ratios",
+    )
+    parser.add_argument(
         "--profile", action="store_true", help="print pi-DDPG's most expensive operations"
     )
     args = parser.parse_args()
@@ -153,33 +160,39 @@ def main() -> None:
         params[key] = yaml.safe_load(value)
     set_by_param = {item.partition("=")[0] for item in args.param}
     refiner_only = {k for k in params if k not in agents.param_names("ddpg")}
+    variants = {"": params}
+    if args.against_preset:  # the same sizes, every learner choice from the preset
+        sizes = {k: v for k, v in params.items() if k in ("hidden_channels", "batch_size")}
+        variants[f" ({args.against_preset})"] = {**sizes, "preset": args.against_preset}
     learners = {
-        kind: make_agent(
+        kind + suffix: make_agent(
             kind,
             obs_space,
             act_space,
             layout,
             pool,
-            **{k: v for k, v in params.items() if kind == "pi_ddpg" or k not in refiner_only},
+            **{k: v for k, v in given.items() if kind == "pi_ddpg" or k not in refiner_only},
         )
+        for suffix, given in variants.items()
         for kind in kinds
     }
-    for kind in kinds:  # warm-up: first calls allocate and pick kernels
-        time_intervals(learners[kind], pool, 10, 0)
+    labels = list(learners)
+    for label in labels:  # warm-up: first calls allocate and pick kernels
+        time_intervals(learners[label], pool, 10, 0)
 
-    medians: dict[str, list[float]] = {kind: [] for kind in kinds}
-    cpu: dict[str, float] = {kind: 0.0 for kind in kinds}
+    medians: dict[str, list[float]] = {label: [] for label in labels}
+    cpu: dict[str, float] = {label: 0.0 for label in labels}
     load_before = os.getloadavg()[0]
     for rep in range(args.repeats):
-        times: dict[str, list[float]] = {kind: [] for kind in kinds}
+        times: dict[str, list[float]] = {label: [] for label in labels}
         for k in range(rep * args.intervals, (rep + 1) * args.intervals):
-            for kind in kinds:
+            for label in labels:  # interleaved, so the host's drift hits all alike
                 c0, t0 = time.process_time(), time.perf_counter()
-                interval(learners[kind], pool, k)
-                times[kind].append(time.perf_counter() - t0)
-                cpu[kind] += (time.process_time() - c0) / (args.intervals * args.repeats)
-        for kind in kinds:
-            medians[kind].append(statistics.median(times[kind]))
+                interval(learners[label], pool, k)
+                times[label].append(time.perf_counter() - t0)
+                cpu[label] += (time.process_time() - c0) / (args.intervals * args.repeats)
+        for label in labels:
+            medians[label].append(statistics.median(times[label]))
     load_after = os.getloadavg()[0]
 
     p = learners["ddpg"].params
@@ -193,19 +206,23 @@ def main() -> None:
         f"(other processes on the {os.cpu_count()} cores slow small parallel ops a lot)"
     )
     overall = {}
-    for kind in kinds:
+    for kind in labels:
         overall[kind] = statistics.median(medians[kind])
         per_rep = " ".join(f"{m * 1e3:.1f}" for m in medians[kind])
         act = time_act(learners[kind], pool, 50)
         flops = flops_per_interval(learners[kind], pool)
         print(
-            f"  {kind:8s} median {overall[kind] * 1e3:6.1f} ms per interval "
+            f"  {kind:16s} median {overall[kind] * 1e3:6.1f} ms per interval "
             f"(repetitions: {per_rep} ms); CPU {cpu[kind] * 1e3:.1f} ms; "
             f"act alone {act * 1e3:.2f} ms; "
             f"{flops / 1e9:.2f} GFLOP per interval, {flops / overall[kind] / 1e9:.1f} GFLOP/s"
         )
     ratio = overall["pi_ddpg"] / overall["ddpg"]
     print(f"  ratio pi-DDPG / DDPG = {ratio:.3f} (goal <= 1.15)")
+    for suffix in list(variants)[1:]:
+        for kind in kinds:
+            ratio = overall[kind] / overall[kind + suffix]
+            print(f"  ratio {kind} / {kind}{suffix} = {ratio:.3f}")
     for kind in kinds:
         hours = 96_000 * overall[kind] / 3600
         print(f"  the paper's 1,000 days (96,000 intervals) of {kind}: {hours:.2f} h")
