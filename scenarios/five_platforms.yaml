@@ -5,7 +5,7 @@
 # fixed_ratio 0.3 and threshold in its seat, on fresh days (report.md, first screen).
 #
 #   make run                                                  # = the line below
-#   marketsim run scenarios/five_platforms.yaml               # 6-13 min on 2 cores
+#   marketsim run scenarios/five_platforms.yaml               # 6-16 min on 2 cores
 #   marketsim run scenarios/five_platforms.yaml --episodes 5 --out runs/quick
 #   marketsim run --out runs/quick --resume                   # after Ctrl-C or a crash
 #
@@ -56,7 +56,8 @@ platforms:                    # one entry per platform; `default:` covers any pl
 training:
   # Measured 3.3-4.5 s per training episode of the whole day (2-core machine, 2026-12-14;
   # docs/training.md), so 100 episodes plus the evaluation take about 6 minutes; on the
-  # slower host of 2026-12-16, beside another job, 12 min 34 s.
+  # slower host of 2026-12-16, beside another job, 12 min 34 s (the paper's learner) and 15 min
+  # (the shipped one, 10 evaluation days included).
   episodes: 100               # days played by `marketsim run`
   checkpoint_every: 10        # episodes between checkpoints (also at the end and on Ctrl-C)
 
