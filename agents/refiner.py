@@ -122,7 +122,8 @@ def refine(
         w.addcmul_(step, base)
         b.add_(step)
         if project:  # back into [0, 1]: b absorbs the overshoot
-            b.sub_(torch.addcmul(b, w, base).sub_(torch.addcmul(b, w, base).clamp_(0.0, 1.0)))
+            pre = torch.addcmul(b, w, base)
+            b.sub_(pre - pre.clamp(0.0, 1.0))
     final = torch.addcmul(b, w, base).clamp(0.0, 1.0)
     with torch.no_grad():
         q_after = q(final).detach()
