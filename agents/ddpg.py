@@ -423,13 +423,21 @@ class DDPG(Agent):
         self._last_frame = None
 
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
-        obs = self._scaled_obs(obs)
-        # The last L observations of the day, oldest first.
-        self._history[:-1] = self._history[1:]
-        self._history[-1] = obs
+        history = self._push_history(obs)
         # Training statistics come from training decisions only (explore=True), so a greedy
         # evaluation between episodes does not mix into them.
-        action = self._decide(torch.from_numpy(self._history[None]), record=explore)
+        action = self._decide(torch.from_numpy(history[None]), record=explore)
+        return self._executed(action, explore)
+
+    def _push_history(self, obs: np.ndarray) -> np.ndarray:
+        """Append the checked, scaled ``obs``: the last L observations of the day, oldest
+        first, (L, *obs_shape)."""
+        self._history[:-1] = self._history[1:]
+        self._history[-1] = self._scaled_obs(obs)
+        return self._history
+
+    def _executed(self, action: np.ndarray, explore: bool) -> np.ndarray:
+        """The normalised decision as played: plus noise if ``explore``, in the space's units."""
         if explore:
             action = self.noise(action)  # Algorithm 1: a_t + N(0, sigma^2), clipped
         return (
@@ -439,14 +447,27 @@ class DDPG(Agent):
         )
 
     def _decide(self, history: torch.Tensor, record: bool) -> np.ndarray:
-        """The normalised action for a (1, L, ...) history; if ``record``, notes ``q_actor``."""
+        """The normalised action for a (1, L, ...) history; if ``record``, notes its Q values
+        in the episode's statistics (``_record``)."""
         with torch.no_grad():
-            encoding = self.critic.encode(history)
-            action = self._actor_action(history, encoding)
-            if record:
-                q = self.critic.head(encoding, action)
-                self._stats["q_actor"].append(float(q[0]) / self.params["reward_scale"])
-        return action[0].numpy()
+            decision = self._decision(history)
+        if record:
+            self._record({name: float(q[0]) for name, q in decision.items() if name != "action"})
+        return decision["action"][0].numpy()
+
+    def _decision(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The actor's actions (B, n) for histories (B, L, ...) and their Q values (B,), as
+        ``{"action", "q_actor"}``: tensor arithmetic only, so ``agents.population`` runs it
+        under ``torch.func.vmap`` for many learners at once."""
+        encoding = self.critic.encode(history)
+        action = self._actor_action(history, encoding)
+        return {"action": action, "q_actor": self.critic.head(encoding, action)}
+
+    def _record(self, q_values: dict[str, float]) -> None:
+        """Note one training decision's Q values (learning units) in reward units."""
+        scale = self.params["reward_scale"]
+        for name, q in q_values.items():
+            self._stats[name].append(q / scale)
 
     @property
     def uses_reward_by_cell(self) -> bool:
@@ -488,6 +509,21 @@ class DDPG(Agent):
         ``reward_by_cell``: the reward per action dimension (the env's
         ``infos[p]["revenue_by_cell"]``), needed with ``per_cell_credit`` and ignored without.
         """
+        if self._store(obs, action, reward, next_obs, terminated, truncated, reward_by_cell):
+            return self._update()
+        return {}
+
+    def _store(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+        reward_by_cell: np.ndarray | None,
+    ) -> bool:
+        """``observe`` up to the update: store the transition; whether an update is due."""
         obs = self._scaled_obs(obs)
         next_obs = self._scaled_obs(next_obs)
         extra = {}
@@ -529,38 +565,72 @@ class DDPG(Agent):
             self._history[:] = 0.0
         else:
             self._last_frame, self._last_depth = frame + 1, depth + 1
-        if len(self.replay) < self.params["learning_starts"]:
-            return {}
-        return self._update()
+        return len(self.replay) >= self.params["learning_starts"]
 
     def _update(self) -> dict[str, float]:
         """One update of Algorithm 1 on a prioritised minibatch."""
+        indices, batch = self._sample_batch()
+        critic_loss, actor_loss, td = self._losses(batch)
+        critic_params = list(self.critic.parameters())
+        actor_params = list(self.actor.parameters())
+        # allow_unused: with history_length 1 the ConvLSTM's state-to-state convolution never
+        # runs (the first step's state is zero), so its weight gets no gradient (None: Adam
+        # leaves it alone).
+        critic_grads = torch.autograd.grad(critic_loss, critic_params, allow_unused=True)
+        actor_grads = torch.autograd.grad(actor_loss, actor_params, allow_unused=True)
+        for param, grad in zip(critic_params, critic_grads, strict=True):
+            param.grad = grad
+        for param, grad in zip(actor_params, actor_grads, strict=True):
+            param.grad = grad
+        self.critic_optimizer.step()
+        self.actor_optimizer.step()
+        self._soft_update()
+        return self._after_update(indices, critic_loss.item(), actor_loss.item(), td.numpy())
+
+    def _sample_batch(self) -> tuple[np.ndarray, dict[str, torch.Tensor]]:
+        """A prioritised minibatch: its replay slots and its tensors (``_losses``' input)."""
         p = self.params
         length = p["history_length"]
         batch = self.replay.sample(p["batch_size"])
         f = batch.fields
         window = torch.from_numpy(self.frames.windows(f["frame"], f["depth"], length))
-        history, next_history = window[:, :length], window[:, 1:]
-        action = torch.from_numpy(f["action"])
-        reward = torch.from_numpy(f["reward"]) * p["reward_scale"]
-        not_done = torch.from_numpy(~f["terminated"]).to(torch.float32)
-        weights = torch.from_numpy(batch.weights)
+        tensors = {
+            "history": window[:, :length],
+            "next_history": window[:, 1:],
+            "action": torch.from_numpy(f["action"]),
+            "reward": torch.from_numpy(f["reward"]) * p["reward_scale"],
+            "not_done": torch.from_numpy(~f["terminated"]).to(torch.float32),
+            "weights": torch.from_numpy(batch.weights),
+        }
+        if p["per_cell_credit"]:  # (n, B), the cells first like the critic's per-cell values
+            tensors["reward_cells"] = torch.from_numpy(f["reward_cells"]).T * p["reward_scale"]
+        return batch.indices, tensors
 
+    def _losses(
+        self, batch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The critic's and the actor's losses on a minibatch, and its TD errors (detached).
+
+        Plain tensor arithmetic on the networks' parameters, so ``agents.population`` runs it
+        under ``torch.func.vmap`` for many learners at once."""
+        p = self.params
+        history, action, weights = batch["history"], batch["action"], batch["weights"]
         per_cell = p["per_cell_credit"]
         with torch.no_grad():
             # eq. (target Q value with memory): no bootstrap past the day's last interval.
+            next_history = batch["next_history"]
             next_encoding = self.critic_target.encode(next_history)
             if self.actor_target.encoder is None:
                 next_action = self.actor_target.head(next_encoding)
             else:
                 next_action = self.actor_target(next_history)
+            bootstrap = p["gamma"] * batch["not_done"]
             if per_cell:  # per cell: r_i + gamma Q'_i, as (n, B)
-                reward_cells = torch.from_numpy(f["reward_cells"]).T * p["reward_scale"]
-                target = reward_cells + p["gamma"] * not_done * self.critic_target.head_cells(
+                target = batch["reward_cells"] + bootstrap * self.critic_target.head_cells(
                     next_encoding, next_action
                 )
             else:
-                target = reward + p["gamma"] * not_done * self.critic_target.head(
+                target = batch["reward"] + bootstrap * self.critic_target.head(
                     next_encoding, next_action
                 )
 
@@ -580,27 +650,16 @@ class DDPG(Agent):
         else:
             mu = self.actor.head(actor_encoding)
             actor_loss = -self.critic.head_at(response.detach(), mu).mean()
+        return critic_loss, actor_loss, td.detach()
 
-        critic_params = list(self.critic.parameters())
-        actor_params = list(self.actor.parameters())
-        # allow_unused: with history_length 1 the ConvLSTM's state-to-state convolution never
-        # runs (the first step's state is zero), so its weight gets no gradient (None: Adam
-        # leaves it alone).
-        critic_grads = torch.autograd.grad(critic_loss, critic_params, allow_unused=True)
-        actor_grads = torch.autograd.grad(actor_loss, actor_params, allow_unused=True)
-        for param, grad in zip(critic_params, critic_grads, strict=True):
-            param.grad = grad
-        for param, grad in zip(actor_params, actor_grads, strict=True):
-            param.grad = grad
-        self.critic_optimizer.step()
-        self.actor_optimizer.step()
-        self._soft_update()
-        self.replay.update_priorities(batch.indices, td.detach().numpy())
+    def _after_update(
+        self, indices: np.ndarray, critic_loss: float, actor_loss: float, td: np.ndarray
+    ) -> dict[str, float]:
+        """The replay's new priorities, the counters and statistics of one update."""
+        self.replay.update_priorities(indices, td)
         self.updates += 1
-
-        stats = {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item()}
-        self._stats["critic_loss"].append(stats["critic_loss"])
-        return stats
+        self._stats["critic_loss"].append(critic_loss)
+        return {"critic_loss": critic_loss, "actor_loss": actor_loss}
 
     def _inverted_gradient_loss(
         self, actor_encoding: torch.Tensor, response: torch.Tensor
@@ -609,11 +668,17 @@ class DDPG(Agent):
 
         The critic's dQ/da at the clipped action, per action dimension, scaled by the room
         left towards the bound it points at ((1 - u) upwards, u downwards, u the unclipped
-        action), and pushed back through u. Its value is -Q of the clipped action."""
+        action), and pushed back through u. Its value is -Q of the clipped action.
+        (``torch.func.grad`` for dQ/da, not ``torch.autograd.grad``: it also runs under
+        ``vmap``.)"""
         unclipped = self.actor.unclipped(actor_encoding)
-        action = unclipped.detach().clamp(0.0, 1.0).requires_grad_(True)
-        q = self.critic.head_at(response, action)
-        (dq,) = torch.autograd.grad(q.sum(), action)
+        action = unclipped.detach().clamp(0.0, 1.0)
+
+        def total_q(a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            q = self.critic.head_at(response, a)
+            return q.sum(), q
+
+        dq, q = torch.func.grad(total_q, has_aux=True)(action)
         room = torch.where(dq > 0, 1.0 - unclipped, unclipped).detach()
         # d(loss)/du = -dq * room / B, and the value is -mean Q.
         step = (dq * room).detach()

@@ -292,14 +292,15 @@ class _GridCells(nn.Module):
         # by tap: neighbours[t, c] is the cell that tap t of cell c reads.
         live = reads[:, LIVE_TAPS].T
         neighbours = np.where(live >= 0, live, len(ij))
-        c, t = np.nonzero(reads >= 0)
+        c, t = np.nonzero(reads >= 0)  # tap t of cell c reads cell reads[c, t]
+        # The tap through which cell k reaches cell c, at [k * n_cells + c]; 9 (a zero
+        # column, ``response``) where it does not reach it.
+        pair_tap = np.full(len(ij) * len(ij), 9)
+        pair_tap[reads[c, t] * len(ij) + c] = t
         tables = {
             "flat_index": flat,
             "neighbours": neighbours,
-            # tap t of cell c reads cell k for every (k, c, t) listed, about 7 per cell
-            "tap_source": reads[c, t],
-            "tap_cell": c,
-            "tap": t,
+            "pair_tap": pair_tap,
         }
         for name, index in tables.items():
             self.register_buffer(name, torch.as_tensor(index), persistent=False)
@@ -310,7 +311,7 @@ class _GridCells(nn.Module):
         d = flat.dim()
         # Batch last first (one copy), so that picking the cells copies contiguous runs.
         flat = flat.permute(d - 2, d - 1, *range(1, d - 2), 0).contiguous()
-        return flat.index_select(1, self.flat_index)
+        return _select(flat, 1, self.flat_index)
 
     def conv(
         self,
@@ -329,9 +330,9 @@ class _GridCells(nn.Module):
         # rows of a matrix, twice as fast as picking along the cells' dimension of (in, n, B).
         channel = torch.arange(width, device=self.neighbours.device)[:, None]
         rows = self.neighbours.flatten() + (n_cells + 1) * channel
-        taps = padded.view(width * (n_cells + 1), -1).index_select(0, rows.flatten())
+        taps = _select(padded.view(width * (n_cells + 1), -1), 0, rows.flatten())
         # As a matrix, (in, 7, n_cells, batch) is rows (in, tap), columns (cell, batch).
-        taps = taps.view(width * _HEX_TAPS, -1)
+        taps = taps.reshape(width * _HEX_TAPS, -1)  # a view, unless under vmap
         out = _linear(layer.cell_weight(channels), taps, layer.bias if bias else None)
         return out.view(-1, n_cells, *batch)
 
@@ -339,9 +340,17 @@ class _GridCells(nn.Module):
         """(n_cells, n_cells, out) the output at cell c of a 3x3 layer with ``kernel``
         (out, 3, 3) (one input channel, no bias), for a unit input at cell k, at [k, c]."""
         n = self.n_cells
-        out = kernel.new_zeros(n, n, kernel.shape[0])
-        out[self.tap_source, self.tap_cell] = kernel.reshape(len(kernel), 9).T[self.tap]
-        return out
+        taps = F.pad(kernel.reshape(len(kernel), 9), (0, 1))  # tap 9: zero, for no tap
+        return taps[:, self.pair_tap].T.reshape(n, n, len(kernel))
+
+
+def _select(x: torch.Tensor, dim: int, index: torch.Tensor) -> torch.Tensor:
+    """``x.index_select(dim, index)``; under ``torch.func.vmap`` (``agents.population``),
+    where index_select becomes a gather element by element (10x slower), an indexing that
+    copies whole rows."""
+    if torch._C._functorch.is_batchedtensor(x):
+        return x[(slice(None),) * dim + (index,)]
+    return x.index_select(dim, index)
 
 
 def _linear(weight: torch.Tensor, x: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:

@@ -72,10 +72,11 @@ class PiDDPG(DDPG):
         """K_refine for the running episode: min(i, K_max), i counted from 1 (Algorithm 3)."""
         return refine_steps(self.episode + 1, self.params["refine_steps_max"])
 
-    def _decide(self, history: torch.Tensor, record: bool) -> np.ndarray:
-        with torch.no_grad():
-            encoding = self.critic.encode(history)  # once per decision, reused by every step
-            action = self._actor_action(history, encoding)
+    def _decision(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The refined actions (B, n), with Q of the actor's (``q_actor``) and of the refined
+        ones (``q_refined``), (B,)."""
+        encoding = self.critic.encode(history)  # once per decision, reused by every step
+        action = self._actor_action(history, encoding)
         result = refine(
             self.critic.action_head(encoding),
             action,
@@ -83,11 +84,7 @@ class PiDDPG(DDPG):
             lr=self.params["refine_lr"],
             bound=self.params["refine_bound"],
         )
-        if record:
-            scale = self.params["reward_scale"]
-            self._stats["q_actor"].append(float(result.q_before[0]) / scale)
-            self._stats["q_refined"].append(float(result.q_after[0]) / scale)
-        return result.action[0].numpy()
+        return {"action": result.action, "q_actor": result.q_before, "q_refined": result.q_after}
 
     def end_episode(self) -> dict[str, float]:
         """DDPG's statistics plus ``q_refined``, the mean Q of the refined actions at the same

@@ -119,7 +119,7 @@ def refine(
         step = lr * dq
         if not project:
             step.mul_((pre > 0.0) & (pre < 1.0))
-        w.addcmul_(step, base)
+        w = torch.addcmul(w, step, base)  # (not addcmul_: vmap has no batching rule for it)
         b.add_(step)
         if project:  # back into [0, 1]: b absorbs the overshoot
             pre = torch.addcmul(b, w, base)
