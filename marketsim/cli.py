@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, NoReturn
 
 if TYPE_CHECKING:  # the runner imports the model; the CLI loads it only when a verb runs
     from marketsim.runner import RunInterrupted
+    from marketsim.scenario import Scenario
 
 EXIT_OK = 0
 EXIT_USAGE = 2  # argparse's code for bad input
@@ -73,6 +74,15 @@ def _positive(text: str) -> int:
     return _integer(text, 1)
 
 
+def _seeds(text: str) -> list[int]:
+    from marketsim.fields import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (verbs as subcommands: ``run``, ``evaluate``, ``calibrate``,
     ``synth-logs``, ``tournament``)."""
@@ -104,6 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--seed", type=_count, metavar="S", help="root seed (default: the scenario's seed)"
+    )
+    run.add_argument(
+        "--seeds",
+        type=_seeds,
+        metavar="LIST",
+        help="run on several seeds (0-4, or 0,3,7): one run folder per seed in --out DIR, "
+        "the learners of all seeds trained as one batched population, a report over seeds",
     )
     run.add_argument(
         "--out",
@@ -197,18 +214,24 @@ def _run(args: argparse.Namespace) -> int:
     # Imported here so `marketsim --help` and flag errors answer without loading the model.
     from marketsim.runner import RunDirError, RunInterrupted, check_run_dir, run_scenario
     from marketsim.scenario import ScenarioError, load_scenario
+    from marketsim.seeds import check_seeds_dir
 
     if args.scenario is None:
         _fail("the following arguments are required: SCENARIO (or --out DIR --resume)")
+    if args.seeds is not None and args.seed is not None:
+        _fail("--seed and --seeds exclude each other: --seeds gives every seed")
     if args.out is not None:
         try:  # before loading anything: refuse an occupied folder at once
-            check_run_dir(args.out)
+            check = check_seeds_dir if args.seeds is not None else check_run_dir
+            check(args.out)
         except RunDirError as err:
             _fail(f"{err} (to continue it: marketsim run --out {_quote(args.out)} --resume)")
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
         _fail(f"{args.scenario}: {err}" if err.field else str(err))
+    if args.seeds is not None:
+        return _run_seeds(args, scenario)
     try:
         run_dir = run_scenario(
             scenario,
@@ -227,12 +250,79 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _run_seeds(args: argparse.Namespace, scenario: Scenario) -> int:
+    from marketsim.runner import RunDirError, RunInterrupted
+    from marketsim.scenario import ScenarioError
+    from marketsim.seeds import run_seeds
+
+    try:
+        outcome = run_seeds(
+            scenario,
+            args.seeds,
+            episodes=args.episodes,
+            out_dir=args.out,
+            progress=not args.no_progress,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
+        )
+    except (RunDirError, ScenarioError, ValueError) as err:
+        _fail(str(err))
+    except RunInterrupted as stop:
+        return _interrupted(stop)
+    print(f"report: {outcome.out_dir / 'report.md'}")
+    return EXIT_OK
+
+
+def _resume_seeds(args: argparse.Namespace) -> int:
+    from marketsim.runner import ResumeError, RunInterrupted
+    from marketsim.scenario import ScenarioError
+    from marketsim.seeds import resume_seeds
+
+    if args.scenario is not None or args.seeds is not None or args.seed is not None:
+        _fail(
+            f"{args.out} is a run over seeds: resume it with --out DIR --resume alone "
+            "(its seeds and scenario are recorded)"
+        )
+    try:
+        outcome = resume_seeds(
+            args.out,
+            episodes=args.episodes,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
+            progress=not args.no_progress,
+        )
+    except ScenarioError as err:
+        _fail(str(err))
+    except (ResumeError, ValueError) as err:
+        _fail(str(err))
+    except RunInterrupted as stop:
+        return _interrupted(stop)
+    if outcome.was_complete:
+        print(
+            f"{outcome.out_dir} is complete: {outcome.episodes} episode(s) on each of "
+            f"{len(outcome.seeds)} seeds, checkpointed and evaluated; nothing to resume"
+        )
+        return EXIT_OK
+    print(
+        f"resumed {len(outcome.seeds)} seeds from their checkpoint after episode "
+        f"{outcome.resumed_from}: played {outcome.played} episode(s) each, "
+        f"{outcome.episodes} in all"
+    )
+    print(f"report: {outcome.out_dir / 'report.md'}")
+    return EXIT_OK
+
+
 def _resume(args: argparse.Namespace) -> int:
     from marketsim.runner import ResumeError, RunInterrupted, resume_run
     from marketsim.scenario import ScenarioError
+    from marketsim.seeds import is_seeds_dir
 
     if args.out is None:
         _fail("--resume needs --out DIR, the run folder to continue")
+    if is_seeds_dir(args.out):
+        return _resume_seeds(args)
+    if args.seeds is not None:
+        _fail(f"{args.out} is a single run, not a run over seeds: drop --seeds to resume it")
     try:
         outcome = resume_run(
             args.out,
@@ -268,7 +358,29 @@ def _resume(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from marketsim.evaluation import EvaluationError, evaluate_run
+    from marketsim.runfiles import ResumeError
     from marketsim.scenario import ScenarioError
+    from marketsim.seeds import evaluate_seeds, is_seeds_dir
+
+    if is_seeds_dir(args.run_dir):
+        if args.seed is not None:
+            _fail("--seed does not apply to a run over seeds: each seed evaluates on its own days")
+        try:
+            report = evaluate_seeds(
+                args.run_dir,
+                episodes=args.episodes,
+                progress=not args.no_progress,
+                threads=args.threads,
+            )
+        except ScenarioError as err:
+            _fail(str(err))
+        except (EvaluationError, ResumeError, ValueError) as err:
+            _fail(str(err))
+        except KeyboardInterrupt:
+            print("marketsim: evaluation interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        print(f"report: {report}")
+        return EXIT_OK
 
     try:
         path = evaluate_run(

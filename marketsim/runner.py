@@ -167,6 +167,25 @@ class EpisodeResult:
     actions: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
+@dataclasses.dataclass
+class Day:
+    """A day in play (``Runner.begin_day``).
+
+    Attributes:
+        episode: 0-based episode index.
+        seed: the seed the env was reset with.
+        obs: the live platforms' current observations.
+        log: the day's record so far.
+        live: the platforms still in the day (empty once it is over).
+    """
+
+    episode: int
+    seed: int
+    obs: dict[str, np.ndarray]
+    log: DayLog
+    live: list[str]
+
+
 class Runner:
     """Plays a scenario's episodes and writes them to a run folder.
 
@@ -337,9 +356,20 @@ class Runner:
 
     def play_episode(self, episode: int) -> EpisodeResult:
         """Play episode ``episode`` (0-based): learners explore and learn, the rest just act."""
-        env, scenario = self.env, self.scenario
-        learn = {p: cfg.learn for p, cfg in scenario.platforms.items()}
-        seed = episode_seed(scenario.seed, episode)
+        day = self.begin_day(episode)
+        while day.live:
+            moves = self.step_day(day, self.day_actions(day))
+            for p, move in moves.items():
+                # Algorithm 1: store the transition and run one update per interval.
+                day.log.add_stats(p, self.agents[p].observe(**move))
+        return self.end_day(day)
+
+    # The steps of ``play_episode``, which ``marketsim.seeds`` interleaves across seeds.
+
+    def begin_day(self, episode: int) -> Day:
+        """Reset the env with episode ``episode``'s seed and start every agent's day."""
+        env = self.env
+        seed = episode_seed(self.scenario.seed, episode)
         obs, _ = env.reset(seed=seed)
         for agent in self.agents.values():
             agent.begin_episode()
@@ -347,44 +377,62 @@ class Runner:
             list(env.possible_agents),
             int(env.horizon),
             env.grid.n_cells,
-            scenario.focal,
+            self.scenario.focal,
             tracked=self.learners,
         )
-        while env.agents:
-            live = list(env.agents)
-            actions = {p: self.agents[p].act(obs[p], explore=learn[p]) for p in live}
-            next_obs, rewards, terms, truncs, infos = env.step(actions)
-            for p in live:
-                if learn[p]:
-                    agent = self.agents[p]
-                    per_cell = (
-                        {"reward_by_cell": infos[p]["revenue_by_cell"]}
-                        if agent.uses_reward_by_cell
-                        else {}
-                    )
-                    # Algorithm 1: store the transition and run one update per interval.
-                    stats = agent.observe(
-                        obs[p],
-                        actions[p],
-                        float(rewards[p]),
-                        next_obs.get(p, obs[p]),  # the env may drop finished agents' obs
-                        bool(terms[p]),
-                        bool(truncs[p]),
-                        **per_cell,
-                    )
-                    log.add_stats(p, stats)
-            log.add_step(actions, rewards, infos)
-            obs = next_obs
+        return Day(episode, seed, obs, log, list(env.agents))
 
+    def day_actions(
+        self, day: Day, given: dict[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Every live platform's action: ``given`` ones as they are, the others from their
+        agents (learners exploring)."""
+        given = given or {}
+        platforms = self.scenario.platforms
+        return {
+            p: given[p]
+            if p in given
+            else self.agents[p].act(day.obs[p], explore=platforms[p].learn)
+            for p in day.live
+        }
+
+    def step_day(self, day: Day, actions: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+        """One ``env.step`` with ``actions``, logged; returns each learning platform's
+        transition as the keyword arguments of its ``observe``."""
+        next_obs, rewards, terms, truncs, infos = self.env.step(actions)
+        moves = {}
+        for p in day.live:
+            if not self.scenario.platforms[p].learn:
+                continue
+            move = {
+                "obs": day.obs[p],
+                "action": actions[p],
+                "reward": float(rewards[p]),
+                "next_obs": next_obs.get(p, day.obs[p]),  # the env may drop finished agents' obs
+                "terminated": bool(terms[p]),
+                "truncated": bool(truncs[p]),
+            }
+            if self.agents[p].uses_reward_by_cell:
+                move["reward_by_cell"] = infos[p]["revenue_by_cell"]
+            moves[p] = move
+        day.log.add_step(actions, rewards, infos)
+        day.obs = next_obs
+        day.live = list(self.env.agents)
+        return moves
+
+    def end_day(self, day: Day) -> EpisodeResult:
+        """The day's rows (with the always-accept reference of learning runs), each agent's
+        end of episode."""
+        env, scenario, episode = self.env, self.scenario, day.episode
         reference = self.play_reference(episode) if self.learners else {}
         rows = []
-        for p, row in zip(env.possible_agents, log.day_rows(), strict=True):
+        for p, row in zip(env.possible_agents, day.log.day_rows(), strict=True):
             cfg = scenario.platforms[p]
             head = {"episode": episode, "platform": p, "agent": cfg.agent, "learn": cfg.learn}
-            row = {**head, "env_seed": seed, **row}
+            row = {**head, "env_seed": day.seed, **row}
             if cfg.learn:
                 row[REFERENCE_COLUMN] = reference[p]
-            stats = log.mean_stats(p)
+            stats = day.log.mean_stats(p)
             stats.update(self.agents[p].end_episode() or {})
             for key, value in stats.items():
                 # An agent's statistic never overwrites a market or runner column.
@@ -393,10 +441,10 @@ class Runner:
             rows.append(row)
         return EpisodeResult(
             episode=episode,
-            env_seed=seed,
+            env_seed=day.seed,
             rows=rows,
-            traces=log.traces(),
-            actions=dict(log.actions),
+            traces=day.log.traces(),
+            actions=dict(day.log.actions),
         )
 
     def play_reference(self, episode: int) -> dict[str, float]:
@@ -483,7 +531,7 @@ class Runner:
         )
         revenues: list[float] = []
         # tqdm.write keeps the bar intact; stderr, where the bar and the final message go.
-        stop = _StopRequests(self.handle_signals, notice=lambda m: tqdm.write(m, file=sys.stderr))
+        stop = StopRequests(self.handle_signals, notice=lambda m: tqdm.write(m, file=sys.stderr))
         try:
             with stop:
                 for episode in range(start, start + episodes):
@@ -514,7 +562,7 @@ class Runner:
         return self.run_dir
 
 
-class _StopRequests:
+class StopRequests:
     """SIGINT / SIGTERM handling of a run: the first signal asks the loop to stop after the
     episode in flight (``requested``); a second raises KeyboardInterrupt at once.
 
@@ -530,7 +578,7 @@ class _StopRequests:
         self.requested: int | None = None
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> _StopRequests:
+    def __enter__(self) -> StopRequests:
         if self.enabled:
             for sig in self.SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._handle)
@@ -589,7 +637,7 @@ def run_scenario(
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    scenario = _with_overrides(scenario, episodes=episodes, seed=seed, every=checkpoint_every)
+    scenario = with_overrides(scenario, episodes=episodes, seed=seed, every=checkpoint_every)
     run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
 
     runner = Runner(scenario, run_dir, progress=progress, threads=threads)
@@ -670,7 +718,7 @@ def resume_run(
             f"--episodes {total}: the run already has {checkpoint.episodes} checkpointed "
             "episode(s); give at least that many"
         )
-    scenario = _with_overrides(recorded, episodes=total, seed=None, every=checkpoint_every)
+    scenario = with_overrides(recorded, episodes=total, seed=None, every=checkpoint_every)
     wants_evaluation = evaluate and bool(scenario.learners) and scenario.evaluation.episodes > 0
     evaluated = evaluated_checkpoint(run_dir) == checkpoint.episodes
     if total == checkpoint.episodes and (evaluated or not wants_evaluation):
@@ -689,7 +737,7 @@ def resume_run(
     )
 
 
-def _with_overrides(
+def with_overrides(
     scenario: Scenario, *, episodes: int | None, seed: int | None, every: int | None
 ) -> Scenario:
     training = scenario.training

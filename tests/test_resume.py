@@ -21,7 +21,7 @@ import yaml
 import agents
 from marketsim.checkpoints import list_checkpoints, newest_checkpoint
 from marketsim.runfiles import REFERENCE_COLUMN
-from marketsim.runner import _StopRequests, run_scenario
+from marketsim.runner import StopRequests, run_scenario
 from marketsim.scenario import load_scenario
 
 ROOT = Path(__file__).parents[1]
@@ -366,7 +366,7 @@ def test_bad_resumes_are_one_line_errors(workdir: Path, reference: Path, tmp_pat
 
 def test_a_second_signal_stops_at_once() -> None:
     notices: list[str] = []
-    stop = _StopRequests(enabled=False, notice=notices.append)
+    stop = StopRequests(enabled=False, notice=notices.append)
     stop._handle(2, None)  # the first asks the loop to stop after the episode in flight
     assert stop.requested == 2 and "Ctrl-C again" in notices[0]
     with pytest.raises(KeyboardInterrupt):

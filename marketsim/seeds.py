@@ -1,0 +1,663 @@
+"""Runs over several seeds: one run folder per seed, the learners trained as populations.
+
+``marketsim run SCENARIO --seeds 0-4 --out DIR`` writes::
+
+    DIR/seeds.json      the seeds and the scenario's name (written first; marks the folder)
+    DIR/seed-0/ ...     one ordinary run folder per seed (``marketsim.runner``), the
+                        scenario with ``seed: k``: resumable, evaluable and reported on its own
+    DIR/report.md       per-seed results, the mean over seeds with its 95% interval, the count
+    DIR/curves.png      of seeds above always-accept, and the learning curves over seeds
+
+Every seed's day is played in lockstep with the others' (``Runner.begin_day``, ``step_day``,
+``end_day``): per interval, each learning platform's learners of all the seeds act and learn
+as one ``agents.population.Population`` (one batched computation), the other platforms act
+on their own. A seed's run is thus the run ``marketsim run SCENARIO --seed k`` makes, except
+that its learner's arithmetic is batched with the other seeds' (equal up to float rounding).
+
+Checkpoints are each seed's own (``checkpoints/`` in its folder), written for all seeds at the
+same episodes; ``resume_seeds`` continues every seed from the newest checkpoint they all hold
+(two are kept, so a kill while the seeds' checkpoints were being written loses at most the
+newest), and a resumed population equals the uninterrupted one bit for bit. Signals as in a
+single run: the first SIGINT / SIGTERM finishes the day in flight and checkpoints every seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import statistics
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from marketsim.checkpoints import list_checkpoints
+from marketsim.files import write_text_atomic
+from marketsim.runfiles import CONFIG_FILE, METRICS_FILE, REFERENCE_COLUMN, ResumeError
+from marketsim.runner import (
+    RunInterrupted,
+    Runner,
+    StopRequests,
+    check_run_dir,
+    default_run_dir,
+    evaluated_checkpoint,
+    with_overrides,
+)
+from marketsim.scenario import Scenario, load_scenario
+from marketsim.stats import t_quantile
+
+SEEDS_FILE = "seeds.json"
+SEEDS_VERSION = 1
+REPORT_FILE = "report.md"
+CURVES_FILE = "curves.png"
+
+
+def seed_dir(out: str | Path, seed: int) -> Path:
+    """The run folder of seed ``seed`` in a seeds folder."""
+    return Path(out) / f"seed-{seed}"
+
+
+def is_seeds_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a folder of runs over several seeds (it holds ``seeds.json``)."""
+    return (Path(path) / SEEDS_FILE).is_file()
+
+
+def read_seeds(out: str | Path) -> list[int]:
+    """The seeds of a seeds folder.
+
+    Raises:
+        ResumeError: no readable ``seeds.json``.
+    """
+    path = Path(out) / SEEDS_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        seeds = [int(s) for s in data["seeds"]]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ResumeError(f"{path}: not a readable list of seeds ({err})") from None
+    if data.get("version") != SEEDS_VERSION or not seeds:
+        raise ResumeError(f"{path}: unsupported version {data.get('version')!r} or no seeds")
+    return seeds
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedsOutcome:
+    """What ``run_seeds`` or ``resume_seeds`` did.
+
+    Attributes:
+        out_dir: the seeds folder.
+        seeds: its seeds.
+        resumed_from: episodes of the checkpoint every seed continued from (0: a new run).
+        episodes: episodes each seed's run now has.
+        played: episodes played by this call, per seed.
+        was_complete: nothing was left to play or evaluate.
+    """
+
+    out_dir: Path
+    seeds: list[int]
+    resumed_from: int
+    episodes: int
+    played: int
+    was_complete: bool = False
+
+
+class _Solo:
+    """Learners of one platform that cannot form a population, each acting on its own,
+    behind the population's interface."""
+
+    def __init__(self, members: Sequence[Any]) -> None:
+        self.members = list(members)
+
+    def act(self, observations: Sequence[np.ndarray], explore: bool = False) -> list[np.ndarray]:
+        return [m.act(o, explore=explore) for m, o in zip(self.members, observations, strict=True)]
+
+    def observe(self, transitions: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
+        return [m.observe(**t) for m, t in zip(self.members, transitions, strict=True)]
+
+    def sync_members(self) -> None:
+        pass
+
+
+def _group(members: Sequence[Any]) -> Any:
+    """A population of ``members`` if they are learners of one batched kind, else ``_Solo``."""
+    from agents.ddpg import DDPG
+    from agents.population import Population
+
+    if all(isinstance(m, DDPG) for m in members):
+        return Population(members)
+    return _Solo(members)
+
+
+class SeedRuns:
+    """The seeds' runners, played in lockstep with one population per learning platform.
+
+    Args:
+        scenario: the scenario (its own seed is replaced by each seed).
+        seeds: the seeds, at least one.
+        out_dir: the seeds folder.
+        progress: show one progress bar over the episodes.
+        threads: torch threads (default: ``runner.DEFAULT_THREADS``, or the checkpoints').
+        checkpoint_every: episodes between checkpoints (default: the scenario's).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        seeds: Sequence[int],
+        out_dir: str | Path,
+        *,
+        progress: bool = True,
+        threads: int | None = None,
+        checkpoint_every: int | None = None,
+    ) -> None:
+        if not seeds:
+            raise ValueError("a run over seeds needs at least one seed")
+        self.scenario = scenario
+        self.seeds = list(seeds)
+        self.out_dir = Path(out_dir)
+        self.progress = progress
+        self.runners = [
+            Runner(
+                dataclasses.replace(scenario, seed=seed),
+                seed_dir(out_dir, seed),
+                progress=False,
+                threads=threads,
+                checkpoint_every=checkpoint_every,
+                handle_signals=False,  # the seeds' loop handles them, once for all
+            )
+            for seed in self.seeds
+        ]
+        self.groups: dict[str, Any] = {}
+
+    @property
+    def episodes_done(self) -> int:
+        return self.runners[0].episodes_done
+
+    def prepare(self) -> None:
+        """Create the seeds folder, every seed's run folder, env and agents."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        data = {"version": SEEDS_VERSION, "seeds": self.seeds, "scenario": self.scenario.name}
+        write_text_atomic(self.out_dir / SEEDS_FILE, json.dumps(data, indent=2) + "\n")
+        for runner in self.runners:
+            runner.prepare()
+        self._group()
+
+    def restore(self, episodes: int) -> None:
+        """Every seed from its checkpoint after ``episodes`` episodes."""
+        for runner in self.runners:
+            found = {c.episodes: c for c in list_checkpoints(runner.run_dir)}
+            runner.restore(found[episodes])
+        self._group()
+
+    def _group(self) -> None:
+        for p in self.scenario.learners:
+            self.groups[p] = _group([runner.agents[p] for runner in self.runners])
+
+    def play_episode(self, episode: int) -> list[float]:
+        """Play episode ``episode`` on every seed, in lockstep, and record it; returns the
+        focal platform's revenue per seed."""
+        runners = self.runners
+        days = [runner.begin_day(episode) for runner in runners]
+        while days[0].live:
+            if any(day.live != days[0].live for day in days):
+                raise RuntimeError(f"the seeds' days fell out of step in episode {episode}")
+            given: list[dict[str, np.ndarray]] = [{} for _ in runners]
+            for p, group in self.groups.items():
+                if p in days[0].live:
+                    actions = group.act([day.obs[p] for day in days], explore=True)
+                    for chosen, action in zip(given, actions, strict=True):
+                        chosen[p] = action
+            moves = [
+                runner.step_day(day, runner.day_actions(day, chosen))
+                for runner, day, chosen in zip(runners, days, given, strict=True)
+            ]
+            for p, group in self.groups.items():
+                if p in moves[0]:
+                    stats = group.observe([move[p] for move in moves])
+                    for day, member_stats in zip(days, stats, strict=True):
+                        day.log.add_stats(p, member_stats)
+        revenues = []
+        for runner, day in zip(runners, days, strict=True):
+            result = runner.end_day(day)
+            runner.record(result)
+            focal = self.scenario.focal
+            revenues.append(next(r["revenue"] for r in result.rows if r["platform"] == focal))
+        return revenues
+
+    def checkpoint(self) -> None:
+        for group in self.groups.values():
+            group.sync_members()
+        for runner in self.runners:
+            runner.checkpoint()
+
+    @property
+    def last_checkpoint(self) -> int | None:
+        return self.runners[-1].last_checkpoint  # the last seed's is written last
+
+    def run(self, episodes: int) -> None:
+        """Play ``episodes`` more episodes on every seed, checkpointing as a run does.
+
+        Raises:
+            RunInterrupted: on SIGINT / SIGTERM (``run_dir`` is the seeds folder).
+        """
+        start = self.episodes_done
+        focal = self.scenario.focal
+        bar = tqdm(
+            total=start + episodes,
+            initial=start,
+            desc=f"{self.scenario.name} x {len(self.seeds)} seeds",
+            unit="episode",
+            disable=not self.progress,
+            dynamic_ncols=True,
+        )
+        stop = StopRequests(True, notice=lambda m: tqdm.write(m, file=sys.stderr))
+        every = self.runners[0].checkpoint_every
+        try:
+            with stop:
+                for episode in range(start, start + episodes):
+                    revenue = statistics.fmean(self.play_episode(episode))
+                    bar.set_postfix_str(f"{focal} revenue {revenue:.1f} (mean over seeds)")
+                    bar.update()
+                    if stop.requested or (every and self.episodes_done % every == 0):
+                        self.checkpoint()
+                    if stop.requested:
+                        raise RunInterrupted(self.out_dir, self.episodes_done, self.last_checkpoint)
+                if self.last_checkpoint != self.episodes_done:
+                    self.checkpoint()  # the end of the run
+                if stop.requested:
+                    raise RunInterrupted(self.out_dir, self.episodes_done, self.last_checkpoint)
+        except RunInterrupted:
+            raise
+        except KeyboardInterrupt:
+            raise RunInterrupted(self.out_dir, self.episodes_done, self.last_checkpoint) from None
+        finally:
+            bar.close()
+
+
+def run_seeds(
+    scenario: Scenario | str | Path,
+    seeds: Sequence[int],
+    *,
+    episodes: int | None = None,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    report: bool = True,
+    checkpoint_every: int | None = None,
+    threads: int | None = None,
+    evaluate: bool = True,
+) -> SeedsOutcome:
+    """Run a scenario on every seed of ``seeds``, its learners trained as populations.
+
+    Arguments as ``runner.run_scenario``. Returns the outcome; the seeds folder holds one run
+    folder per seed and ``report.md``.
+
+    Raises:
+        ScenarioError, RunDirError, RunInterrupted: as ``run_scenario``.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    scenario = with_overrides(scenario, episodes=episodes, seed=None, every=checkpoint_every)
+    out = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
+    check_seeds_dir(out)
+    runs = SeedRuns(scenario, seeds, out, progress=progress, threads=threads)
+    runs.prepare()
+    _play(runs, scenario.training.episodes, report=report)
+    _conclude(runs, report=report, evaluate=evaluate)
+    return SeedsOutcome(out, list(seeds), 0, scenario.training.episodes, scenario.training.episodes)
+
+
+def resume_seeds(
+    out_dir: str | Path,
+    *,
+    episodes: int | None = None,
+    checkpoint_every: int | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    report: bool = True,
+    evaluate: bool = True,
+) -> SeedsOutcome:
+    """Continue every seed of a seeds folder from the newest checkpoint they all hold.
+
+    Raises:
+        ResumeError: not a seeds folder, a seed without its run, no common checkpoint, the
+            seeds' scenarios differing in more than the seed, or a budget below what is done.
+        RunInterrupted: on SIGINT / SIGTERM.
+    """
+    out = Path(out_dir)
+    seeds = read_seeds(out)
+    scenarios = []
+    for seed in seeds:
+        config = seed_dir(out, seed) / CONFIG_FILE
+        if not config.is_file():
+            raise ResumeError(f"{seed_dir(out, seed)} holds no run to resume (no {CONFIG_FILE})")
+        scenarios.append(load_scenario(config))
+    first = scenarios[0]
+    for seed, other in zip(seeds, scenarios, strict=True):
+        if other.seed != seed or dataclasses.replace(other, seed=first.seed) != first:
+            raise ResumeError(
+                f"{seed_dir(out, seed) / CONFIG_FILE}: not the scenario of the other seeds "
+                f"with seed {seed}"
+            )
+    held = [{c.episodes for c in list_checkpoints(seed_dir(out, s))} for s in seeds]
+    common = set.intersection(*held)
+    if not common:
+        raise ResumeError(
+            f"no checkpoint common to every seed in {out} to resume from (the run stopped "
+            "before its first one); start it again in a new folder"
+        )
+    at = max(common)
+    total = first.training.episodes if episodes is None else episodes
+    if isinstance(total, bool) or not isinstance(total, int) or total < at:
+        raise ResumeError(
+            f"--episodes {total}: the seeds already have {at} checkpointed episode(s); give at "
+            "least that many"
+        )
+    scenario = with_overrides(first, episodes=total, seed=None, every=checkpoint_every)
+    wants_evaluation = evaluate and bool(scenario.learners) and scenario.evaluation.episodes > 0
+    evaluated = all(evaluated_checkpoint(seed_dir(out, s)) == at for s in seeds)
+    if total == at and (evaluated or not wants_evaluation):
+        if report and not (out / REPORT_FILE).exists():
+            write_seeds_report(out)
+        return SeedsOutcome(out, seeds, at, total, 0, was_complete=True)
+    runs = SeedRuns(scenario, seeds, out, progress=progress, threads=threads)
+    for runner in runs.runners:
+        if runner.scenario != load_scenario(runner.run_dir / CONFIG_FILE):
+            from marketsim.runfiles import write_config
+
+            write_config(runner.run_dir, runner.scenario)
+    runs.restore(at)
+    _play(runs, total - at, report=report)
+    _conclude(runs, report=report, evaluate=evaluate)
+    return SeedsOutcome(out, seeds, at, total, total - at)
+
+
+def check_seeds_dir(path: Path) -> None:
+    """Refuse a folder that already holds a run over seeds, or a run."""
+    if (path / SEEDS_FILE).exists():
+        from marketsim.runner import RunDirError
+
+        raise RunDirError(
+            f"{path} already holds a run over seeds ({SEEDS_FILE}); choose another output "
+            "folder, nothing was changed"
+        )
+    check_run_dir(path)
+
+
+def _play(runs: SeedRuns, episodes: int, *, report: bool) -> None:
+    try:
+        runs.run(episodes)
+    except RunInterrupted:
+        if report and runs.episodes_done:
+            _reports(runs)
+        raise
+
+
+def _conclude(runs: SeedRuns, *, report: bool, evaluate: bool) -> None:
+    """Each seed's greedy evaluation (learning runs), then the seeds' reports."""
+    scenario = runs.scenario
+    if evaluate and scenario.learners and scenario.evaluation.episodes > 0:
+        from marketsim.evaluation import evaluate_run
+
+        for runner in runs.runners:
+            if evaluated_checkpoint(runner.run_dir) == runner.last_checkpoint:
+                continue
+            try:
+                evaluate_run(
+                    runner.run_dir, episodes=scenario.evaluation.episodes, progress=runs.progress
+                )
+            except KeyboardInterrupt:
+                if report:
+                    _reports(runs)
+                raise RunInterrupted(
+                    runs.out_dir, runs.episodes_done, runs.last_checkpoint, "evaluation"
+                ) from None
+    if report:
+        _reports(runs)
+
+
+def _reports(runs: SeedRuns) -> None:
+    from marketsim.report import write_report
+
+    for runner in runs.runners:
+        if runner.episodes_done:
+            write_report(runner.run_dir)
+    write_seeds_report(runs.out_dir)
+
+
+def evaluate_seeds(
+    out_dir: str | Path,
+    *,
+    episodes: int | None = None,
+    progress: bool = True,
+    threads: int | None = None,
+) -> Path:
+    """``marketsim evaluate`` on a seeds folder: every seed's run, then the seeds' report.
+
+    Returns:
+        The path of the seeds' ``report.md``.
+    """
+    from marketsim.evaluation import evaluate_run
+    from marketsim.report import write_report
+
+    out = Path(out_dir)
+    for seed in read_seeds(out):
+        evaluate_run(seed_dir(out, seed), episodes=episodes, progress=progress, threads=threads)
+        write_report(seed_dir(out, seed))
+    return write_seeds_report(out)
+
+
+# --- the report over seeds ---------------------------------------------------------------
+
+
+def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
+    """The mean and its 95% t interval (NaN bounds for fewer than two values)."""
+    mean = statistics.fmean(values)
+    if len(values) < 2:
+        return mean, math.nan, math.nan
+    half = t_quantile(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
+    return mean, mean - half, mean + half
+
+
+def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
+    """A seed's greedy evaluation: the trained policy and threshold against always-accept in
+    the first learning seat (``evaluation.csv``)."""
+    from marketsim.evaluation import BASELINE, read_evaluation, summarize
+
+    rows = read_evaluation(run_dir)
+    seat = rows[0]["seat"]
+    by_policy = {s.policy: s for s in summarize(rows) if s.seat == seat}
+    base = by_policy[BASELINE]
+    base_days = sorted(
+        (r for r in rows if r["seat"] == seat and r["policy"] == BASELINE), key=lambda r: r["day"]
+    )
+    row: dict[str, Any] = {
+        "seed": seed,
+        "seat": seat,
+        "days": base.days,
+        "always_accept": base.mean_revenue,
+        "env_seeds": [int(r["env_seed"]) for r in base_days],
+        "always_accept_days": [float(r["revenue"]) for r in base_days],
+        "refiner_positive": refiner_positive(run_dir, seat),
+    }
+    for label in ("trained", "threshold"):
+        vs = by_policy[label].vs_baseline
+        row[label] = {
+            "gain": vs.mean,
+            "pct": 100 * vs.mean / base.mean_revenue,
+            "low_pct": 100 * vs.low / base.mean_revenue,
+            "high_pct": 100 * vs.high / base.mean_revenue,
+            "wins": vs.wins,
+            "match_rate": by_policy[label].match_rate,
+        }
+    return row
+
+
+def refiner_positive(run_dir: Path, seat: str) -> float | None:
+    """Share of training episodes whose mean refined Q beat the actor's (pi-DDPG's
+    ``q_refined > q_actor`` in ``metrics.csv``); None for a learner without a refiner."""
+    pairs = [(r.get("q_actor"), r.get("q_refined")) for r in _metrics(run_dir, seat)]
+    pairs = [(float(a), float(b)) for a, b in pairs if a and b]
+    if not pairs:
+        return None
+    return sum(b > a for a, b in pairs) / len(pairs)
+
+
+def seeds_table(rows: list[dict[str, Any]], title: str) -> tuple[str, dict[str, Any]]:
+    """A Markdown table of ``seed_row``s (with a ``reference`` column where every row has
+    one) and the summary over seeds: mean gain, its 95% interval, seeds above always-accept."""
+    has_ref = all("reference" in r for r in rows)
+    head = (
+        "| seed | trained vs always_accept | 95% CI | days won | match rate | threshold "
+        "| refiner gain > 0 |"
+    )
+    rule = "|---:|---:|---|---:|---:|---:|---:|"
+    if has_ref:
+        head += " per-cell reference | trained - reference |"
+        rule += "---:|---:|"
+    lines = [f"### {title}", "", head, rule]
+    for r in rows:
+        t = r["trained"]
+        share = r["refiner_positive"]
+        refiner = "-" if share is None else f"{100 * share:.0f}%"
+        interval = (
+            f"[{t['low_pct']:+.2f}%, {t['high_pct']:+.2f}%]"
+            if math.isfinite(t["low_pct"])
+            else "- (one day)"
+        )
+        line = (
+            f"| {r['seed']} | {t['gain']:+.1f} ({t['pct']:+.2f}%) | "
+            f"{interval} | {t['wins']}/{r['days']} | "
+            f"{100 * t['match_rate']:.1f}% | {r['threshold']['pct']:+.2f}% | "
+            f"{refiner} |"
+        )
+        if has_ref:
+            gap = t["pct"] - r["reference"]["pct"]
+            line += f" {r['reference']['pct']:+.2f}% | {gap:+.2f} points |"
+        lines.append(line)
+    summary: dict[str, Any] = {}
+    for label in ("trained", "threshold", *(["reference"] if has_ref else [])):
+        mean, lo, hi = mean_interval([r[label]["pct"] for r in rows])
+        summary[label] = {
+            "mean_pct": mean,
+            "low_pct": lo,
+            "high_pct": hi,
+            "seeds_above": sum(r[label]["gain"] > 0 for r in rows),
+        }
+    s = summary["trained"]
+    interval = (
+        f"95% CI {s['low_pct']:+.2f}% to {s['high_pct']:+.2f}%"
+        if len(rows) > 1
+        else "one seed: no interval"
+    )
+    lines += [
+        "",
+        f"Over {len(rows)} seed(s): trained **{s['mean_pct']:+.2f}%** ({interval}), above "
+        f"always-accept on **{s['seeds_above']} of {len(rows)}** seeds; threshold "
+        f"{summary['threshold']['mean_pct']:+.2f}%"
+        + (
+            f"; per-cell reference {summary['reference']['mean_pct']:+.2f}% on the same days "
+            f"(trained - reference: {s['mean_pct'] - summary['reference']['mean_pct']:+.2f} "
+            "points)."
+            if has_ref
+            else "."
+        ),
+    ]
+    return "\n".join(lines) + "\n", summary
+
+
+def learning_curves(out_dir: str | Path) -> dict[str, np.ndarray] | None:
+    """Per seed and episode, the focal learner's gain over always-accept on the same day, in
+    percent: ``{"episodes": (E,), "gain": (seeds, E)}`` over the episodes every seed has
+    finished; None without a learning focal platform."""
+    out = Path(out_dir)
+    curves = []
+    for seed in read_seeds(out):
+        run = seed_dir(out, seed)
+        config = load_scenario(run / CONFIG_FILE)
+        if not config.platforms[config.focal].learn:
+            return None
+        rows = _metrics(run, config.focal)
+        curves.append([100 * (float(r["revenue"]) / float(r[REFERENCE_COLUMN]) - 1) for r in rows])
+    length = min(len(c) for c in curves)
+    if length == 0:
+        return None
+    return {
+        "episodes": np.arange(1, length + 1),
+        "gain": np.array([c[:length] for c in curves]),
+    }
+
+
+def write_seeds_report(out_dir: str | Path) -> Path:
+    """Write the seeds folder's ``report.md`` (and ``curves.png``).
+
+    Returns:
+        The path of ``report.md``.
+    """
+    out = Path(out_dir)
+    seeds = read_seeds(out)
+    first = load_scenario(seed_dir(out, seeds[0]) / CONFIG_FILE)
+    lines = [f"# Runs over {len(seeds)} seeds: {first.name}", ""]
+    lines += [
+        f"Seeds {', '.join(map(str, seeds))}; each seed's run folder is `seed-<k>/`, with its "
+        "own report. The learners of all seeds trained as one batched population per "
+        "learning platform.",
+        "",
+    ]
+    from marketsim.evaluation import read_evaluation
+
+    evaluated = [s for s in seeds if read_evaluation(seed_dir(out, s))]
+    if evaluated:
+        rows = [seed_row(seed_dir(out, s), s) for s in evaluated]
+        title = f"Greedy evaluation of {rows[0]['seat']} against always-accept"
+        text, _ = seeds_table(rows, title)
+        lines += [text]
+        if len(evaluated) < len(seeds):
+            missing = ", ".join(str(s) for s in seeds if s not in evaluated)
+            lines += [f"Not evaluated yet: seed(s) {missing}.", ""]
+    curves = learning_curves(out)
+    if curves is not None:
+        _plot_curves(curves, out / CURVES_FILE, first.focal)
+        gain = curves["gain"]
+        last = gain[:, -max(1, gain.shape[1] // 10) :].mean(axis=1)
+        mean, lo, hi = mean_interval(list(last))
+        lines += [
+            "## Learning curves",
+            "",
+            f"![{first.focal}'s gain over always-accept on each training day]({CURVES_FILE})",
+            "",
+            f"Training days (with exploration) of {first.focal} against always-accept on the "
+            "same day: the mean over seeds with the 25-75% band. Over the last tenth of "
+            f"training ({gain.shape[1] - gain.shape[1] * 9 // 10} day(s)): "
+            f"{mean:+.2f}% on average"
+            + (f" (95% CI {lo:+.2f}% to {hi:+.2f}% over seeds)" if len(last) > 1 else "")
+            + ".",
+            "",
+        ]
+    write_text_atomic(out / REPORT_FILE, "\n".join(lines))
+    return out / REPORT_FILE
+
+
+def _plot_curves(curves: dict[str, np.ndarray], path: Path, focal: str) -> None:
+    from marketsim.plots import new_figure, save_figure
+
+    episodes, gain = curves["episodes"], curves["gain"]
+    fig = new_figure(8.0, 4.5)
+    ax = fig.subplots()
+    low, high = np.percentile(gain, [25, 75], axis=0)
+    ax.fill_between(episodes, low, high, alpha=0.3, label="25-75% of seeds")
+    ax.plot(episodes, gain.mean(axis=0), label=f"mean over {len(gain)} seeds")
+    ax.axhline(0.0, color="black", linewidth=0.8)
+    ax.set_xlabel("training episode (day)")
+    ax.set_ylabel(f"{focal}: revenue vs always-accept (%)")
+    ax.legend()
+    save_figure(fig, path)
+
+
+def _metrics(run_dir: Path, platform: str) -> list[dict[str, str]]:
+    import csv
+
+    with open(run_dir / METRICS_FILE, newline="", encoding="utf-8") as fh:
+        return [r for r in csv.DictReader(fh) if r["platform"] == platform]
