@@ -17,7 +17,9 @@ achieved.
 most CPU time over one repetition, from ``torch.profiler`` (which slows them somewhat).
 
 Usage: ``.venv/bin/python benchmarks/bench_train.py [--intervals 40] [--repeats 5]
-[--threads 2] [--separate-encoders] [--hidden-channels H] [--batch-size N] [--profile]``
+[--threads 2] [--separate-encoders] [--hidden-channels H] [--batch-size N] [--profile]``;
+``--population 1,2,5,10,20 [--repeats 3]`` times populations of learners instead
+(``benchmarks/bench_population.py``).
 """
 
 from __future__ import annotations
@@ -145,7 +147,22 @@ def main() -> None:
     parser.add_argument(
         "--profile", action="store_true", help="print pi-DDPG's most expensive operations"
     )
+    parser.add_argument(
+        "--population",
+        metavar="SIZES",
+        help="instead: member-intervals per second of populations of these sizes (e.g. "
+        "1,2,5,10,20) against solo runs (benchmarks/bench_population.py); with --profile, "
+        "where the largest population's interval goes",
+    )
     args = parser.parse_args()
+    if args.population:
+        import bench_population
+
+        sizes = [int(p) for p in args.population.split(",")]
+        intervals = args.intervals if args.intervals != 40 else 20
+        profile = max(sizes) if args.profile else None
+        bench_population.compare(sizes, args.repeats, intervals, profile)
+        return
     torch.set_num_threads(args.threads)
 
     obs_space, act_space, layout, pool = market_like()
