@@ -146,3 +146,30 @@ def test_bad_runs_over_seeds_are_one_line_errors(workdir: Path, reference: Path)
     assert_one_line_error(taken, "already holds a run over seeds")
     given = marketsim("run", "tiny_learning.yaml", "--out", reference, "--resume", cwd=workdir)
     assert_one_line_error(given, "run over seeds", "--resume alone")
+
+
+def test_ctrl_c_finishes_the_day_on_every_seed_checkpoints_and_resumes(workdir: Path):
+    out = workdir / "interrupted"
+    args = ("run", "tiny_learning.yaml", "--seeds", SEEDS, "--episodes", 100_000)
+    proc = start(
+        *args, "--checkpoint-every", 0, "--out", out, "--threads", 1, "--no-progress", cwd=workdir
+    )
+    metrics = out / "seed-1" / "metrics.csv"
+    wait_for(lambda: metrics.exists() and len(metrics.read_text().splitlines()) > 5, proc, "rows")
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    last = stderr.strip().splitlines()[-1]
+    assert f"resume with: marketsim run --out {out} --resume" in last
+    done = {len(revenues(out / f"seed-{s}")) for s in (0, 1)}
+    assert len(done) == 1  # both seeds finished the same days
+    (episodes,) = done
+    for seed in (0, 1):
+        assert [c.episodes for c in list_checkpoints(out / f"seed-{seed}")][-1] == episodes
+    assert (out / "report.md").is_file()
+    more = marketsim(
+        "run", "--out", out, "--resume", "--episodes", episodes + 1, "--no-progress", cwd=workdir
+    )
+    assert more.returncode == 0, more.stderr
+    assert {len(revenues(out / f"seed-{s}")) for s in (0, 1)} == {episodes + 1}
