@@ -60,7 +60,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from marketsim.grid import HEX_KERNEL_MASK
+from marketsim.core.grid import HEX_KERNEL_MASK
 
 # Channels of the market observation that are not counts (already in [-1, 1] or {0, 1}).
 UNSCALED_CHANNELS = frozenset({"last_action", "time_sin", "time_cos", "mask"})

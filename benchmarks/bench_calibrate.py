@@ -45,7 +45,7 @@ print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_mb,
 
 
 def generate(folder: Path, scale: float) -> tuple[Path, Path]:
-    from marketsim.profiles import SPARSE_PARAMS, synthetic_profile
+    from marketsim.core.profiles import SPARSE_PARAMS, synthetic_profile
     from marketsim.synthlogs import synth_logs
 
     orders, drivers = folder / "orders.csv", folder / "drivers.csv"

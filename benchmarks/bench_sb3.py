@@ -43,7 +43,8 @@ sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
 from marketsim import fields  # noqa: E402
-from marketsim.evaluation import BASELINE, play_greedy_day  # noqa: E402
+from marketsim.evaluation import BASELINE  # noqa: E402
+from marketsim.rollout import play_greedy_day  # noqa: E402
 from marketsim.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
 from marketsim.single import SingleAgentMarketEnv  # noqa: E402
 from marketsim.stats import paired_difference, t_quantile  # noqa: E402

@@ -37,8 +37,8 @@ from torch.utils.flop_counter import FlopCounterMode
 
 import agents
 from agents.base import ObservationLayout
+from marketsim.core.grid import HexGrid
 from marketsim.env import OBSERVATION_CHANNELS
-from marketsim.grid import HexGrid
 
 CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 PREFILL = 1_000  # transitions in the buffer before timing (sampling cost barely depends on it)

@@ -1,13 +1,13 @@
 """marketsim: competition between ride-hailing platforms selling through one integrator.
 
-The market core (``grid``, ``profiles``, ``demand``, ``fleet``, ``integrator``, ``market``) knows
-nothing of RL; ``MarketEnv`` wraps it as a PettingZoo ``ParallelEnv`` and
-``SingleAgentMarketEnv`` as a Gymnasium env of one platform.
+The market core (``marketsim.core``: ``grid``, ``profiles``, ``demand``, ``fleet``,
+``integrator``, ``fares``, ``market``) knows nothing of RL; ``MarketEnv`` wraps it as a
+PettingZoo ``ParallelEnv`` and ``SingleAgentMarketEnv`` as a Gymnasium env of one platform.
 """
 
+from marketsim.core.grid import HexGrid
+from marketsim.core.profiles import Profile, synthetic_profile
 from marketsim.env import OBSERVATION_CHANNELS, MarketEnv
-from marketsim.grid import HexGrid
-from marketsim.profiles import Profile, synthetic_profile
 
 __all__ = [
     "OBSERVATION_CHANNELS",

@@ -20,7 +20,7 @@ states every choice made here:
 - **Supply.** Snapshots are binned into slots of ``snapshot_minutes``; for each slot, distinct
   drivers per platform are counted; ``n[m, t]`` is their mean over the slots of interval t that
   hold any snapshot, averaged over the days with driver data. The simulator turns ``n[m, t]``
-  into its online rate and offline probability itself (``marketsim.fleet``, the paper's
+  into its online rate and offline probability itself (``marketsim.core.fleet``, the paper's
   equations for lambda^s(t) and p(t)).
 - **Trips.** With a ``dropoff_at`` column, ``trip_per_distance`` is the least-squares slope
   through the origin of trip duration (in intervals) on grid distance, over trips of distance
@@ -44,8 +44,9 @@ from typing import Any, NoReturn
 import h3
 import numpy as np
 
-from marketsim.fleet import offline_probability
-from marketsim.grid import HexGrid
+from marketsim.core.fleet import offline_probability
+from marketsim.core.grid import HexGrid
+from marketsim.core.profiles import N_TYPES, Profile, ProfileError, save
 from marketsim.logs import (
     REASONS,
     CalibrationError,
@@ -55,7 +56,6 @@ from marketsim.logs import (
     read_drivers,
     read_orders,
 )
-from marketsim.profiles import N_TYPES, Profile, ProfileError, save
 
 __all__ = [
     "Area",

@@ -62,11 +62,11 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from marketsim.fares import Fares
-from marketsim.grid import HexGrid
-from marketsim.market import Interval, Market
-from marketsim.profiles import Profile
-from marketsim.profiles import get as get_profile
+from marketsim.core.fares import Fares
+from marketsim.core.grid import HexGrid
+from marketsim.core.market import Interval, Market
+from marketsim.core.profiles import Profile
+from marketsim.core.profiles import get as get_profile
 
 OBSERVATION_CHANNELS: tuple[str, ...] = (
     "idle_on",

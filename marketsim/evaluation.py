@@ -35,8 +35,8 @@ from tqdm import tqdm
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
 from marketsim.files import csv_cells, write_text_atomic
-from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE, DayLog
-from marketsim.runner import set_torch_threads
+from marketsim.rollout import play_greedy_day, set_torch_threads
+from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
 from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
 from marketsim.stats import PairedDifference, paired_difference
 
@@ -158,26 +158,6 @@ def evaluate_run(
     path = run_dir / EVALUATION_FILE
     write_text_atomic(path, buffer.getvalue())
     return path
-
-
-def play_greedy_day(
-    env: Any, players: dict[str, Any], env_seed: int, focal: str
-) -> list[dict[str, Any]]:
-    """One day with every agent greedy (no exploration, no learning).
-
-    Returns:
-        Per platform, in the env's order, the day's figures (``DayLog.day_rows``).
-    """
-    obs, _ = env.reset(seed=env_seed)
-    for agent in players.values():
-        agent.begin_episode()
-    log = DayLog(list(env.possible_agents), int(env.horizon), env.grid.n_cells, focal)
-    while env.agents:
-        live = list(env.agents)
-        actions = {p: players[p].act(obs[p], explore=False) for p in live}
-        obs, rewards, _, _, infos = env.step(actions)
-        log.add_step(actions, rewards, infos)
-    return log.day_rows()
 
 
 # --------------------------------------------------------------------------- reading

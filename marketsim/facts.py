@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from marketsim.market import Market
-from marketsim.profiles import Profile
-from marketsim.profiles import get as get_profile
+from marketsim.core.market import Market
+from marketsim.core.profiles import Profile
+from marketsim.core.profiles import get as get_profile
 
 FOCAL = 0  # platform_1
 RIVALS_RATIO = 0.3  # the paper's rivals: 30% of their idle drivers accept Discount Express

@@ -21,7 +21,7 @@ from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from marketsim.grid import HexGrid
+from marketsim.core.grid import HexGrid
 
 ACTION_CMAP = "viridis"  # the paper's policy figures: yellow = ratio near 1, purple = near 0
 ACTION_LABEL = "discount ratio (share of idle drivers with the option on)"

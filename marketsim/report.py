@@ -13,7 +13,6 @@ refiner's Q gain (pi-DDPG) and the policy's evolution over blocks of episodes.
 
 from __future__ import annotations
 
-import csv
 import inspect
 import math
 from collections.abc import Sequence
@@ -25,9 +24,9 @@ import yaml
 from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
+from marketsim.core.grid import HexGrid
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
-from marketsim.grid import HexGrid
 from marketsim.runfiles import (
     ACTIONS_DIR,
     CONFIG_FILE,
@@ -37,7 +36,11 @@ from marketsim.runfiles import (
     REFERENCE_COLUMN,
     REPORT_FILE,
     TRACES_FILE,
+    read_actions,
+    read_metrics,
+    read_traces,
 )
+from marketsim.stats import smooth, smoothing_window
 
 REVENUE_PNG = "revenue.png"
 MARKET_DAY_PNG = "market_day.png"
@@ -59,50 +62,6 @@ FIGURES = (
 )
 REVENUE_UNIT = "fare units (a Standard trip to an adjacent cell pays 1)"
 POLICY_BLOCKS = 5  # blocks of episodes in the policy-evolution figure
-
-
-def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
-    """The rows of a run's ``metrics.csv``, numbers parsed; empty cells become None."""
-    path = Path(run_dir) / METRICS_FILE
-    if not path.exists():
-        return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
-def read_traces(run_dir: str | Path) -> dict[str, np.ndarray] | None:
-    """The arrays of a run's ``traces.npz``, or None if it has none yet."""
-    path = Path(run_dir) / TRACES_FILE
-    if not path.exists():
-        return None
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
-
-
-def read_actions(run_dir: str | Path, platform: str) -> np.ndarray | None:
-    """A learning platform's actions (episodes, T, N) from ``actions/<platform>.npy``, or None."""
-    path = Path(run_dir) / ACTIONS_DIR / f"{platform}.npy"
-    if not path.exists():
-        return None
-    return np.load(path)
-
-
-def smooth(values: Sequence[float], window: int) -> np.ndarray:
-    """Trailing moving average: point i is the mean of the last ``window`` values up to i
-    (fewer at the start); NaNs are skipped."""
-    x = np.asarray(values, dtype=np.float64)
-    out = np.full(x.shape, np.nan)
-    for i in range(len(x)):
-        part = x[max(0, i - window + 1) : i + 1]
-        part = part[np.isfinite(part)]
-        if part.size:
-            out[i] = part.mean()
-    return out
-
-
-def smoothing_window(n_episodes: int) -> int:
-    """Episodes per moving average of the learning curves: n / 20, at least 1, at most 50."""
-    return int(min(50, max(1, round(n_episodes / 20))))
 
 
 def write_report(run_dir: str | Path) -> Path:
@@ -642,21 +601,6 @@ def _values(rows: list[dict[str, Any]], key: str) -> list[float]:
 
 def _mean(values: Sequence[float]) -> float:
     return float(np.mean(values)) if len(values) else math.nan
-
-
-def _parse_cell(text: str | None) -> Any:
-    if text is None or text == "":
-        return None
-    if text in ("True", "False"):
-        return text == "True"
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
 
 
 def _stat_columns(rows: list[dict[str, Any]]) -> list[str]:

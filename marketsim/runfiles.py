@@ -415,3 +415,47 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     """The resolved scenario of a run folder, as a plain mapping."""
     with open(Path(run_dir) / CONFIG_FILE, encoding="utf-8") as fh:
         return yaml.safe_load(fh)
+
+
+# --- readers ---------------------------------------------------------------------------
+
+
+def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``metrics.csv``, numbers parsed; empty cells become None."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.exists():
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        return [{k: _parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def read_traces(run_dir: str | Path) -> dict[str, np.ndarray] | None:
+    """The arrays of a run's ``traces.npz``, or None if it has none yet."""
+    path = Path(run_dir) / TRACES_FILE
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def read_actions(run_dir: str | Path, platform: str) -> np.ndarray | None:
+    """A learning platform's actions (episodes, T, N) from ``actions/<platform>.npy``, or None."""
+    path = Path(run_dir) / ACTIONS_DIR / f"{platform}.npy"
+    if not path.exists():
+        return None
+    return np.load(path)
+
+
+def _parse_cell(text: str | None) -> Any:
+    if text is None or text == "":
+        return None
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text

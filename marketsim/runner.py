@@ -62,6 +62,7 @@ from marketsim.checkpoints import (
     prune,
     write_checkpoint,
 )
+from marketsim.rollout import set_torch_threads
 from marketsim.runfiles import (
     ACTIONS_DIR,
     CONFIG_FILE,
@@ -91,11 +92,6 @@ from marketsim.scenario import (
 RUNNER_ARRAYS = "runner.npz"  # in a checkpoint: the running sums of traces.npz
 RUNNER_STATE_VERSION = 1
 REFERENCE_AGENT = "always_accept"
-# torch threads unless --threads says otherwise. One, not the core count: a training interval
-# is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: 3.3 against
-# 4.45 s per episode), but two threads run 2.5-7x slower than one when other processes hold
-# the cores (OpenMP threads wait for each other); docs/training.md has the measurements.
-DEFAULT_THREADS = 1
 
 
 class RunDirError(ValueError):
@@ -824,33 +820,6 @@ def evaluated_checkpoint(run_dir: str | Path) -> int | None:
         return int(first["checkpoint_episodes"]) if first else None
     except (KeyError, TypeError, ValueError):
         return None
-
-
-def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | None:
-    """Set torch's intra-op threads once for a run, if its lineup uses torch.
-
-    Args:
-        scenario: the run's scenario; nothing is imported or set for a rule-only lineup.
-        threads: threads (>= 1); default ``DEFAULT_THREADS``.
-
-    Returns:
-        The threads set, or None if the lineup does not use torch.
-    """
-    import agents
-
-    uses_torch = "torch" in sys.modules or any(
-        agents.agent_class(cfg.agent).learns for cfg in scenario.platforms.values()
-    )
-    if not uses_torch:
-        return None
-    if threads is None:
-        threads = DEFAULT_THREADS
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
-    import torch
-
-    torch.set_num_threads(threads)
-    return threads
 
 
 def default_run_dir(scenario: Scenario, now: datetime | None = None) -> Path:

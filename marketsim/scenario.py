@@ -72,7 +72,7 @@ class FaresConfig:
     type3_on_billing: str | None = None
 
     def overrides(self) -> dict[str, Any]:
-        """The fields that were set, as keyword arguments of ``marketsim.fares.Fares``."""
+        """The fields that were set, as keyword arguments of ``marketsim.core.fares.Fares``."""
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
@@ -392,7 +392,7 @@ def _parse_profile(value: Any, base_dir: Path) -> str:
     path = (base_dir / Path(profile).expanduser()).resolve()
     if not path.is_file():
         raise ScenarioError("market.profile", f"profile file not found: {path}")
-    from marketsim import profiles
+    from marketsim.core import profiles
 
     try:
         profiles.load(path)
@@ -403,7 +403,7 @@ def _parse_profile(value: Any, base_dir: Path) -> str:
 
 def _builtin_profiles() -> tuple[str, ...]:
     """Names of the profiles shipped with the package."""
-    from marketsim import profiles
+    from marketsim.core import profiles
 
     return tuple(profiles.BUILTIN)
 
@@ -449,7 +449,7 @@ def _parse_output(value: Any) -> OutputConfig:
 
 def _env_kwargs(market: MarketConfig) -> dict[str, Any]:
     """``MarketEnv`` keyword arguments of a market config."""
-    from marketsim import profiles
+    from marketsim.core import profiles
 
     profile = profiles.get(market.profile)  # built-ins are cached; files are read each time
     return {

@@ -139,7 +139,7 @@ class SeedRuns:
         seeds: the seeds, at least one.
         out_dir: the seeds folder.
         progress: show one progress bar over the episodes.
-        threads: torch threads (default: ``runner.DEFAULT_THREADS``, or the checkpoints').
+        threads: torch threads (default: ``rollout.DEFAULT_THREADS``, or the checkpoints').
         checkpoint_every: episodes between checkpoints (default: the scenario's).
     """
 

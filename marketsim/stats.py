@@ -223,3 +223,21 @@ def bootstrap_difference(
         wins=int((d > 0).sum()),
         ties=int((d == 0).sum()),
     )
+
+
+def smooth(values: Sequence[float], window: int) -> np.ndarray:
+    """Trailing moving average: point i is the mean of the last ``window`` values up to i
+    (fewer at the start); NaNs are skipped."""
+    x = np.asarray(values, dtype=np.float64)
+    out = np.full(x.shape, np.nan)
+    for i in range(len(x)):
+        part = x[max(0, i - window + 1) : i + 1]
+        part = part[np.isfinite(part)]
+        if part.size:
+            out[i] = part.mean()
+    return out
+
+
+def smoothing_window(n_episodes: int) -> int:
+    """Episodes per moving average of the learning curves: n / 20, at least 1, at most 50."""
+    return int(min(50, max(1, round(n_episodes / 20))))

@@ -5,7 +5,7 @@ profile -> logs -> profile can be checked against the truth (``tests/test_synthl
 
 Orders, day by day: arrivals of each interval, cell and type are Poisson(d[t, i, j]) and
 destinations follow the OD rows, drawn exactly as the simulator draws them
-(``marketsim.demand.draw_day``). Each order gets a creation time uniform within its interval,
+(``marketsim.core.demand.draw_day``). Each order gets a creation time uniform within its interval,
 and origin and destination points uniform inside their cells (rejection sampling in the cell's
 boundary polygon, shrunk by 3% toward the centre so that rounding to six decimals never moves a
 point across an edge). With ``dropoff=True`` an order also gets ``dropoff_at``: its duration is
@@ -37,11 +37,11 @@ from typing import Any
 import h3
 import numpy as np
 
-from marketsim.demand import draw_day
-from marketsim.fleet import offline_probability
+from marketsim.core.demand import draw_day
+from marketsim.core.fleet import offline_probability
+from marketsim.core.profiles import Profile, ProfileError
+from marketsim.core.profiles import get as get_profile
 from marketsim.logs import DRIVER_COLUMNS, ORDER_COLUMNS, CalibrationError, parse_zone
-from marketsim.profiles import Profile, ProfileError
-from marketsim.profiles import get as get_profile
 
 __all__ = ["CellSampler", "SynthLogs", "add_cli", "synth_logs"]
 

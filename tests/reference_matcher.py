@@ -1,6 +1,6 @@
 """A slow, obviously-correct version of ``PriorityMatcher``, one order at a time.
 
-Same semantics as ``marketsim.integrator.PriorityMatcher`` (SPEC section 4):
+Same semantics as ``marketsim.core.integrator.PriorityMatcher`` (SPEC section 4):
 
 - the direction order of the six neighbour rounds is the first draw from ``rng``
   (``rng.permutation(6)``, as ``PriorityMatcher.round_order`` draws it);
@@ -27,7 +27,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from marketsim.grid import HexGrid
+from marketsim.core.grid import HexGrid
 
 OFF, ON = 0, 1
 # (order type, driver class) in the paper's priority order within one round.

@@ -35,8 +35,8 @@ from marketsim.calibrate import (
     write_outputs,
 )
 from marketsim.calibrate import main as calibrate_main
+from marketsim.core.profiles import ProfileError, synthetic_profile
 from marketsim.logs import read_drivers, read_orders
-from marketsim.profiles import ProfileError, synthetic_profile
 
 ROOT = Path(__file__).parents[1]
 RES = 7

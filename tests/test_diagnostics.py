@@ -14,7 +14,7 @@ import torch
 
 import agents
 from marketsim import MarketEnv, synthetic_profile
-from marketsim.market import Market
+from marketsim.core.market import Market
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 

@@ -20,7 +20,7 @@ from marketsim.evaluation import (
     read_evaluation,
     summarize,
 )
-from marketsim.report import read_metrics
+from marketsim.runfiles import read_metrics
 from marketsim.runner import run_scenario
 from marketsim.scenario import Scenario, evaluation_seed
 from marketsim.stats import paired_difference, t_cdf, t_quantile

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from marketsim import facts, profiles
-from marketsim.profiles import beijing
+from marketsim.core.profiles import beijing
 
 SEEDS = range(10)
 SWEEP_SEEDS = range(10)  # fact 3: every constant ratio (all but 0.9 are far below 1.0)

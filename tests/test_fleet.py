@@ -1,4 +1,4 @@
-"""Tests of marketsim.fleet: the supply process and the discount option (SPEC section 3).
+"""Tests of marketsim.core.fleet: the supply process and the discount option (SPEC section 3).
 
 Laws checked in distribution over many seeds, with tolerances of several standard errors
 (the seeds are fixed, so the tests are deterministic):
@@ -18,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marketsim.fleet import Fleet, SupplyPlan, draw_supply, offline_probability
-from marketsim.grid import HexGrid
-from marketsim.profiles import Profile
+from marketsim.core.fleet import Fleet, SupplyPlan, draw_supply, offline_probability
+from marketsim.core.grid import HexGrid
+from marketsim.core.profiles import Profile
 
 GRID1 = HexGrid.disk(radius=1)
 

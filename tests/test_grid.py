@@ -1,4 +1,4 @@
-"""Tests of marketsim.grid against h3 itself (SPEC section 2).
+"""Tests of marketsim.core.grid against h3 itself (SPEC section 2).
 
 Every geometric fact the package relies on (the six neighbour offsets in H3 local IJ, the
 non-adjacent corners of a 3x3 window, grid distances, rings) is checked against h3's own
@@ -12,7 +12,7 @@ import h3
 import numpy as np
 import pytest
 
-from marketsim.grid import (
+from marketsim.core.grid import (
     DEFAULT_CENTER,
     DEFAULT_RESOLUTION,
     HEX_KERNEL_MASK,

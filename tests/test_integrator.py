@@ -1,4 +1,4 @@
-"""Tests of marketsim.integrator: the paper's priority matching rule (SPEC section 4).
+"""Tests of marketsim.core.integrator: the paper's priority matching rule (SPEC section 4).
 
 Three layers:
 
@@ -47,8 +47,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference_matcher import ReferenceMatcher, count_table
 
-from marketsim.grid import NEIGHBOR_OFFSETS, HexGrid
-from marketsim.integrator import PriorityMatcher, make_matcher
+from marketsim.core.grid import NEIGHBOR_OFFSETS, HexGrid
+from marketsim.core.integrator import PriorityMatcher, make_matcher
 
 GRID0 = HexGrid.disk(radius=0)
 GRID1 = HexGrid.disk(radius=1)

@@ -22,8 +22,8 @@ from agents.base import ObservationLayout
 from agents.ddpg import DDPG
 from agents.noise import DecayingGaussianNoise
 from agents.pi_ddpg import PiDDPG
+from marketsim.core.grid import HexGrid
 from marketsim.env import OBSERVATION_CHANNELS
-from marketsim.grid import HexGrid
 
 CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 LEARNERS = ("ddpg", "pi_ddpg")

@@ -1,4 +1,4 @@
-"""Tests of marketsim.demand and marketsim.market: one day of the market (SPEC sections 3, 4).
+"""Tests of marketsim.core.demand and marketsim.core.market: one day of the market (SPEC 3, 4).
 
 - demand: Poisson counts with the profile's means, destinations from the OD rows (constant
   or per interval), orders sorted by (interval, origin, type);
@@ -17,12 +17,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marketsim.demand import draw_day
-from marketsim.fares import Fares, trip_intervals
-from marketsim.fleet import Fleet, SupplyPlan
-from marketsim.grid import HexGrid
-from marketsim.market import Market, gini
-from marketsim.profiles import Profile, beijing, synthetic_profile
+from marketsim.core.demand import draw_day
+from marketsim.core.fares import Fares, trip_intervals
+from marketsim.core.fleet import Fleet, SupplyPlan
+from marketsim.core.grid import HexGrid
+from marketsim.core.market import Market, gini
+from marketsim.core.profiles import Profile, beijing, synthetic_profile
 
 GRID1 = HexGrid.disk(radius=1)
 N_PLATFORMS = 2

@@ -19,8 +19,8 @@ from agents.networks import (
     _GridCells,
     init_parameters,
 )
+from marketsim.core.grid import HEX_KERNEL_MASK, NEIGHBOR_OFFSETS, HexGrid
 from marketsim.env import OBSERVATION_CHANNELS
-from marketsim.grid import HEX_KERNEL_MASK, NEIGHBOR_OFFSETS, HexGrid
 
 CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
 

@@ -10,8 +10,8 @@ from gymnasium import spaces
 import agents
 from agents.base import ObservationLayout
 from agents.population import Population
+from marketsim.core.grid import HexGrid
 from marketsim.env import OBSERVATION_CHANNELS
-from marketsim.grid import HexGrid
 
 CHANNELS = OBSERVATION_CHANNELS
 SMALL = dict(hidden_channels=4, batch_size=8, learning_starts=4, buffer_size=64)

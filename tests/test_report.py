@@ -11,9 +11,9 @@ import pytest
 from matplotlib.collections import PolyCollection
 
 from marketsim import plots
-from marketsim.grid import HexGrid
-from marketsim.report import read_metrics, read_traces, write_report
-from marketsim.runfiles import METRIC_COLUMNS, MetricsWriter
+from marketsim.core.grid import HexGrid
+from marketsim.report import write_report
+from marketsim.runfiles import METRIC_COLUMNS, MetricsWriter, read_metrics, read_traces
 from marketsim.runner import RunDirError, check_run_dir, run_scenario
 from marketsim.scenario import Scenario, make_env
 

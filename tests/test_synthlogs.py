@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 
 from marketsim.calibrate import CalibrationOptions, calibrate
+from marketsim.core.profiles import SPARSE_PARAMS, synthetic_profile
 from marketsim.logs import CalibrationError, read_drivers, read_orders
-from marketsim.profiles import SPARSE_PARAMS, synthetic_profile
 from marketsim.synthlogs import DURATION_SIGMA, CellSampler, synth_logs
 from marketsim.synthlogs import main as synth_main
 

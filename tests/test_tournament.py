@@ -27,8 +27,7 @@ from marketsim.tournament import (
     run_cli,
     run_tournament,
 )
-from marketsim.tournament.matches import MATCHES_DIR, RESULT_COLUMNS
-from marketsim.tournament.play import RESULTS_FILE
+from marketsim.tournament.matches import MATCHES_DIR, RESULT_COLUMNS, RESULTS_FILE
 
 ROOT = Path(__file__).parents[1]
 HAS_RAY = importlib.util.find_spec("ray") is not None
@@ -374,7 +373,7 @@ def test_ray_backend_without_ray_is_a_clear_error(
 
 
 def test_multi_learner_section_against_the_all_03_market(tmp_path: Path) -> None:
-    from marketsim.report import read_metrics
+    from marketsim.runfiles import read_metrics
     from marketsim.runner import run_scenario
     from marketsim.scenario import Scenario, load_scenario
     from marketsim.tournament.multi import ACTION_PNG, REVENUE_PNG, multi_learner_section

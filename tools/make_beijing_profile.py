@@ -1,4 +1,5 @@
-"""Generate the built-in synthetic profiles ``beijing`` and ``beijing_sparse`` (marketsim/data/).
+"""Generate the built-in synthetic profiles ``beijing`` and ``beijing_sparse``
+(marketsim/core/data/).
 
 The paper's Beijing data is private. This script builds synthetic stand-ins with
 ``marketsim.profiles.synthetic_profile`` from a fixed seed; their parameters were chosen so that
@@ -18,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from marketsim.profiles import SPARSE_PARAMS, SyntheticParams, save, synthetic_profile
+from marketsim.core.profiles import SPARSE_PARAMS, SyntheticParams, save, synthetic_profile
 
 SEED = 20240401  # the first day of the paper's data window
 # The days the default's parameters were chosen on: a random search over SyntheticParams

@@ -28,8 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from marketsim import facts, fields  # noqa: E402
-from marketsim.profiles import Profile  # noqa: E402
-from marketsim.profiles import get as get_profile  # noqa: E402
+from marketsim.core.profiles import Profile  # noqa: E402
+from marketsim.core.profiles import get as get_profile  # noqa: E402
 
 SHARES = (0.2, 0.3, 0.4, 0.5, 0.6, 0.75, 1.0)
 FLOORS = (0.0, 0.25, 0.5)

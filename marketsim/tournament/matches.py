@@ -25,6 +25,7 @@ fsynced; ``read_records`` reads back the finished matches.
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import tempfile
@@ -38,6 +39,8 @@ from marketsim.files import fsync_dir
 from marketsim.runfiles import AVERAGED, SUMMED
 from marketsim.tournament.config import Match, Tournament
 
+TOURNAMENT_FILE = "tournament.yaml"  # the resolved tournament, written first
+RESULTS_FILE = "results.csv"  # one row per evaluation day of every recorded match
 MATCHES_DIR = "matches"
 RECORD_VERSION = 1
 # Day figures of the focal platform (metrics.csv columns of the same name, prefixed focal_).
@@ -136,7 +139,7 @@ def play_match(tournament: Tournament, match: Match) -> MatchRecord:
             for k, p in enumerate(env.possible_agents)
         }
 
-    from marketsim.evaluation import play_greedy_day
+    from marketsim.rollout import play_greedy_day
 
     env = make_env(scenario)
     platforms = list(env.possible_agents)
@@ -268,3 +271,21 @@ def sorted_rows(tournament: Tournament, records: Mapping[Match, MatchRecord]) ->
     for match in sorted(records, key=tournament.order):
         rows.extend(sorted(records[match].rows, key=lambda r: r["episode"]))
     return rows
+
+
+def read_results(out: str | Path) -> list[dict]:
+    """The rows of ``results.csv``, numbers parsed (empty cells: NaN)."""
+    path = Path(out) / RESULTS_FILE
+    with open(path, newline="", encoding="utf-8") as fh:
+        return [{k: _cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _cell(text: str) -> object:
+    if text == "":
+        return float("nan")
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text

@@ -36,7 +36,7 @@ def baseline_days(run_dir: str | Path, episodes: Sequence[int]) -> dict[int, lis
     """Per episode, the day rows (``DayLog.day_rows``, platforms in order) of the all-0.3
     market on that episode's seed."""
     import agents
-    from marketsim.evaluation import play_greedy_day
+    from marketsim.rollout import play_greedy_day
     from marketsim.runfiles import CONFIG_FILE
     from marketsim.scenario import agent_layout, episode_seed, load_scenario, make_env
 
@@ -64,8 +64,8 @@ def multi_learner_section(run_dir: str | Path) -> str:
     Raises:
         FileNotFoundError: ``run_dir`` is not a run folder.
     """
-    from marketsim.report import read_actions, read_metrics, smooth, smoothing_window
-    from marketsim.runfiles import read_config
+    from marketsim.runfiles import read_actions, read_config, read_metrics
+    from marketsim.stats import smooth, smoothing_window
 
     run_dir = Path(run_dir)
     config = read_config(run_dir)
@@ -204,7 +204,7 @@ def _mean_action(
         return np.ones(n)
     if cfg["agent"] == "fixed_ratio":
         return np.full(n, float((cfg.get("params") or {}).get("ratio", BASELINE_RATIO)))
-    from marketsim.report import read_metrics
+    from marketsim.runfiles import read_metrics
 
     rows = read_metrics(run_dir)
     episodes = sorted({int(r["episode"]) for r in rows})[:n]

@@ -38,14 +38,14 @@ from marketsim.tournament.config import (
 from marketsim.tournament.matches import (
     MATCHES_DIR,
     RESULT_COLUMNS,
+    RESULTS_FILE,
+    TOURNAMENT_FILE,
     MatchRecord,
     read_records,
     sorted_rows,
     write_record,
 )
 
-TOURNAMENT_FILE = "tournament.yaml"
-RESULTS_FILE = "results.csv"
 FAILURES_DIR = "failures"
 DEFAULT_OUT = Path("runs") / "tournaments"
 
@@ -226,24 +226,6 @@ def write_results(out: Path, tournament: Tournament, records: dict[Match, MatchR
     path = out / RESULTS_FILE
     write_text_atomic(path, buffer.getvalue())
     return path
-
-
-def read_results(out: str | Path) -> list[dict]:
-    """The rows of ``results.csv``, numbers parsed (empty cells: NaN)."""
-    path = Path(out) / RESULTS_FILE
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
-def _cell(text: str) -> object:
-    if text == "":
-        return float("nan")
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
 
 
 def _clear_failure(out: Path, match: Match) -> None:

@@ -322,7 +322,7 @@ def write_report(out_dir: str | Path) -> Path:
     Raises:
         FileNotFoundError: ``out_dir`` has no ``tournament.yaml`` or ``results.csv``.
     """
-    from marketsim.tournament.play import RESULTS_FILE, TOURNAMENT_FILE, read_results
+    from marketsim.tournament.matches import RESULTS_FILE, TOURNAMENT_FILE, read_results
 
     out = Path(out_dir)
     config_path = out / TOURNAMENT_FILE
@@ -750,7 +750,7 @@ def _learning_figure(
     learners: Sequence[str],
     backgrounds: Sequence[str],
 ) -> None:
-    from marketsim.report import smooth, smoothing_window
+    from marketsim.stats import smooth, smoothing_window
 
     fig = plots.new_figure(10.0, 3.2 * len(learners))
     axes = fig.subplots(len(learners), 2, squeeze=False)

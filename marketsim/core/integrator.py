@@ -27,7 +27,7 @@ from typing import Protocol
 
 import numpy as np
 
-from marketsim.grid import NEIGHBOR_OFFSETS, HexGrid
+from marketsim.core.grid import NEIGHBOR_OFFSETS, HexGrid
 
 OFF, ON = 0, 1
 N_TYPES = 3

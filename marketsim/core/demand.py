@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marketsim.profiles import N_TYPES, Profile
+from marketsim.core.profiles import N_TYPES, Profile
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marketsim.profiles import Profile
+from marketsim.core.profiles import Profile
 
 
 @dataclass(frozen=True)

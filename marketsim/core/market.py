@@ -22,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marketsim.demand import DayOrders, draw_day
-from marketsim.fares import Fares, trip_intervals
-from marketsim.fleet import Fleet, SupplyPlan, draw_supply
-from marketsim.integrator import Matcher, make_matcher
-from marketsim.profiles import N_TYPES, Profile
+from marketsim.core.demand import DayOrders, draw_day
+from marketsim.core.fares import Fares, trip_intervals
+from marketsim.core.fleet import Fleet, SupplyPlan, draw_supply
+from marketsim.core.integrator import Matcher, make_matcher
+from marketsim.core.profiles import N_TYPES, Profile
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,119 @@
+"""The project's imports run one way: no cycle among its modules, and a core without RL.
+
+Every ``import`` statement of ``marketsim`` and ``agents`` is read from the source (at module
+level and inside functions alike, since a function-level import closes a cycle as surely
+when it runs), resolved to the project's modules, and the graph checked.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("marketsim", "agents")
+# What the world may import besides the standard library and itself.
+CORE_ALLOWED = {"numpy", "h3"}
+
+
+def modules() -> dict[str, Path]:
+    found = {}
+    for package in PACKAGES:
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            found[name] = path
+    return found
+
+
+def imported_names(name: str, path: Path) -> set[str]:
+    """Dotted names the module imports (``from a import b`` gives ``a.b`` if that is a
+    module of the project, else ``a``)."""
+    project = modules()
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = name.split(".")
+                if path.name != "__init__.py":
+                    base = base[:-1]
+                base = base[: len(base) - node.level + 1]
+                prefix = ".".join([*base, *([node.module] if node.module else [])])
+            else:
+                prefix = node.module or ""
+            subs = [f"{prefix}.{a.name}" for a in node.names if f"{prefix}.{a.name}" in project]
+            out.update(subs if len(subs) == len(node.names) else [prefix, *subs])
+    return out
+
+
+def project_graph() -> dict[str, set[str]]:
+    project = modules()
+    graph = {}
+    for name, path in project.items():
+        deps = set()
+        for dotted in imported_names(name, path):
+            while dotted and dotted not in project:
+                dotted = dotted.rpartition(".")[0]
+            if dotted and dotted != name:
+                deps.add(dotted)
+        graph[name] = deps
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_cycle_among_the_projects_modules():
+    assert cycles(project_graph()) == []
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_the_core_imports_only_numpy_h3_the_standard_library_and_itself():
+    project = modules()
+    stdlib = set(sys.stdlib_module_names)
+    for name, path in project.items():
+        if not name.startswith("marketsim.core"):
+            continue
+        for dotted in imported_names(name, path):
+            top = dotted.split(".")[0]
+            if top == "__future__" or top in stdlib or top in CORE_ALLOWED:
+                continue
+            assert dotted.startswith("marketsim.core"), f"{name} imports {dotted}"
