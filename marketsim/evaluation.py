@@ -34,7 +34,7 @@ from typing import Any
 from tqdm import tqdm
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
-from marketsim.files import csv_cells, write_text_atomic
+from marketsim.files import csv_cells, folder_lock, write_text_atomic
 from marketsim.rollout import play_greedy_day, set_torch_threads
 from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
 from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
@@ -87,12 +87,20 @@ def evaluate_run(
     Raises:
         EvaluationError: ``run_dir`` is not a run folder or has no checkpoint.
         ValueError: ``episodes`` or ``seed`` out of range.
+        FolderInUse: another process is writing the run.
     """
-    import agents
-
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG_FILE).is_file():
         raise EvaluationError(f"{run_dir} is not a run folder (no {CONFIG_FILE})")
+    with folder_lock(run_dir):  # not while another process writes the run
+        return _evaluate_locked(run_dir, episodes, seed, progress, threads)
+
+
+def _evaluate_locked(
+    run_dir: Path, episodes: int | None, seed: int | None, progress: bool, threads: int | None
+) -> Path:
+    import agents  # torch, once the folder is known to be a run
+
     scenario = load_scenario(run_dir / CONFIG_FILE)
     checkpoint = newest_checkpoint(run_dir)
     if checkpoint is None:

@@ -4,9 +4,67 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: folders are not locked
+    fcntl = None  # type: ignore[assignment]
+
+LOCK_FILE = ".marketsim.lock"
+_held: dict[Path, int] = {}  # folders this process has locked -> how many times
+
+
+class FolderInUse(ValueError):
+    """Another process is writing the folder (``folder_lock``)."""
+
+
+@contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` (created if missing) while the block runs.
+
+    The lock is ``flock`` on ``folder/.marketsim.lock``, which records the holder's pid; the
+    operating system drops it when the process ends, however it ends, so a killed run leaves
+    no stale lock. Re-entrant within a process (a run locks its folder, then its evaluation
+    does again). Not POSIX: no lock.
+
+    Raises:
+        FolderInUse: another process holds it; the message names its pid.
+    """
+    key = Path(folder).resolve()
+    if key in _held or fcntl is None:
+        _held[key] = _held.get(key, 0) + 1
+        try:
+            yield
+        finally:
+            _held[key] -= 1
+            if not _held[key]:
+                del _held[key]
+        return
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    fd = os.open(key / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            raise FolderInUse(
+                f"{folder} is in use by another marketsim process (pid {holder}); wait for it "
+                "to finish or stop it, then try again"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        _held[key] = 1
+        try:
+            yield
+        finally:
+            del _held[key]
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
 
 
 def write_text_atomic(path: Path, text: str) -> None:

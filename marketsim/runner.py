@@ -62,6 +62,7 @@ from marketsim.checkpoints import (
     prune,
     write_checkpoint,
 )
+from marketsim.files import folder_lock
 from marketsim.rollout import set_torch_threads
 from marketsim.runfiles import (
     ACTIONS_DIR,
@@ -636,10 +637,11 @@ def run_scenario(
     scenario = with_overrides(scenario, episodes=episodes, seed=seed, every=checkpoint_every)
     run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
 
-    runner = Runner(scenario, run_dir, progress=progress, threads=threads)
-    runner.prepare()
-    _train(runner, scenario.training.episodes, report=report)
-    _conclude(runner, report=report, evaluate=evaluate)
+    with folder_lock(run_dir):  # a second process on the same folder stops at once
+        runner = Runner(scenario, run_dir, progress=progress, threads=threads)
+        runner.prepare()
+        _train(runner, scenario.training.episodes, report=report)
+        _conclude(runner, report=report, evaluate=evaluate)
     return run_dir
 
 
@@ -684,6 +686,33 @@ def resume_run(
     config = run_dir / CONFIG_FILE
     if not config.is_file():
         raise ResumeError(f"{run_dir} holds no run to resume (no {CONFIG_FILE})")
+    with folder_lock(run_dir):  # a second process on the same folder stops at once
+        return _resume_locked(
+            run_dir,
+            scenario=scenario,
+            episodes=episodes,
+            seed=seed,
+            checkpoint_every=checkpoint_every,
+            threads=threads,
+            progress=progress,
+            report=report,
+            evaluate=evaluate,
+        )
+
+
+def _resume_locked(
+    run_dir: Path,
+    *,
+    scenario: Scenario | str | Path | None,
+    episodes: int | None,
+    seed: int | None,
+    checkpoint_every: int | None,
+    threads: int | None,
+    progress: bool,
+    report: bool,
+    evaluate: bool,
+) -> ResumeOutcome:
+    config = run_dir / CONFIG_FILE
     recorded = load_scenario(config)
     if scenario is not None:
         given = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)

@@ -23,12 +23,13 @@ single run: the first SIGINT / SIGTERM finishes the day in flight and checkpoint
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import statistics
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,7 @@ import numpy as np
 from tqdm import tqdm
 
 from marketsim.checkpoints import list_checkpoints
-from marketsim.files import write_text_atomic
+from marketsim.files import folder_lock, write_text_atomic
 from marketsim.runfiles import CONFIG_FILE, METRICS_FILE, REFERENCE_COLUMN, ResumeError
 from marketsim.runner import (
     RunInterrupted,
@@ -301,11 +302,12 @@ def run_seeds(
         scenario = load_scenario(scenario)
     scenario = with_overrides(scenario, episodes=episodes, seed=None, every=checkpoint_every)
     out = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
-    check_seeds_dir(out)
-    runs = SeedRuns(scenario, seeds, out, progress=progress, threads=threads)
-    runs.prepare()
-    _play(runs, scenario.training.episodes, report=report)
-    _conclude(runs, report=report, evaluate=evaluate)
+    with _locked(out, seeds):
+        check_seeds_dir(out)
+        runs = SeedRuns(scenario, seeds, out, progress=progress, threads=threads)
+        runs.prepare()
+        _play(runs, scenario.training.episodes, report=report)
+        _conclude(runs, report=report, evaluate=evaluate)
     return SeedsOutcome(out, list(seeds), 0, scenario.training.episodes, scenario.training.episodes)
 
 
@@ -328,6 +330,32 @@ def resume_seeds(
     """
     out = Path(out_dir)
     seeds = read_seeds(out)
+    with _locked(out, seeds):
+        return _resume_locked(
+            out, seeds, episodes, checkpoint_every, threads, progress, report, evaluate
+        )
+
+
+@contextlib.contextmanager
+def _locked(out: Path, seeds: Sequence[int]) -> Iterator[None]:
+    """The seeds folder and every seed's run folder, locked (``files.folder_lock``)."""
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(folder_lock(out))
+        for seed in seeds:
+            stack.enter_context(folder_lock(seed_dir(out, seed)))
+        yield
+
+
+def _resume_locked(
+    out: Path,
+    seeds: list[int],
+    episodes: int | None,
+    checkpoint_every: int | None,
+    threads: int | None,
+    progress: bool,
+    report: bool,
+    evaluate: bool,
+) -> SeedsOutcome:
     scenarios = []
     for seed in seeds:
         config = seed_dir(out, seed) / CONFIG_FILE

@@ -371,3 +371,25 @@ def test_a_second_signal_stops_at_once() -> None:
     assert stop.requested == 2 and "Ctrl-C again" in notices[0]
     with pytest.raises(KeyboardInterrupt):
         stop._handle(2, None)
+
+
+def test_a_folder_in_use_by_another_process_is_a_one_line_error(workdir: Path) -> None:
+    out = workdir / "busy"
+    proc = start(
+        "run", "tiny_learning.yaml", "--episodes", "100000", "--checkpoint-every", "1",
+        "--out", out, "--threads", "1", "--no-progress", cwd=workdir,
+    )  # fmt: skip
+    try:
+        wait_for(lambda: newest_checkpoint(out) is not None, proc, "a checkpoint")
+        for args in (("run", "--out", out, "--resume"), ("evaluate", out)):
+            busy = marketsim(*args, "--no-progress", cwd=workdir)
+            assert_one_line_error(busy, str(out), "in use by another marketsim process")
+            assert f"(pid {proc.pid})" in busy.stderr
+    finally:
+        proc.kill()
+        proc.communicate(timeout=30)
+    # Killed, the process holds nothing: the folder resumes.
+    more = newest_checkpoint(out).episodes + 1
+    resumed = marketsim("run", "--out", out, "--resume", "--episodes", more, "--no-progress",
+                        cwd=workdir)  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
