@@ -25,6 +25,7 @@ from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
 from marketsim.core.grid import HexGrid
+from marketsim.core.profiles import interval_text
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
 from marketsim.runfiles import (
@@ -132,8 +133,9 @@ def write_report(run_dir: str | Path) -> Path:
         lines += [
             f"![Supply, demand and match rate over the day]({MARKET_DAY_PNG})",
             "",
-            f"Means over {n_ep} episode(s), per 15-minute interval. Supply: online drivers per",
-            "platform. Demand: orders per type in the interval (all cells), and those served.",
+            f"Means over {n_ep} episode(s), per {float(traces['interval_minutes']):g}-minute "
+            "interval. Supply: online drivers per platform. Demand: orders per type in the "
+            "interval (all cells), and those served.",
             "Match rate: matched idle drivers / idle drivers, pooled over episodes.",
         ]
         learns = bool(config["platforms"][focal].get("learn", False))
@@ -487,7 +489,7 @@ def _scenario_summary(config: dict[str, Any], n_episodes: int) -> list[str]:
     profile = str(market["profile"])
     return [
         f"- Market: profile `{Path(profile).name if '/' in profile else profile}`, "
-        f"{'the whole day' if horizon is None else f'{horizon} intervals of 15 minutes'}, "
+        f"{'the whole day' if horizon is None else interval_text(profile, horizon)}, "
         f"matching `{market['matching']}`, patience {market['patience']} interval(s), "
         f"fares: {fare_text}.",
         f"- Lineup: {_lineup(config)}.",

@@ -82,7 +82,8 @@ class MarketConfig:
 
     Attributes:
         profile: a built-in profile name, or the absolute path of a profile ``.npz``.
-        horizon: intervals (15 minutes each) per episode; None = the profile's whole day.
+        horizon: intervals (of the profile's length, 15 minutes in the built-in ones) per
+            episode; None = the profile's whole day.
         matching: name of the integrator's matching rule.
         patience: intervals an unmatched order waits before it expires, >= 1.
         fares: fare overrides.

@@ -169,3 +169,22 @@ def test_render_rgb_is_an_image_of_the_requested_size() -> None:
     image = plots.render_rgb(env.grid, np.full(env.grid.n_cells, 0.3), size=(320, 240))
     assert image.shape == (240, 320, 3) and image.dtype == np.uint8
     assert image.std() > 0  # something was drawn
+
+
+def test_the_report_says_the_profiles_own_interval_length(tmp_path: Path) -> None:
+    """A profile of 30-minute intervals (``marketsim calibrate --interval 30`` makes such) is
+    reported as one, not as the built-in profiles' 15 minutes."""
+    from marketsim.core.profiles import save, synthetic_profile
+
+    path = save(synthetic_profile(n_intervals=48), tmp_path / "half_hours.npz")
+    s = Scenario.from_dict(
+        {
+            "name": "half_hours",
+            "market": {"profile": str(path), "horizon": 4},
+            "platforms": {"default": {"agent": "fixed_ratio", "params": {"ratio": 0.3}}},
+        }
+    )
+    report = run_scenario(s, episodes=1, out_dir=tmp_path / "run", progress=False) / "report.md"
+    text = report.read_text()
+    assert "4 intervals of 30 minutes" in text and "per 30-minute interval" in text
+    assert "15 minutes" not in text and "15-minute" not in text

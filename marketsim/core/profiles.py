@@ -277,6 +277,18 @@ def get(profile: str | Path | Profile) -> Profile:
     return load(profile)
 
 
+def interval_text(profile: str | Path | Profile, count: int | None = None) -> str:
+    """ "15-minute interval" (or "96 intervals of 15 minutes" with ``count``), with the
+    profile's own interval length; "interval" alone if the profile cannot be read."""
+    try:
+        minutes = get(profile).interval_minutes
+    except (ProfileError, OSError, ValueError):
+        return "interval" if count is None else f"{count} intervals"
+    if count is None:
+        return f"{minutes}-minute interval"
+    return f"{count} intervals of {minutes} minutes"
+
+
 _BUILTIN_CACHE: dict[str, Profile] = {}
 
 

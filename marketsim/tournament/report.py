@@ -42,6 +42,7 @@ from matplotlib import colormaps
 from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
+from marketsim.core.profiles import interval_text
 from marketsim.files import write_text_atomic
 from marketsim.stats import BootstrapDifference, bootstrap_difference
 
@@ -567,7 +568,7 @@ def _setup_section(
     doc.ul(
         [
             f"Market: profile `{Path(profile).name if '/' in profile else profile}`, "
-            f"{'the whole day' if horizon is None else f'{horizon} intervals of 15 minutes'}, "
+            f"{'the whole day' if horizon is None else interval_text(profile, horizon)}, "
             f"matching `{market['matching']}`.",
             "Entrants: " + "; ".join(entrants) + ".",
             "Seats: "
