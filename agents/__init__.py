@@ -1,6 +1,8 @@
 """Who acts in the market: rule-based policies and learners behind one interface.
 
-``agents.make(kind, observation_space, action_space, seed=None, **params)`` builds an agent;
+``agents.make(kind, env=env, platform=p, seed=None, **params)`` builds an agent for a
+platform of a ``MarketEnv`` (its spaces and grid layout), ``agents.make(kind,
+observation_space, action_space, layout=..., **params)`` for spaces of your own;
 ``agents.load(path)`` restores a saved one. See ``agents.base.Agent`` for the interface.
 """
 

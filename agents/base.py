@@ -33,6 +33,14 @@ class ObservationLayout:
     cell_ij: np.ndarray
     shape: tuple[int, int]
 
+    @classmethod
+    def of_env(cls, env: Any) -> ObservationLayout:
+        """The layout of a ``MarketEnv``'s grid observations (any env with
+        ``observation_channels`` and a ``grid`` with ``ij`` and ``shape``)."""
+        return cls(
+            channels=tuple(env.observation_channels), cell_ij=env.grid.ij, shape=env.grid.shape
+        )
+
     def channel(self, name: str) -> int:
         """Index of a named channel; KeyError naming the known ones if absent."""
         try:
@@ -212,18 +220,33 @@ def param_names(kind: str) -> tuple[str, ...]:
 
 def make(
     kind: str,
-    observation_space: spaces.Space,
-    action_space: spaces.Box,
+    observation_space: spaces.Space | None = None,
+    action_space: spaces.Box | None = None,
     seed: int | None = None,
+    *,
+    env: Any = None,
+    platform: str | None = None,
     **params: Any,
 ) -> Agent:
     """Build an agent of ``kind``. Unknown parameters are a ValueError naming them.
 
-    ``layout`` (an ``ObservationLayout``) may be passed among ``params`` for grid observations;
+    ``agents.make(kind, env=env, platform=p)`` takes the platform's spaces and the grid
+    layout from a ``MarketEnv``: what the paper's learners need. Otherwise give the spaces,
+    and ``layout`` (an ``ObservationLayout``) among ``params`` for grid observations.
     ``preset`` (a name in ``presets(kind)``) sets the preset's values of the parameters not
     given.
     """
     cls = agent_class(kind)
+    if env is not None:
+        if platform is None or observation_space is not None or action_space is not None:
+            raise ValueError(
+                f"{kind}: with env=, give platform= and no spaces (they come from the env)"
+            )
+        observation_space = env.observation_space(platform)
+        action_space = env.action_space(platform)
+        params.setdefault("layout", ObservationLayout.of_env(env))
+    elif observation_space is None or action_space is None:
+        raise ValueError(f"{kind}: give observation_space and action_space, or env= and platform=")
     layout = params.pop("layout", None)
     unknown = sorted(set(params) - set(param_names(kind)))
     if unknown:

@@ -306,6 +306,12 @@ class DDPG(Agent):
         self._span = (high - low).ravel()
         self.obs_shape = tuple(int(d) for d in observation_space.shape)
         self.n_actions = int(np.prod(action_space.shape))
+        if layout is None and len(self.obs_shape) == 3:
+            raise ValueError(
+                f"{self.kind}: a grid observation {self.obs_shape} needs its layout: "
+                "agents.make(kind, env=env, platform=p), or layout=ObservationLayout.of_env(env) "
+                "(flatten the observation for an MLP learner)"
+            )
         self.grid = layout is not None and len(self.obs_shape) == 3
         if self.grid:
             _check_layout(self.kind, layout, self.obs_shape, self.n_actions)

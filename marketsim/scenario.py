@@ -292,9 +292,7 @@ def agent_layout(env: Any) -> Any:
     """The ``agents.ObservationLayout`` of a ``MarketEnv``'s grid observations."""
     from agents import ObservationLayout
 
-    return ObservationLayout(
-        channels=tuple(env.observation_channels), cell_ij=env.grid.ij, shape=env.grid.shape
-    )
+    return ObservationLayout.of_env(env)
 
 
 def build_agent(

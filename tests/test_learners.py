@@ -671,3 +671,18 @@ def test_the_paper_preset_sets_the_papers_choices_and_given_values_win(market):
         agents.make("ddpg", obs_space, act_space, layout=layout, preset="papr")
     with pytest.raises(ValueError, match="unknown preset 'papr'"):
         agents.param_defaults("ddpg", "papr")
+
+
+def test_the_obvious_call_builds_the_grid_learner_and_a_grid_without_layout_is_refused():
+    from marketsim.env import MarketEnv
+
+    env = MarketEnv()
+    agent = agents.make("pi_ddpg", env=env, platform="platform_2", seed=0, **SMALL_GRID)
+    assert agent.grid and agent.critic.cells is not None  # the hex ConvLSTM, not an MLP
+    obs, act = env.observation_space("platform_2"), env.action_space("platform_2")
+    with pytest.raises(ValueError, match="needs its layout: agents.make"):
+        agents.make("ddpg", obs, act)
+    with pytest.raises(ValueError, match="give platform= and no spaces"):
+        agents.make("ddpg", obs, act, env=env, platform="platform_1")
+    rule = agents.make("threshold", env=env, platform="platform_1")
+    assert rule.act(env.reset(seed=0)[0]["platform_1"]).shape == act.shape
