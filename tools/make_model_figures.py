@@ -1009,7 +1009,7 @@ always-accept ({th.mean:+.1f} per day, paired).
 {tune_section(r, seeds, test_days)}
 {density_section(r, figs)}
 {sparse_section(r)}
-## The stylised facts (SPEC section 6)
+## The stylised facts
 
 Measured by `{command}` and asserted by `tests/test_facts.py`
 (`.venv/bin/python -m pytest tests/test_facts.py`; the many-seed version of fact 3:
