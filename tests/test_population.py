@@ -5,16 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from gymnasium import spaces
+from test_learners import SMALL_GRID as SMALL
 
 import agents
-from agents.base import ObservationLayout
 from agents.population import Population
-from marketsim.core.grid import HexGrid
-from marketsim.env import OBSERVATION_CHANNELS
 
-CHANNELS = OBSERVATION_CHANNELS
-SMALL = dict(hidden_channels=4, batch_size=8, learning_starts=4, buffer_size=64)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
 # The shipped scenario's learner choices (scenarios/five_platforms.yaml).
 SHIPPED = dict(
     actor_output="linear",
@@ -24,29 +21,6 @@ SHIPPED = dict(
     action_echo=False,
     per_alpha=0.0,
 )
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="module")
-def market():
-    grid = HexGrid.disk()
-    h, w = grid.shape
-    layout = ObservationLayout(CHANNELS, np.asarray(grid.ij), (h, w))
-    obs_space = spaces.Box(0.0, np.inf, shape=(len(CHANNELS), h, w), dtype=np.float32)
-    act_space = spaces.Box(0.0, 1.0, shape=(grid.n_cells,), dtype=np.float32)
-    rng = np.random.default_rng(0)
-    pool = rng.poisson(6.0, size=(24, len(CHANNELS), h, w)).astype(np.float32)
-    pool[:, CHANNELS.index("last_action")] = rng.random((24, h, w))
-    pool[:, CHANNELS.index("mask")] = 1.0
-    pool *= grid.mask
-    return obs_space, act_space, layout, pool
 
 
 def transition(k: int, member: int, t: int, day: int, pool: np.ndarray, action: np.ndarray):

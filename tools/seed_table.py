@@ -10,8 +10,10 @@ Each seed s is one ordinary run, ``marketsim run SCENARIO --seed s --out OUT/see
 beside always-accept, fixed 0.3 and threshold in the seat). ``--jobs`` runs side by side (2 on
 a 2-core machine, one torch thread each). A seed whose run folder already holds an evaluation
 of its last checkpoint is not run again; a cut run resumes from its newest checkpoint
-(``marketsim run --resume``). "Many seeds at once" (an open issue) will train such seeds as
-one batched population; until then this is the way to get a claim on five seeds.
+(``marketsim run --resume``). ``marketsim run SCENARIO --seeds 0-4`` does the same in one
+process, its learners trained as one batched population, with a report over seeds; on a
+2-core machine two solo runs side by side, as here, are faster (``docs/performance.md``).
+The seed table and its rows are ``marketsim.seeds``'.
 
 The table (printed, and written to ``OUT/table.md`` and ``OUT/table.json``): per seed the
 trained policy's gain over always-accept on its evaluation days with the 95% interval and the
@@ -25,9 +27,7 @@ always-accept days are checked against the evaluation's, so the two pair.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import shutil
 import statistics
 import subprocess
@@ -43,16 +43,14 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 from marketsim import fields  # noqa: E402
-from marketsim.evaluation import BASELINE, read_evaluation, summarize  # noqa: E402
-from marketsim.runfiles import CONFIG_FILE, METRICS_FILE  # noqa: E402
+from marketsim.evaluation import read_evaluation  # noqa: E402
+from marketsim.runfiles import CONFIG_FILE  # noqa: E402
 from marketsim.scenario import load_scenario  # noqa: E402
-from marketsim.stats import paired_difference, t_quantile  # noqa: E402
+from marketsim.seeds import seed_dir, seed_row  # noqa: E402
+from marketsim.seeds import seeds_table as table  # noqa: E402
+from marketsim.stats import paired_difference  # noqa: E402
 
 MARKETSIM = [sys.executable, "-m", "marketsim"]
-
-
-def seed_dir(out: Path, seed: int) -> Path:
-    return out / f"seed-{seed}"
 
 
 def finished(run_dir: Path, episodes: int, eval_days: int) -> bool:
@@ -91,49 +89,6 @@ def run_seed(scenario: Path, seed: int, out: Path, episodes: int | None, eval_da
     return f"seed {seed}: trained and evaluated in {time.time() - start:.0f} s (log {log})"
 
 
-def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
-    """The seed's evaluation: the trained policy and threshold against always-accept."""
-    rows = read_evaluation(run_dir)
-    seat = rows[0]["seat"]
-    by_policy = {s.policy: s for s in summarize(rows) if s.seat == seat}
-    base = by_policy[BASELINE]
-    base_days = sorted(
-        (r for r in rows if r["seat"] == seat and r["policy"] == BASELINE), key=lambda r: r["day"]
-    )
-    row: dict[str, Any] = {
-        "seed": seed,
-        "seat": seat,
-        "days": base.days,
-        "always_accept": base.mean_revenue,
-        "env_seeds": [int(r["env_seed"]) for r in base_days],
-        "always_accept_days": [float(r["revenue"]) for r in base_days],
-    }
-    row["refiner_positive"] = refiner_positive(run_dir, seat)
-    for label, policy in (("trained", "trained"), ("threshold", "threshold")):
-        vs = by_policy[policy].vs_baseline
-        row[label] = {
-            "gain": vs.mean,
-            "pct": 100 * vs.mean / base.mean_revenue,
-            "low_pct": 100 * vs.low / base.mean_revenue,
-            "high_pct": 100 * vs.high / base.mean_revenue,
-            "wins": vs.wins,
-            "match_rate": by_policy[policy].match_rate,
-        }
-    return row
-
-
-def refiner_positive(run_dir: Path, seat: str) -> float | None:
-    """Share of training episodes whose mean refined Q beat the actor's (pi-DDPG's
-    ``q_refined > q_actor`` in ``metrics.csv``); None for a learner without a refiner."""
-    with open(run_dir / METRICS_FILE, newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["platform"] == seat]
-    pairs = [(r.get("q_actor"), r.get("q_refined")) for r in rows]
-    pairs = [(float(a), float(b)) for a, b in pairs if a and b]
-    if not pairs:
-        return None
-    return sum(b > a for a, b in pairs) / len(pairs)
-
-
 def add_reference(rows: list[dict[str, Any]], profile: str) -> None:
     """Fit the per-cell reference once and play it on every seed's evaluation days."""
     import percell_reference
@@ -157,66 +112,6 @@ def add_reference(rows: list[dict[str, Any]], profile: str) -> None:
             "high_pct": 100 * vs.high / level,
             "wins": vs.wins,
         }
-
-
-def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
-    mean = statistics.fmean(values)
-    if len(values) < 2:
-        return mean, math.nan, math.nan
-    half = t_quantile(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
-    return mean, mean - half, mean + half
-
-
-def table(rows: list[dict[str, Any]], title: str) -> tuple[str, dict[str, Any]]:
-    has_ref = all("reference" in r for r in rows)
-    head = (
-        "| seed | trained vs always_accept | 95% CI | days won | match rate | threshold "
-        "| refiner gain > 0 |"
-    )
-    rule = "|---:|---:|---|---:|---:|---:|---:|"
-    if has_ref:
-        head += " per-cell reference | trained - reference |"
-        rule += "---:|---:|"
-    lines = [f"### {title}", "", head, rule]
-    for r in rows:
-        t = r["trained"]
-        share = r["refiner_positive"]
-        refiner = "-" if share is None else f"{100 * share:.0f}%"
-        line = (
-            f"| {r['seed']} | {t['gain']:+.1f} ({t['pct']:+.2f}%) | "
-            f"[{t['low_pct']:+.2f}%, {t['high_pct']:+.2f}%] | {t['wins']}/{r['days']} | "
-            f"{100 * t['match_rate']:.1f}% | {r['threshold']['pct']:+.2f}% | "
-            f"{refiner} |"
-        )
-        if has_ref:
-            gap = t["pct"] - r["reference"]["pct"]
-            line += f" {r['reference']['pct']:+.2f}% | {gap:+.2f} points |"
-        lines.append(line)
-    summary: dict[str, Any] = {}
-    for label in ("trained", "threshold", *(["reference"] if has_ref else [])):
-        mean, lo, hi = mean_interval([r[label]["pct"] for r in rows])
-        summary[label] = {
-            "mean_pct": mean,
-            "low_pct": lo,
-            "high_pct": hi,
-            "seeds_above": sum(r[label]["gain"] > 0 for r in rows),
-        }
-    s = summary["trained"]
-    lines += [
-        "",
-        f"Over {len(rows)} seeds: trained **{s['mean_pct']:+.2f}%** (95% CI "
-        f"{s['low_pct']:+.2f}% to {s['high_pct']:+.2f}%), above always-accept on "
-        f"**{s['seeds_above']} of {len(rows)}** seeds; threshold "
-        f"{summary['threshold']['mean_pct']:+.2f}%"
-        + (
-            f"; per-cell reference {summary['reference']['mean_pct']:+.2f}% on the same days "
-            f"(trained - reference: {s['mean_pct'] - summary['reference']['mean_pct']:+.2f} "
-            "points)."
-            if has_ref
-            else "."
-        ),
-    ]
-    return "\n".join(lines) + "\n", summary
 
 
 def main(argv: Sequence[str] | None = None) -> int:
