@@ -34,7 +34,7 @@ from typing import Any
 from tqdm import tqdm
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
-from marketsim.files import csv_cells, folder_lock, write_text_atomic
+from marketsim.files import csv_cells, folder_lock, parse_cell, write_text_atomic
 from marketsim.rollout import play_greedy_day, set_torch_threads
 from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
 from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
@@ -205,7 +205,7 @@ def read_evaluation(run_dir: str | Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
     with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[PolicySummary]:
@@ -250,16 +250,3 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[PolicySummary]:
 def _mean(values: Sequence[Any]) -> float:
     numbers = [float(v) for v in values if isinstance(v, int | float)]
     return sum(numbers) / len(numbers) if numbers else float("nan")
-
-
-def _cell(text: str | None) -> Any:
-    if text is None or text == "":
-        return None
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text

@@ -99,3 +99,18 @@ def fsync_dir(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def parse_cell(text: str | None, empty: Any = None) -> Any:
+    """A CSV cell as written by ``csv_cells``: ``empty`` for a missing or empty cell, then
+    True / False, an int, a float, or the text itself."""
+    if text is None or text == "":
+        return empty
+    if text in ("True", "False"):
+        return text == "True"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 
 from marketsim.checkpoints import CHECKPOINTS_DIR
-from marketsim.files import csv_cells, write_text_atomic
+from marketsim.files import csv_cells, parse_cell, write_text_atomic
 from marketsim.scenario import Scenario
 
 
@@ -426,7 +426,7 @@ def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
     with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def read_traces(run_dir: str | Path) -> dict[str, np.ndarray] | None:
@@ -444,18 +444,3 @@ def read_actions(run_dir: str | Path, platform: str) -> np.ndarray | None:
     if not path.exists():
         return None
     return np.load(path)
-
-
-def _parse_cell(text: str | None) -> Any:
-    if text is None or text == "":
-        return None
-    if text in ("True", "False"):
-        return text == "True"
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text

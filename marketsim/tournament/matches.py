@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import tempfile
 import time
@@ -35,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from marketsim.files import fsync_dir
+from marketsim.files import fsync_dir, parse_cell
 from marketsim.runfiles import AVERAGED, SUMMED
 from marketsim.tournament.config import Match, Tournament
 
@@ -277,15 +278,6 @@ def read_results(out: str | Path) -> list[dict]:
     """The rows of ``results.csv``, numbers parsed (empty cells: NaN)."""
     path = Path(out) / RESULTS_FILE
     with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
-def _cell(text: str) -> object:
-    if text == "":
-        return float("nan")
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
+        return [
+            {k: parse_cell(v, empty=math.nan) for k, v in row.items()} for row in csv.DictReader(fh)
+        ]
