@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 from matplotlib.ticker import MaxNLocator
 
+from marketsim import formatting as fmt
 from marketsim import plots
 from marketsim.core.grid import HexGrid
 from marketsim.core.profiles import interval_text
@@ -134,8 +135,8 @@ def write_report(run_dir: str | Path) -> Path:
             f"![Supply, demand and match rate over the day]({MARKET_DAY_PNG})",
             "",
             f"Means over {n_ep} episode(s), per {float(traces['interval_minutes']):g}-minute "
-            "interval. Supply: online drivers per platform. Demand: orders per type in the "
-            "interval (all cells), and those served.",
+            "interval. Supply: online drivers per",
+            "platform. Demand: orders per type in the interval (all cells), and those served.",
             "Match rate: matched idle drivers / idle drivers, pooled over episodes.",
         ]
         learns = bool(config["platforms"][focal].get("learn", False))
@@ -232,9 +233,9 @@ def _evaluation_section(
             verdict = "no clear difference (the interval includes 0)"
         lines.append(
             f"**{seat}**'s {own.policy} `{own.agent}` policy earns "
-            f"**{_num(own.mean_revenue)}** per day in greedy evaluation on {days} fresh days, "
-            f"vs **{_num(base.mean_revenue)}** for always_accept in the same seat on the same "
-            f"days: {_signed(vs.mean)} ({_signed(100 * vs.mean / base.mean_revenue, '%')}), "
+            f"**{fmt.num(own.mean_revenue)}** per day in greedy evaluation on {days} fresh days, "
+            f"vs **{fmt.num(base.mean_revenue)}** for always_accept in the same seat on the same "
+            f"days: {fmt.signed(vs.mean)} ({fmt.signed(100 * vs.mean / base.mean_revenue, '%')}), "
             f"95% CI {_interval(vs.low, vs.high)}, higher on {vs.wins} of {vs.n} days: "
             f"{verdict}."
         )
@@ -250,12 +251,12 @@ def _evaluation_section(
             s.seat,
             f"**{s.policy}**" if s.policy in ("trained", "scenario") else s.policy,
             f"`{s.agent}`",
-            _num(s.mean_revenue),
-            _num(s.std_revenue),
-            "(baseline)" if vs is None else _signed(vs.mean),
+            fmt.num(s.mean_revenue),
+            fmt.num(s.std_revenue),
+            "(baseline)" if vs is None else fmt.signed(vs.mean),
             "" if vs is None else _interval(vs.low, vs.high),
             "" if vs is None else f"{vs.wins}/{vs.n}",
-            _pct(s.match_rate),
+            fmt.pct(s.match_rate),
         ]
         table_row = "| " + " | ".join(cells) + " |"
         lines.append(table_row)
@@ -295,8 +296,8 @@ def _learning_sections(
         own = _mean(_values(last, "revenue"))
         ref = _mean(_values(last, REFERENCE_COLUMN))
         lines.append(
-            f"- {p}: over the last {len(last)} training episode(s) {_num(own)} per day "
-            f"(exploring), always_accept on the same seeds {_num(ref)}."
+            f"- {p}: over the last {len(last)} training episode(s) {fmt.num(own)} per day "
+            f"(exploring), always_accept on the same seeds {fmt.num(ref)}."
         )
     lines += [
         "",
@@ -322,8 +323,9 @@ def _learning_sections(
             ]
             if gains:
                 lines.append(
-                    f"- {p}: mean gain {_num(_mean(gains))} fare units per interval "
-                    f"(last {min(window, len(gains))} episode(s): {_num(_mean(gains[-window:]))})."
+                    f"- {p}: mean gain {fmt.num(_mean(gains))} fare units per interval "
+                    f"(last {min(window, len(gains))} episode(s): "
+                    f"{fmt.num(_mean(gains[-window:]))})."
                 )
         lines += [
             "",
@@ -461,17 +463,10 @@ def _policy_evolution_figure(
     plots.save_figure(fig, path)
 
 
-def _signed(value: float, unit: str = "") -> str:
-    if value is None or math.isnan(value):
-        return "–"
-    text = _num(abs(value))
-    return f"{'+' if value >= 0 else '−'}{text}{unit}"
-
-
 def _interval(low: float, high: float) -> str:
     if math.isnan(low) or math.isnan(high):
         return "– (one day)"
-    return f"[{_signed(low)}, {_signed(high)}]"
+    return f"[{fmt.signed(low)}, {fmt.signed(high)}]"
 
 
 def _float(value: Any) -> float:
@@ -557,20 +552,20 @@ def _headline(
         name = f"**{platform}** (focal)" if platform == focal else platform
         agent = _agent_label(config["platforms"][platform])
         cells = [
-            f"**{_num(s['mean'])}**" if platform == focal else _num(s["mean"]),
-            _num(s["std"]),
-            _pct(s["match_rate"]),
-            _pct(s["share"]),
+            f"**{fmt.num(s['mean'])}**" if platform == focal else fmt.num(s["mean"]),
+            fmt.num(s["std"]),
+            fmt.pct(s["match_rate"]),
+            fmt.pct(s["share"]),
         ]
         table.append(f"| {name} | `{agent}` | " + " | ".join(cells) + " |")
     f = summary[focal]
     rank = 1 + sum(summary[p]["mean"] > f["mean"] for p in order if p != focal)
     sentence = (
         f"**{focal}** (`{_agent_label(config['platforms'][focal])}`) earns "
-        f"**{_num(f['mean'])}** per day"
-        + (f" (± {_num(f['std'])} std)" if not math.isnan(f["std"]) else "")
+        f"**{fmt.num(f['mean'])}** per day"
+        + (f" (± {fmt.num(f['std'])} std)" if not math.isnan(f["std"]) else "")
         + f" over {n_episodes} episode(s): rank {rank} of {len(order)} by revenue, "
-        f"{_pct(f['share'])} of all matches, idle-driver match rate {_pct(f['match_rate'])}."
+        f"{fmt.pct(f['share'])} of all matches, idle-driver match rate {fmt.pct(f['match_rate'])}."
     )
     notes = [
         "",
@@ -585,16 +580,6 @@ def _write(run_dir: Path, lines: list[str]) -> Path:
     path = run_dir / REPORT_FILE
     write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
     return path
-
-
-def _num(value: float) -> str:
-    if value is None or math.isnan(value):
-        return "–"
-    return f"{value:,.1f}" if abs(value) >= 10 else f"{value:.3g}"
-
-
-def _pct(value: float) -> str:
-    return "–" if value is None or math.isnan(value) else f"{100 * value:.1f}%"
 
 
 def _values(rows: list[dict[str, Any]], key: str) -> list[float]:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from marketsim import formatting as fmt
 from marketsim import plots
 
 BASELINE_RATIO = 0.3
@@ -117,13 +118,13 @@ def multi_learner_section(run_dir: str | Path) -> str:
         cells = [
             f"**{p}**" if p in learners else p,
             f"`{agent}`",
-            _num(_mean(revenue[p][first])),
-            _num(own_last),
-            _num(base_last),
-            _signed(change, "%"),
-            _num(_mean(action[p][first])),
-            _num(_mean(action[p][last])),
-            _pct(_mean(on_share[p][last])),
+            fmt.num(_mean(revenue[p][first])),
+            fmt.num(own_last),
+            fmt.num(base_last),
+            fmt.signed(change, "%"),
+            fmt.num(_mean(action[p][first])),
+            fmt.num(_mean(action[p][last])),
+            fmt.pct(_mean(on_share[p][last])),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     total_last = sum(_mean(revenue[p][last]) for p in platforms)
@@ -131,10 +132,10 @@ def multi_learner_section(run_dir: str | Path) -> str:
     lines += [
         "",
         f"The market over the last {window} episode(s): service rate "
-        f"{_pct(_mean(service[last]))} against {_pct(_mean(base_service[last]))} in the "
+        f"{fmt.pct(_mean(service[last]))} against {fmt.pct(_mean(base_service[last]))} in the "
         f"all-{BASELINE_RATIO} market on the same days (first {window}: "
-        f"{_pct(_mean(service[first]))}); all platforms' revenue {_num(total_last)} per day "
-        f"against {_num(total_base)}.",
+        f"{fmt.pct(_mean(service[first]))}); all platforms' revenue {fmt.num(total_last)} per day "
+        f"against {fmt.num(total_base)}.",
         "",
     ]
 
@@ -287,19 +288,3 @@ def _action_figure(
 def _mean(values: np.ndarray) -> float:
     finite = values[np.isfinite(values)]
     return float(finite.mean()) if finite.size else math.nan
-
-
-def _num(value: float) -> str:
-    if value is None or math.isnan(value):
-        return "–"
-    return f"{value:,.1f}" if abs(value) >= 10 else f"{value:.3g}"
-
-
-def _signed(value: float, unit: str = "") -> str:
-    if math.isnan(value):
-        return "–"
-    return f"{'+' if value >= 0 else '−'}{_num(abs(value))}{unit}"
-
-
-def _pct(value: float) -> str:
-    return "–" if math.isnan(value) else f"{100 * value:.1f}%"

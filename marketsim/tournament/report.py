@@ -41,6 +41,7 @@ import yaml
 from matplotlib import colormaps
 from matplotlib.ticker import MaxNLocator
 
+from marketsim import formatting as fmt
 from marketsim import plots
 from marketsim.core.profiles import interval_text
 from marketsim.files import write_text_atomic
@@ -428,8 +429,8 @@ def write_report(out_dir: str | Path) -> Path:
                     [
                         f"`{e}`",
                         f"`{b}`",
-                        _pct(service[i, j]),
-                        _num(market[i, j]),
+                        fmt.pct(service[i, j]),
+                        fmt.num(market[i, j]),
                         f"{gini[i, j]:.3f}",
                     ]
                 )
@@ -457,8 +458,8 @@ def write_report(out_dir: str | Path) -> Path:
             items.append(
                 f"`{e}`: {config['entrants'][e]['train_episodes']} training days in each of "
                 f"{sum(len(per_bg) for per_bg in curves.values())} matches; last day "
-                f"{_num(np.mean([x['revenue'] for x in last]))} (exploring), always_accept on "
-                f"the same days {_num(np.mean([x['always_accept_revenue'] for x in last]))}."
+                f"{fmt.num(np.mean([x['revenue'] for x in last]))} (exploring), always_accept on "
+                f"the same days {fmt.num(np.mean([x['always_accept_revenue'] for x in last]))}."
             )
         doc.ul(items)
         doc.p(
@@ -490,8 +491,8 @@ def _headline(
             vs = runner.vs_reference
             margin = (
                 f" It is the reference itself; the runner-up `{runner.entrant}` earns "
-                f"{_num(runner.mean_revenue)} ({_signed(vs.mean)} per day, "
-                f"95% CI {_interval(vs.low, vs.high)})."
+                f"{fmt.num(runner.mean_revenue)} ({fmt.signed(vs.mean)} per day, "
+                f"95% CI {fmt.interval(vs.low, vs.high)})."
             )
     elif winner.vs_reference is not None and ref is not None:
         vs = winner.vs_reference
@@ -504,15 +505,15 @@ def _headline(
             else "not distinguishable from"
         )
         margin = (
-            f" That is {_signed(vs.mean)} per day ({_signed(share, '%')}) over the reference "
-            f"`{reference}` ({_num(ref.mean_revenue)}) on the same days, 95% bootstrap CI "
-            f"{_interval(vs.low, vs.high)}: {verdict} the reference."
+            f" That is {fmt.signed(vs.mean)} per day ({fmt.signed(share, '%')}) over the reference "
+            f"`{reference}` ({fmt.num(ref.mean_revenue)}) on the same days, 95% bootstrap CI "
+            f"{fmt.interval(vs.low, vs.high)}: {verdict} the reference."
         )
     partial = "" if played == total else f" Partial: {played} of {total} matches recorded."
     doc.p(
         f"**Winner: `{winner.entrant}`** (`{winner.agent}`"
         + (", trained in its matches" if winner.learns else "")
-        + f"), mean focal revenue **{_num(winner.mean_revenue)}** per day, best in "
+        + f"), mean focal revenue **{fmt.num(winner.mean_revenue)}** per day, best in "
         f"{winner.matches_won} of {winner.slots} matches.{margin}{partial}"
     )
 
@@ -526,11 +527,11 @@ def _ranking_table(doc: Document, table: list[Standing], reference: str) -> None
                 str(rank),
                 f"**`{s.entrant}`**" if rank == 1 else f"`{s.entrant}`",
                 f"`{s.agent}`" + (" (trained)" if s.learns else ""),
-                _num(s.mean_revenue),
+                fmt.num(s.mean_revenue),
                 "(reference)"
                 if s.entrant == reference
-                else ("–" if vs is None else _signed(vs.mean)),
-                "" if vs is None else _interval(vs.low, vs.high),
+                else ("–" if vs is None else fmt.signed(vs.mean)),
+                "" if vs is None else fmt.interval(vs.low, vs.high),
                 f"{s.matches_won}/{s.slots}",
                 "" if s.entrant == reference else f"{s.beats_reference}/{s.slots}",
             ]
@@ -690,7 +691,7 @@ def _heatmaps(
     width = 1.6 + len(panels) * (1.4 + 1.1 * len(cols))
     fig = plots.new_figure(max(6.0, width), 1.4 + 0.5 * len(rows))
     axes = np.atleast_1d(fig.subplots(1, len(panels)))
-    for ax, (values, title, cmap, fmt) in zip(axes, panels, strict=True):
+    for ax, (values, title, cmap, pattern) in zip(axes, panels, strict=True):
         finite = values[np.isfinite(values)]
         if cmap == "RdBu" and finite.size:
             bound = float(np.abs(finite).max()) or 1.0
@@ -712,7 +713,7 @@ def _heatmaps(
                     ax.text(
                         j,
                         i,
-                        fmt.format(v),
+                        pattern.format(v),
                         ha="center",
                         va="center",
                         fontsize=8,
@@ -806,32 +807,10 @@ def _grid_table(
         [
             [
                 f"`{e}`",
-                *(_num(v) for v in revenue[i]),
-                *(("(reference)" if e == reference else _signed(v)) for v in diff[i]),
+                *(fmt.num(v) for v in revenue[i]),
+                *(("(reference)" if e == reference else fmt.signed(v)) for v in diff[i]),
             ]
             for i, e in enumerate(entrants)
         ],
         "l" + "r" * 2 * len(columns),
     )
-
-
-def _num(value: float | None) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "–"
-    return f"{value:,.1f}" if abs(value) >= 10 else f"{value:.3g}"
-
-
-def _signed(value: float, unit: str = "") -> str:
-    if value is None or math.isnan(value):
-        return "–"
-    return f"{'+' if value >= 0 else '−'}{_num(abs(value))}{unit}"
-
-
-def _interval(low: float, high: float) -> str:
-    if math.isnan(low) or math.isnan(high):
-        return "–"
-    return f"[{_signed(low)}, {_signed(high)}]"
-
-
-def _pct(value: float) -> str:
-    return "–" if value is None or math.isnan(value) else f"{100 * value:.1f}%"
