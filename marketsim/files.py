@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 try:
     import fcntl
@@ -67,12 +67,27 @@ def folder_lock(folder: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file beside it, renamed over ``path``:
-    a reader (or a crash) sees the old content or the new, never half of it."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
+def write_atomic(path: Path, write: Callable[[BinaryIO], object], *, durable: bool = False) -> Path:
+    """Write ``path`` through ``write(fh)`` on a temporary file beside it, renamed over
+    ``path``: a reader (or a crash) sees the old content or the new, never half of it.
+    ``durable``: the file and its folder are fsynced too, so the rename survives a power cut.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        write(fh)
+        if durable:
+            fh.flush()
+            os.fsync(fh.fileno())
     tmp.replace(path)
+    if durable:
+        fsync_dir(path.parent)
+    return path
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """``write_atomic`` of UTF-8 text."""
+    write_atomic(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def csv_cells(row: Mapping[str, Any]) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from marketsim.core.grid import HexGrid
+from marketsim.files import write_atomic
 
 ACTION_CMAP = "viridis"  # the paper's policy figures: yellow = ratio near 1, purple = near 0
 ACTION_LABEL = "discount ratio (share of idle drivers with the option on)"
@@ -38,11 +39,7 @@ def new_figure(width: float = 8.0, height: float = 5.0) -> Figure:
 
 def save_figure(fig: Figure, path: str | Path) -> Path:
     """Write ``fig`` as a PNG (atomically: a reader never sees half a file)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, format="png", dpi=DPI)
-    tmp.replace(path)
-    return path
+    return write_atomic(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=DPI))
 
 
 def hex_map(

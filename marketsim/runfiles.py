@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 
 from marketsim.checkpoints import CHECKPOINTS_DIR
-from marketsim.files import csv_cells, parse_cell, write_text_atomic
+from marketsim.files import csv_cells, parse_cell, write_atomic, write_text_atomic
 from marketsim.scenario import Scenario
 
 
@@ -204,10 +204,8 @@ class TraceAccumulator:
         return out
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as fh:  # a file object: np.savez would otherwise add ".npz"
-            np.savez_compressed(fh, **self.arrays())
-        tmp.replace(path)
+        arrays = self.arrays()  # to a file object: np.savez would otherwise add ".npz"
+        write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))
 
     def save_state(self, path: Path) -> None:
         """Write the running sums (float64, exact) for ``load_state``, into a checkpoint."""
@@ -259,11 +257,7 @@ class ActionLog:
         self.folder.mkdir(parents=True, exist_ok=True)
         for platform, log in self.actions.items():
             stacked = np.stack(log) if log else np.zeros((0, *self.shape), dtype=np.float16)
-            path = self.path(platform)
-            tmp = path.with_name(f".{path.name}.tmp")
-            with open(tmp, "wb") as fh:
-                np.save(fh, stacked)
-            tmp.replace(path)
+            write_atomic(self.path(platform), lambda fh, a=stacked: np.save(fh, a))
 
     def truncate(self, episodes: int) -> None:
         """Keep the first ``episodes`` episodes of the files on disk (resume).

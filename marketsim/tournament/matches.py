@@ -28,7 +28,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import tempfile
 import time
 from collections.abc import Mapping
@@ -36,7 +35,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from marketsim.files import fsync_dir, parse_cell
+from marketsim.files import parse_cell, write_atomic
 from marketsim.runfiles import AVERAGED, SUMMED
 from marketsim.tournament.config import Match, Tournament
 
@@ -233,14 +232,8 @@ def write_record(out_dir: str | Path, record: MatchRecord) -> Path:
     fsynced, so after a crash the record is either whole or absent."""
     path = record_path(out_dir, record.match)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(record.to_json())
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
-    fsync_dir(path.parent)
-    return path
+    text = record.to_json().encode("utf-8")
+    return write_atomic(path, lambda fh: fh.write(text), durable=True)
 
 
 def read_records(out_dir: str | Path, tournament: Tournament) -> dict[Match, MatchRecord]:
