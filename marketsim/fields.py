@@ -198,3 +198,23 @@ def read_yaml(path: Path, what: str, error: type[ConfigError] = ScenarioError) -
     except yaml.YAMLError as err:
         raise error("", f"{path}: invalid YAML: {err}", path) from None
     return {} if data is None else data
+
+
+def differences(
+    a: Any, b: Any, ignored: frozenset[str] | set[str] = frozenset()
+) -> list[tuple[str, Any, Any]]:
+    """Where two nested mappings (a config's ``to_dict``) differ, as (dotted path, value in
+    a, value in b), in the order of the keys; paths in ``ignored`` and below are skipped."""
+    found: list[tuple[str, Any, Any]] = []
+
+    def walk(x: Any, y: Any, path: str) -> None:
+        if path in ignored:
+            return
+        if isinstance(x, dict) and isinstance(y, dict):
+            for key in dict.fromkeys([*x, *y]):
+                walk(x.get(key), y.get(key), f"{path}.{key}" if path else str(key))
+        elif x != y:
+            found.append((path, x, y))
+
+    walk(dict(a), dict(b), "")
+    return found

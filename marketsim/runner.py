@@ -62,6 +62,7 @@ from marketsim.checkpoints import (
     prune,
     write_checkpoint,
 )
+from marketsim.fields import differences
 from marketsim.files import folder_lock
 from marketsim.rollout import set_torch_threads
 from marketsim.runfiles import (
@@ -823,19 +824,7 @@ def scenario_differences(a: Scenario, b: Scenario) -> list[tuple[str, Any, Any]]
     what does not change a run's results: ``training.episodes`` (the budget),
     ``training.checkpoint_every`` and ``output``."""
     ignored = {"training.episodes", "training.checkpoint_every", "output"}
-    found: list[tuple[str, Any, Any]] = []
-
-    def walk(x: Any, y: Any, path: str) -> None:
-        if path in ignored:
-            return
-        if isinstance(x, dict) and isinstance(y, dict):
-            for key in dict.fromkeys([*x, *y]):
-                walk(x.get(key), y.get(key), f"{path}.{key}" if path else str(key))
-        elif x != y:
-            found.append((path, x, y))
-
-    walk(a.to_dict(), b.to_dict(), "")
-    return found
+    return differences(a.to_dict(), b.to_dict(), ignored)
 
 
 def evaluated_checkpoint(run_dir: str | Path) -> int | None:

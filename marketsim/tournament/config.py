@@ -33,7 +33,6 @@ order (entrants, then seats, backgrounds, seeds).
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -266,22 +265,6 @@ def load_tournament(path: str | Path) -> Tournament:
     path = Path(path)
     data = read_yaml(path, "tournament", TournamentError)
     return Tournament.from_dict(data, base_dir=path.parent, name=path.stem, source=path)
-
-
-def differences(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
-    """Fields where two resolved tournaments (``Tournament.to_dict``) differ, as
-    (dotted path, value in a, value in b), in the order of the keys."""
-    found: list[tuple[str, Any, Any]] = []
-
-    def walk(x: Any, y: Any, path: str) -> None:
-        if isinstance(x, dict) and isinstance(y, dict):
-            for key in dict.fromkeys([*x, *y]):
-                walk(x.get(key), y.get(key), f"{path}.{key}" if path else str(key))
-        elif x != y:
-            found.append((path, x, y))
-
-    walk(dict(a), dict(b), "")
-    return found
 
 
 # --------------------------------------------------------------------------- parsing

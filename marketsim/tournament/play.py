@@ -26,13 +26,13 @@ from pathlib import Path
 
 import yaml
 
+from marketsim.fields import differences
 from marketsim.files import csv_cells, write_text_atomic
 from marketsim.tournament.backends import run_matches
 from marketsim.tournament.config import (
     Match,
     Tournament,
     TournamentError,
-    differences,
     load_tournament,
 )
 from marketsim.tournament.matches import (
