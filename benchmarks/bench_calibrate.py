@@ -32,7 +32,7 @@ RESOLUTION = 7
 
 CHILD = """
 import json, resource, sys, time
-from marketsim.calibrate import CalibrationOptions, calibrate, write_outputs
+from marketsim.calibration import CalibrationOptions, calibrate, write_outputs
 start = time.perf_counter()
 result = calibrate(sys.argv[1], sys.argv[2], CalibrationOptions(resolution={res}))
 write_outputs(result, sys.argv[3], force=True)
@@ -45,8 +45,8 @@ print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_mb,
 
 
 def generate(folder: Path, scale: float) -> tuple[Path, Path]:
+    from marketsim.calibration.synthlogs import synth_logs
     from marketsim.core.profiles import SPARSE_PARAMS, synthetic_profile
-    from marketsim.synthlogs import synth_logs
 
     orders, drivers = folder / "orders.csv", folder / "drivers.csv"
     if orders.exists() and drivers.exists():

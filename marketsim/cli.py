@@ -175,10 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     # Verbs that bring their own parser and handler (set as ``args.handler``).
-    from marketsim import calibrate, synthlogs
+    from marketsim.calibration import cli as calibration_cli
+    from marketsim.calibration import synthlogs
     from marketsim.tournament.cli import add_cli as add_tournament_cli
 
-    calibrate.add_cli(verbs)
+    calibration_cli.add_cli(verbs)
     synthlogs.add_cli(verbs)
     add_tournament_cli(verbs)
     return parser
@@ -189,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handler = getattr(args, "handler", None)
     if handler is not None:
-        from marketsim.logs import CalibrationError
+        from marketsim.calibration.logs import CalibrationError
         from marketsim.tournament.config import TournamentError
 
         try:

@@ -23,10 +23,9 @@ from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils import parallel_to_aec
 
 from marketsim import MarketEnv, profiles
-from marketsim.calibrate import (
+from marketsim.calibration import (
     CalibrationError,
     CalibrationOptions,
-    add_cli,
     calibrate,
     estimate_od,
     platform_names,
@@ -34,9 +33,10 @@ from marketsim.calibrate import (
     summary_text,
     write_outputs,
 )
-from marketsim.calibrate import main as calibrate_main
+from marketsim.calibration.cli import add_cli
+from marketsim.calibration.cli import main as calibrate_main
+from marketsim.calibration.logs import read_drivers, read_orders
 from marketsim.core.profiles import ProfileError, synthetic_profile
-from marketsim.logs import read_drivers, read_orders
 
 ROOT = Path(__file__).parents[1]
 RES = 7
@@ -484,7 +484,7 @@ def test_outputs_are_written_beside_the_profile_and_not_overwritten(tmp_path: Pa
 
 def cli(*args: object, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "marketsim.calibrate", *map(str, args)],
+        [sys.executable, "-m", "marketsim.calibration.cli", *map(str, args)],
         cwd=cwd,
         capture_output=True,
         text=True,

@@ -26,11 +26,11 @@ import h3
 import numpy as np
 import pytest
 
-from marketsim.calibrate import CalibrationOptions, calibrate
+from marketsim.calibration import CalibrationOptions, calibrate
+from marketsim.calibration.logs import CalibrationError, read_drivers, read_orders
+from marketsim.calibration.synthlogs import DURATION_SIGMA, CellSampler, synth_logs
+from marketsim.calibration.synthlogs import main as synth_main
 from marketsim.core.profiles import SPARSE_PARAMS, synthetic_profile
-from marketsim.logs import CalibrationError, read_drivers, read_orders
-from marketsim.synthlogs import DURATION_SIGMA, CellSampler, synth_logs
-from marketsim.synthlogs import main as synth_main
 
 DAYS = 20
 K = 4.0  # standard errors allowed

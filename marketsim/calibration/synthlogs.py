@@ -1,7 +1,8 @@
 """Synthetic order and driver logs drawn from a known profile (``marketsim synth-logs``).
 
-They have the formats ``marketsim calibrate`` reads (``marketsim.logs``), so the round trip
-profile -> logs -> profile can be checked against the truth (``tests/test_synthlogs.py``).
+They have the formats ``marketsim calibrate`` reads (``marketsim.calibration.logs``), so the
+round trip profile -> logs -> profile can be checked against the truth
+(``tests/test_synthlogs.py``).
 
 Orders, day by day: arrivals of each interval, cell and type are Poisson(d[t, i, j]) and
 destinations follow the OD rows, drawn exactly as the simulator draws them
@@ -37,11 +38,11 @@ from typing import Any
 import h3
 import numpy as np
 
+from marketsim.calibration.logs import DRIVER_COLUMNS, ORDER_COLUMNS, CalibrationError, parse_zone
 from marketsim.core.demand import draw_day
 from marketsim.core.fleet import offline_probability
 from marketsim.core.profiles import Profile, ProfileError
 from marketsim.core.profiles import get as get_profile
-from marketsim.logs import DRIVER_COLUMNS, ORDER_COLUMNS, CalibrationError, parse_zone
 
 __all__ = ["CellSampler", "SynthLogs", "add_cli", "synth_logs"]
 
@@ -370,7 +371,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     ``args.handler(args)``, which returns the exit code and raises ``CalibrationError`` (one
     line) on bad input.
     """
-    from marketsim.calibrate import _int_in, _zone_name
+    from marketsim.calibration.cli import _int_in, _zone_name
 
     parser = subparsers.add_parser(
         "synth-logs",
@@ -422,8 +423,8 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m marketsim.synthlogs PROFILE --days N --out DIR``."""
-    from marketsim.calibrate import run_verb
+    """``python -m marketsim.calibration.synthlogs PROFILE --days N --out DIR``."""
+    from marketsim.calibration.cli import run_verb
 
     return run_verb("synth-logs", add_cli, argv)
 
