@@ -314,9 +314,9 @@ def _resume_seeds(args: argparse.Namespace) -> int:
 
 
 def _resume(args: argparse.Namespace) -> int:
+    from marketsim.runfiles import is_seeds_dir
     from marketsim.runner import ResumeError, RunInterrupted, resume_run
     from marketsim.scenario import ScenarioError
-    from marketsim.seeds import is_seeds_dir
 
     if args.out is None:
         _fail("--resume needs --out DIR, the run folder to continue")
@@ -359,9 +359,9 @@ def _resume(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from marketsim.evaluation import EvaluationError, evaluate_run
-    from marketsim.runfiles import ResumeError
+    from marketsim.runfiles import ResumeError, is_seeds_dir
     from marketsim.scenario import ScenarioError
-    from marketsim.seeds import evaluate_seeds, is_seeds_dir
+    from marketsim.seeds import evaluate_seeds
 
     if is_seeds_dir(args.run_dir):
         if args.seed is not None:

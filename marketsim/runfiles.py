@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 from collections.abc import Iterable, Mapping
@@ -409,6 +410,39 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     """The resolved scenario of a run folder, as a plain mapping."""
     with open(Path(run_dir) / CONFIG_FILE, encoding="utf-8") as fh:
         return yaml.safe_load(fh)
+
+
+# --- a run over seeds (marketsim.seeds) ---------------------------------------------
+
+SEEDS_FILE = "seeds.json"
+SEEDS_VERSION = 1
+
+
+def seed_dir(out: str | Path, seed: int) -> Path:
+    """The run folder of seed ``seed`` in a seeds folder."""
+    return Path(out) / f"seed-{seed}"
+
+
+def is_seeds_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a folder of runs over several seeds (it holds ``seeds.json``)."""
+    return (Path(path) / SEEDS_FILE).is_file()
+
+
+def read_seeds(out: str | Path) -> list[int]:
+    """The seeds of a seeds folder.
+
+    Raises:
+        ResumeError: no readable ``seeds.json``.
+    """
+    path = Path(out) / SEEDS_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        seeds = [int(s) for s in data["seeds"]]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ResumeError(f"{path}: not a readable list of seeds ({err})") from None
+    if data.get("version") != SEEDS_VERSION or not seeds:
+        raise ResumeError(f"{path}: unsupported version {data.get('version')!r} or no seeds")
+    return seeds
 
 
 # --- readers ---------------------------------------------------------------------------
