@@ -29,49 +29,20 @@ import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING
+
+from marketsim.cliargs import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    OneLineParser,
+    count,
+    fail,
+    positive,
+)
 
 if TYPE_CHECKING:  # the runner imports the model; the CLI loads it only when a verb runs
     from marketsim.runner import RunInterrupted
     from marketsim.scenario import Scenario
-
-EXIT_OK = 0
-EXIT_USAGE = 2  # argparse's code for bad input
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell convention
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, but errors are one line without the usage block."""
-
-    def error(self, message: str) -> NoReturn:
-        _fail(message)
-
-
-def _fail(message: str) -> NoReturn:
-    # Keep it to one line whatever the message holds (YAML errors may span several).
-    line = " ".join(str(message).split())
-    print(f"marketsim: error: {line}", file=sys.stderr)
-    raise SystemExit(EXIT_USAGE)
-
-
-def _integer(text: str, minimum: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
-    if value is None or value < minimum:
-        raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    """An integer >= 0 (argparse type)."""
-    return _integer(text, 0)
-
-
-def _positive(text: str) -> int:
-    """An integer >= 1 (argparse type)."""
-    return _integer(text, 1)
 
 
 def _seeds(text: str) -> list[int]:
@@ -86,11 +57,11 @@ def _seeds(text: str) -> list[int]:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (verbs as subcommands: ``run``, ``evaluate``, ``calibrate``,
     ``synth-logs``, ``tournament``)."""
-    parser = _Parser(
+    parser = OneLineParser(
         prog="marketsim",
         description="Ride-hailing platforms competing through one integrator: run scenarios.",
     )
-    verbs = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    verbs = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     verbs.required = True
     run = verbs.add_parser(
         "run",
@@ -107,13 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--episodes",
-        type=_positive,
+        type=positive,
         metavar="N",
         help="episodes (days) to play (default: the scenario's training.episodes); "
         "with --resume, the run's total",
     )
     run.add_argument(
-        "--seed", type=_count, metavar="S", help="root seed (default: the scenario's seed)"
+        "--seed", type=count, metavar="S", help="root seed (default: the scenario's seed)"
     )
     run.add_argument(
         "--seeds",
@@ -135,14 +106,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--checkpoint-every",
-        type=_count,
+        type=count,
         metavar="N",
         help="episodes between checkpoints (default: the scenario's training.checkpoint_every; "
         "0 = only at the end and on Ctrl-C)",
     )
     run.add_argument(
         "--threads",
-        type=_positive,
+        type=positive,
         metavar="N",
         help="torch threads of the learners (default: 1, the fastest on a shared machine; "
         "2 is ~1.35x faster on 2 idle cores; on --resume, the run's)",
@@ -160,18 +131,18 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run folder")
     evaluate.add_argument(
         "--episodes",
-        type=_positive,
+        type=positive,
         metavar="N",
         help="evaluation days (default: the scenario's evaluation.episodes)",
     )
     evaluate.add_argument(
         "--seed",
-        type=_count,
+        type=count,
         metavar="S",
         help="root seed of the evaluation days (default: the run's seed; the days never "
         "coincide with training days)",
     )
-    evaluate.add_argument("--threads", type=_positive, metavar="N", help="torch threads")
+    evaluate.add_argument("--threads", type=positive, metavar="N", help="torch threads")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     # Verbs that bring their own parser and handler (set as ``args.handler``).
@@ -196,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             return handler(args)
         except (CalibrationError, TournamentError) as err:
-            _fail(str(err))
+            fail(str(err))
         except KeyboardInterrupt:
             print("marketsim: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
@@ -208,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # before a run folder existed (e.g. while loading): nothing lost
         print("marketsim: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    _fail(f"unknown command {args.command!r}")
+    fail(f"unknown command {args.command!r}")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -218,19 +189,19 @@ def _run(args: argparse.Namespace) -> int:
     from marketsim.seeds import check_seeds_dir
 
     if args.scenario is None:
-        _fail("the following arguments are required: SCENARIO (or --out DIR --resume)")
+        fail("the following arguments are required: SCENARIO (or --out DIR --resume)")
     if args.seeds is not None and args.seed is not None:
-        _fail("--seed and --seeds exclude each other: --seeds gives every seed")
+        fail("--seed and --seeds exclude each other: --seeds gives every seed")
     if args.out is not None:
         try:  # before loading anything: refuse an occupied folder at once
             check = check_seeds_dir if args.seeds is not None else check_run_dir
             check(args.out)
         except RunDirError as err:
-            _fail(f"{err} (to continue it: marketsim run --out {_quote(args.out)} --resume)")
+            fail(f"{err} (to continue it: marketsim run --out {_quote(args.out)} --resume)")
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
-        _fail(f"{args.scenario}: {err}" if err.field else str(err))
+        fail(f"{args.scenario}: {err}" if err.field else str(err))
     if args.seeds is not None:
         return _run_seeds(args, scenario)
     try:
@@ -244,7 +215,7 @@ def _run(args: argparse.Namespace) -> int:
             threads=args.threads,
         )
     except (RunDirError, ScenarioError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     except RunInterrupted as stop:
         return _interrupted(stop)
     print(f"report: {run_dir / 'report.md'}")
@@ -267,7 +238,7 @@ def _run_seeds(args: argparse.Namespace, scenario: Scenario) -> int:
             threads=args.threads,
         )
     except (RunDirError, ScenarioError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     except RunInterrupted as stop:
         return _interrupted(stop)
     print(f"report: {outcome.out_dir / 'report.md'}")
@@ -280,7 +251,7 @@ def _resume_seeds(args: argparse.Namespace) -> int:
     from marketsim.seeds import resume_seeds
 
     if args.scenario is not None or args.seeds is not None or args.seed is not None:
-        _fail(
+        fail(
             f"{args.out} is a run over seeds: resume it with --out DIR --resume alone "
             "(its seeds and scenario are recorded)"
         )
@@ -293,9 +264,9 @@ def _resume_seeds(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
         )
     except ScenarioError as err:
-        _fail(str(err))
+        fail(str(err))
     except (ResumeError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     except RunInterrupted as stop:
         return _interrupted(stop)
     if outcome.was_complete:
@@ -319,11 +290,11 @@ def _resume(args: argparse.Namespace) -> int:
     from marketsim.scenario import ScenarioError
 
     if args.out is None:
-        _fail("--resume needs --out DIR, the run folder to continue")
+        fail("--resume needs --out DIR, the run folder to continue")
     if is_seeds_dir(args.out):
         return _resume_seeds(args)
     if args.seeds is not None:
-        _fail(f"{args.out} is a single run, not a run over seeds: drop --seeds to resume it")
+        fail(f"{args.out} is a single run, not a run over seeds: drop --seeds to resume it")
     try:
         outcome = resume_run(
             args.out,
@@ -336,9 +307,9 @@ def _resume(args: argparse.Namespace) -> int:
         )
     except ScenarioError as err:
         where = args.scenario or args.out / "config.yaml"
-        _fail(f"{where}: {err}" if err.field else str(err))
+        fail(f"{where}: {err}" if err.field else str(err))
     except (ResumeError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     except RunInterrupted as stop:
         return _interrupted(stop)
     if outcome.was_complete:
@@ -365,7 +336,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if is_seeds_dir(args.run_dir):
         if args.seed is not None:
-            _fail("--seed does not apply to a run over seeds: each seed evaluates on its own days")
+            fail("--seed does not apply to a run over seeds: each seed evaluates on its own days")
         try:
             report = evaluate_seeds(
                 args.run_dir,
@@ -374,9 +345,9 @@ def _evaluate(args: argparse.Namespace) -> int:
                 threads=args.threads,
             )
         except ScenarioError as err:
-            _fail(str(err))
+            fail(str(err))
         except (EvaluationError, ResumeError, ValueError) as err:
-            _fail(str(err))
+            fail(str(err))
         except KeyboardInterrupt:
             print("marketsim: evaluation interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
@@ -392,9 +363,9 @@ def _evaluate(args: argparse.Namespace) -> int:
             threads=args.threads,
         )
     except ScenarioError as err:
-        _fail(f"{args.run_dir / 'config.yaml'}: {err}" if err.field else str(err))
+        fail(f"{args.run_dir / 'config.yaml'}: {err}" if err.field else str(err))
     except (EvaluationError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     except KeyboardInterrupt:
         print("marketsim: evaluation interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED

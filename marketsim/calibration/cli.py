@@ -6,9 +6,9 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from marketsim.calibration.logs import (
     CalibrationError,
@@ -23,24 +23,11 @@ from marketsim.calibration.options import (
 )
 from marketsim.calibration.run import calibrate
 from marketsim.calibration.summary import check_out, summary_paths, summary_text, write_outputs
-
-
-def _int_in(low: int, high: int | None = None) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or value < low or (high is not None and value > high):
-            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
-            raise argparse.ArgumentTypeError(f"must be an integer {bound}, got {text!r}")
-        return value
-
-    return parse
+from marketsim.cliargs import integer, run_verb
 
 
 def _interval(text: str) -> int:
-    value = _int_in(1, 1440)(text)
+    value = integer(1, 1440)(text)
     if 1440 % value:
         raise argparse.ArgumentTypeError(f"must divide a day (1440 minutes), got {text!r}")
     return value
@@ -104,7 +91,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, metavar="PROFILE", help="output .npz")
     parser.add_argument(
         "--resolution",
-        type=_int_in(0, 15),
+        type=integer(0, 15),
         metavar="R",
         help=f"H3 resolution (default {DEFAULT_RESOLUTION}, or that of the --cells file)",
     )
@@ -119,7 +106,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         "of the order origins; or a file of H3 cells, one per line",
     )
     parser.add_argument(
-        "--radius", type=_int_in(0), metavar="K", help="disk radius in grid steps (with --center)"
+        "--radius", type=integer(0), metavar="K", help="disk radius in grid steps (with --center)"
     )
     parser.add_argument(
         "--coverage",
@@ -133,7 +120,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--snapshot-minutes",
-        type=_int_in(1, 1440),
+        type=integer(1, 1440),
         default=DEFAULT_SNAPSHOT_MINUTES,
         metavar="M",
         help=f"period of the driver snapshots (default {DEFAULT_SNAPSHOT_MINUTES})",
@@ -207,35 +194,9 @@ def run_cli(args: argparse.Namespace) -> int:
     return 0
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse with the CLI's one-line errors (``marketsim: error: ...``, exit 2)."""
-
-    def error(self, message: str) -> NoReturn:
-        fail(message)
-
-
-def fail(message: str) -> NoReturn:
-    """Print ``marketsim: error: <message>`` on one line and exit 2 (the CLI's format)."""
-    print(f"marketsim: error: {' '.join(str(message).split())}", file=sys.stderr)
-    raise SystemExit(2)
-
-
-def run_verb(verb: str, add: Callable[[Any], Any], argv: Sequence[str] | None = None) -> int:
-    """Run one verb with its own parser (``python -m marketsim.calibrate ...`` before the
-    verb is wired into ``marketsim.cli``)."""
-    parser = _OneLineParser(prog="marketsim")
-    verbs = parser.add_subparsers(dest="command", parser_class=_OneLineParser)
-    add(verbs)
-    args = parser.parse_args([verb, *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.handler(args)
-    except CalibrationError as err:
-        fail(str(err))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m marketsim.calibrate --orders ... --drivers ... --out ...``."""
-    return run_verb("calibrate", add_cli, argv)
+    """``python -m marketsim.calibration.cli --orders ... --drivers ... --out ...``."""
+    return run_verb("calibrate", add_cli, (CalibrationError,), argv)
 
 
 if __name__ == "__main__":

@@ -371,7 +371,8 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     ``args.handler(args)``, which returns the exit code and raises ``CalibrationError`` (one
     line) on bad input.
     """
-    from marketsim.calibration.cli import _int_in, _zone_name
+    from marketsim.calibration.cli import _zone_name
+    from marketsim.cliargs import integer
 
     parser = subparsers.add_parser(
         "synth-logs",
@@ -380,9 +381,9 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         "marketsim calibrate reads (docs/calibration.md), plus synth-logs.json recording how.",
     )
     parser.add_argument("profile", metavar="PROFILE", help="built-in name (beijing) or .npz path")
-    parser.add_argument("--days", type=_int_in(1), required=True, metavar="N", help="days")
+    parser.add_argument("--days", type=integer(1), required=True, metavar="N", help="days")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--seed", type=_int_in(0), default=0, metavar="S", help="seed (0)")
+    parser.add_argument("--seed", type=integer(0), default=0, metavar="S", help="seed (0)")
     parser.add_argument(
         "--start-date",
         type=_start_date,
@@ -394,7 +395,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         "--timezone", type=_zone_name, default="UTC", metavar="TZ", help="zone (default UTC)"
     )
     parser.add_argument(
-        "--snapshot-minutes", type=_int_in(1, 1440), default=5, metavar="M", help="(default 5)"
+        "--snapshot-minutes", type=integer(1, 1440), default=5, metavar="M", help="(default 5)"
     )
     parser.add_argument("--no-dropoff", action="store_true", help="omit the dropoff_at column")
     parser.add_argument("--force", action="store_true", help="overwrite existing logs")
@@ -424,9 +425,9 @@ def run_cli(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m marketsim.calibration.synthlogs PROFILE --days N --out DIR``."""
-    from marketsim.calibration.cli import run_verb
+    from marketsim.cliargs import run_verb
 
-    return run_verb("synth-logs", add_cli, argv)
+    return run_verb("synth-logs", add_cli, (CalibrationError,), argv)
 
 
 if __name__ == "__main__":

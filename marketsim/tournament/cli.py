@@ -14,7 +14,7 @@ Wiring into ``marketsim/cli.py``::
         try:
             return run_cli(args)
         except TournamentError as err:                       # from marketsim.tournament
-            _fail(str(err))
+            fail(str(err))
 
 Until then, ``python -m marketsim.tournament FILE ...`` runs the same verb (``main``).
 
@@ -33,24 +33,11 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
-from typing import NoReturn
 
+from marketsim.cliargs import EXIT_INTERRUPTED, EXIT_OK, positive, run_verb
 from marketsim.tournament.config import TournamentError
 
-EXIT_OK = 0
 EXIT_FAILED_MATCHES = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -77,7 +64,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--workers",
-        type=_positive,
+        type=positive,
         metavar="N",
         help="matches played at once (default: the cores available)",
     )
@@ -180,28 +167,9 @@ class _SigtermAsInterrupt:
         raise KeyboardInterrupt
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (as ``marketsim``'s own parser)."""
-
-    def error(self, message: str) -> NoReturn:
-        _fail(message)
-
-
-def _fail(message: str) -> NoReturn:
-    print(f"marketsim: error: {' '.join(str(message).split())}", file=sys.stderr)
-    raise SystemExit(EXIT_USAGE)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m marketsim.tournament FILE ...``: the verb on its own."""
-    parser = _Parser(prog="marketsim")
-    verbs = parser.add_subparsers(dest="command", parser_class=_Parser)
-    add_cli(verbs)
-    args = parser.parse_args(["tournament", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return run_cli(args)
-    except TournamentError as err:
-        _fail(str(err))
+    return run_verb("tournament", add_cli, (TournamentError,), argv)
 
 
 def _quote(path: Path | str) -> str:

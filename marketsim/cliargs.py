@@ -1,0 +1,68 @@
+"""What every ``marketsim`` verb's parser shares: one-line errors, exit codes, argument types,
+and running one verb on its own (``python -m marketsim.calibration.cli``, ...).
+
+No dependencies beyond the standard library, so every room's CLI may use it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
+
+EXIT_OK = 0
+EXIT_USAGE = 2  # argparse's code for bad input
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell convention
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but errors are one line without the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(message)
+
+
+def fail(message: str) -> NoReturn:
+    """Print ``marketsim: error: <message>`` on one line (whatever the message holds: YAML
+    errors may span several) and exit with ``EXIT_USAGE``."""
+    print(f"marketsim: error: {' '.join(str(message).split())}", file=sys.stderr)
+    raise SystemExit(EXIT_USAGE)
+
+
+def integer(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``low`` (and <= ``high``)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low or (high is not None and value > high):
+            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+            raise argparse.ArgumentTypeError(f"must be an integer {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+count = integer(0)  # an integer >= 0
+positive = integer(1)  # an integer >= 1
+
+
+def run_verb(
+    verb: str,
+    add: Callable[[Any], Any],
+    errors: tuple[type[Exception], ...],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Run one verb with its own parser: ``add(subparsers)`` adds it (with ``handler`` as a
+    default), ``errors`` become one-line errors."""
+    parser = OneLineParser(prog="marketsim")
+    verbs = parser.add_subparsers(dest="command", parser_class=OneLineParser)
+    add(verbs)
+    args = parser.parse_args([verb, *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.handler(args)
+    except errors as err:
+        fail(str(err))
