@@ -42,7 +42,6 @@ from marketsim.cliargs import (
 
 if TYPE_CHECKING:  # the runner imports the model; the CLI loads it only when a verb runs
     from marketsim.runner import RunInterrupted
-    from marketsim.scenario import Scenario
 
 
 def _seeds(text: str) -> list[int]:
@@ -202,46 +201,25 @@ def _run(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
         fail(f"{args.scenario}: {err}" if err.field else str(err))
-    if args.seeds is not None:
-        return _run_seeds(args, scenario)
+    common = dict(
+        episodes=args.episodes,
+        out_dir=args.out,
+        progress=not args.no_progress,
+        checkpoint_every=args.checkpoint_every,
+        threads=args.threads,
+    )
     try:
-        run_dir = run_scenario(
-            scenario,
-            episodes=args.episodes,
-            seed=args.seed,
-            out_dir=args.out,
-            progress=not args.no_progress,
-            checkpoint_every=args.checkpoint_every,
-            threads=args.threads,
-        )
+        if args.seeds is not None:
+            from marketsim.seeds import run_seeds
+
+            run_dir = run_seeds(scenario, args.seeds, **common).out_dir
+        else:
+            run_dir = run_scenario(scenario, seed=args.seed, **common)
     except (RunDirError, ScenarioError, ValueError) as err:
         fail(str(err))
     except RunInterrupted as stop:
         return _interrupted(stop)
     print(f"report: {run_dir / 'report.md'}")
-    return EXIT_OK
-
-
-def _run_seeds(args: argparse.Namespace, scenario: Scenario) -> int:
-    from marketsim.runner import RunDirError, RunInterrupted
-    from marketsim.scenario import ScenarioError
-    from marketsim.seeds import run_seeds
-
-    try:
-        outcome = run_seeds(
-            scenario,
-            args.seeds,
-            episodes=args.episodes,
-            out_dir=args.out,
-            progress=not args.no_progress,
-            checkpoint_every=args.checkpoint_every,
-            threads=args.threads,
-        )
-    except (RunDirError, ScenarioError, ValueError) as err:
-        fail(str(err))
-    except RunInterrupted as stop:
-        return _interrupted(stop)
-    print(f"report: {outcome.out_dir / 'report.md'}")
     return EXIT_OK
 
 
