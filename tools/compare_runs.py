@@ -1,0 +1,117 @@
+"""Compare two learners seed by seed: greedy evaluation and training days, paired.
+
+    .venv/bin/python tools/compare_runs.py A_DIR B_DIR [--label-a pi_ddpg] [--label-b ddpg]
+
+A_DIR and B_DIR each hold ``seed-<k>/`` run folders (``marketsim run --seeds``, or
+``tools/seed_table.py``) of the same scenario with another learner in the same seat. For each
+seed both hold, the runs share their training days (episode e of seed k has the same orders
+whatever the policies) and their evaluation days, so the differences pair day by day:
+
+- evaluation: A's trained policy minus B's on the same evaluation days, as a share of
+  always-accept's revenue on those days (both runs' always-accept days are checked to match);
+- training: per episode, A's gain over always-accept minus B's, on the same training day
+  (``always_accept_revenue`` of ``metrics.csv``), over the first ``--episodes`` episodes.
+
+Printed: a per-seed table and the means over seeds with 95% t intervals (seeds as the unit),
+the seeds on which A is ahead, and the share of training episodes A is ahead on average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from marketsim.evaluation import BASELINE, read_evaluation  # noqa: E402
+from marketsim.runfiles import METRICS_FILE, REFERENCE_COLUMN  # noqa: E402
+from marketsim.seeds_report import mean_interval  # noqa: E402
+
+
+def seeds_in(folder: Path) -> dict[int, Path]:
+    return {int(p.name.split("-", 1)[1]): p for p in folder.glob("seed-*") if p.is_dir()}
+
+
+def evaluation_days(run: Path) -> tuple[str, dict[int, float], dict[int, float]]:
+    """(seat, trained revenue by env seed, always-accept revenue by env seed)."""
+    rows = read_evaluation(run)
+    seat = rows[0]["seat"]
+    mine = {int(r["env_seed"]): float(r["revenue"]) for r in rows
+            if r["seat"] == seat and r["policy"] == "trained"}  # fmt: skip
+    base = {int(r["env_seed"]): float(r["revenue"]) for r in rows
+            if r["seat"] == seat and r["policy"] == BASELINE}  # fmt: skip
+    return seat, mine, base
+
+
+def training_gains(run: Path, seat: str, episodes: int) -> list[float]:
+    """Per training episode, the seat's revenue over always-accept's on the same day, %."""
+    with open(run / METRICS_FILE, newline="", encoding="utf-8") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["platform"] == seat]
+    rows.sort(key=lambda r: int(r["episode"]))
+    return [100 * (float(r["revenue"]) / float(r[REFERENCE_COLUMN]) - 1) for r in rows][:episodes]
+
+
+def summary(values: Sequence[float]) -> str:
+    mean, lo, hi = mean_interval(values)
+    return f"{mean:+.2f} (95% CI {lo:+.2f} to {hi:+.2f})"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("a", type=Path)
+    parser.add_argument("b", type=Path)
+    parser.add_argument("--label-a", default="A")
+    parser.add_argument("--label-b", default="B")
+    parser.add_argument("--episodes", type=int, default=100, help="training episodes compared")
+    args = parser.parse_args(argv)
+    a_runs, b_runs = seeds_in(args.a), seeds_in(args.b)
+    seeds = sorted(set(a_runs) & set(b_runs))
+    if not seeds:
+        parser.error("no seed-<k> folder in both")
+    la, lb = args.label_a, args.label_b
+    print(f"| seed | eval: {la} vs always-accept | {lb} vs always-accept | {la} - {lb} "
+          f"| days {la} ahead | training: {la} - {lb} (mean over episodes) "
+          f"| episodes {la} ahead |")  # fmt: skip
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    eval_diff, train_diff, ahead_share = [], [], []
+    for seed in seeds:
+        seat, a_days, a_base = evaluation_days(a_runs[seed])
+        seat_b, b_days, b_base = evaluation_days(b_runs[seed])
+        days = sorted(a_days)
+        if seat != seat_b or sorted(b_days) != days:
+            raise SystemExit(f"seed {seed}: the two runs' evaluation seats or days differ")
+        if max(abs(a_base[d] - b_base[d]) for d in days) > 1e-6:
+            raise SystemExit(
+                f"seed {seed}: always-accept's evaluation days differ (another market?)"
+            )
+        level = statistics.fmean(a_base[d] for d in days)
+        a_gain = 100 * statistics.fmean(a_days[d] - a_base[d] for d in days) / level
+        b_gain = 100 * statistics.fmean(b_days[d] - b_base[d] for d in days) / level
+        wins = sum(a_days[d] > b_days[d] for d in days)
+        ta = training_gains(a_runs[seed], seat, args.episodes)
+        tb = training_gains(b_runs[seed], seat, args.episodes)
+        n = min(len(ta), len(tb))
+        per_episode = [x - y for x, y in zip(ta[:n], tb[:n], strict=True)]
+        eval_diff.append(a_gain - b_gain)
+        train_diff.append(statistics.fmean(per_episode))
+        ahead_share.append(sum(d > 0 for d in per_episode) / n)
+        print(f"| {seed} | {a_gain:+.2f}% | {b_gain:+.2f}% | {a_gain - b_gain:+.2f} points "
+              f"| {wins}/{len(days)} | {train_diff[-1]:+.2f} points over {n} | "
+              f"{100 * ahead_share[-1]:.0f}% |")  # fmt: skip
+    print()
+    print(
+        f"Over {len(seeds)} seeds: evaluation {la} - {lb} {summary(eval_diff)} points, "
+        f"{la} ahead on {sum(d > 0 for d in eval_diff)} of {len(seeds)} seeds; training "
+        f"days 1-{args.episodes}: {summary(train_diff)} points, {la} ahead on "
+        f"{100 * statistics.fmean(ahead_share):.0f}% of episodes on average."
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
