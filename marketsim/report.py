@@ -109,7 +109,7 @@ def write_report(run_dir: str | Path) -> Path:
         ]
         lines += _learning_sections(run_dir, rows, learners, traces)
         if len(learners) >= 2:
-            from marketsim.tournament.multi import multi_learner_section
+            from marketsim.report_learners import multi_learner_section
 
             lines += ["", multi_learner_section(run_dir).rstrip()]
 
