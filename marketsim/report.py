@@ -29,6 +29,7 @@ from marketsim.core.grid import HexGrid
 from marketsim.core.profiles import interval_text
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
+from marketsim.report_learners import multi_learner_section
 from marketsim.runfiles import (
     ACTIONS_DIR,
     CONFIG_FILE,
@@ -109,8 +110,6 @@ def write_report(run_dir: str | Path) -> Path:
         ]
         lines += _learning_sections(run_dir, rows, learners, traces)
         if len(learners) >= 2:
-            from marketsim.report_learners import multi_learner_section
-
             lines += ["", multi_learner_section(run_dir).rstrip()]
 
     lines += ["", "## Daily revenue over episodes", ""]
