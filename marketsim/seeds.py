@@ -36,6 +36,7 @@ import numpy as np
 from tqdm import tqdm
 
 from marketsim.checkpoints import list_checkpoints
+from marketsim.evaluation import evaluate_run
 from marketsim.files import folder_lock, write_text_atomic
 from marketsim.runfiles import (
     CONFIG_FILE,
@@ -44,8 +45,10 @@ from marketsim.runfiles import (
     ResumeError,
     read_seeds,
     seed_dir,
+    write_config,
 )
 from marketsim.runner import (
+    RunDirError,
     RunInterrupted,
     Runner,
     StopRequests,
@@ -100,7 +103,7 @@ class _Solo:
 
 def _group(members: Sequence[Any]) -> Any:
     """A population of ``members`` if they are learners of one batched kind, else ``_Solo``."""
-    from agents.ddpg import DDPG
+    from agents.ddpg import DDPG  # torch: only once a run has learners
     from agents.population import Population
 
     if all(isinstance(m, DDPG) for m in members):
@@ -369,8 +372,6 @@ def _resume_locked(
     runs = SeedRuns(scenario, seeds, out, progress=progress, threads=threads)
     for runner in runs.runners:
         if runner.scenario != load_scenario(runner.run_dir / CONFIG_FILE):
-            from marketsim.runfiles import write_config
-
             write_config(runner.run_dir, runner.scenario)
     runs.restore(at)
     _play(runs, total - at, report=report)
@@ -381,8 +382,6 @@ def _resume_locked(
 def check_seeds_dir(path: Path) -> None:
     """Refuse a folder that already holds a run over seeds, or a run."""
     if (path / SEEDS_FILE).exists():
-        from marketsim.runner import RunDirError
-
         raise RunDirError(
             f"{path} already holds a run over seeds ({SEEDS_FILE}); choose another output "
             "folder, nothing was changed"
@@ -403,8 +402,6 @@ def _conclude(runs: SeedRuns, *, report: bool, evaluate: bool) -> None:
     """Each seed's greedy evaluation (learning runs), then the seeds' reports."""
     scenario = runs.scenario
     if evaluate and scenario.learners and scenario.evaluation.episodes > 0:
-        from marketsim.evaluation import evaluate_run
-
         for runner in runs.runners:
             if evaluated_checkpoint(runner.run_dir) == runner.last_checkpoint:
                 continue
@@ -423,7 +420,7 @@ def _conclude(runs: SeedRuns, *, report: bool, evaluate: bool) -> None:
 
 
 def _reports(runs: SeedRuns) -> None:
-    from marketsim.report import write_report
+    from marketsim.report import write_report  # matplotlib: only when a report is written
 
     for runner in runs.runners:
         if runner.episodes_done:
@@ -443,8 +440,7 @@ def evaluate_seeds(
     Returns:
         The path of the seeds' ``report.md``.
     """
-    from marketsim.evaluation import evaluate_run
-    from marketsim.report import write_report
+    from marketsim.report import write_report  # matplotlib: only when a report is written
 
     out = Path(out_dir)
     for seed in read_seeds(out):

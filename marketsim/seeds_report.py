@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
 from marketsim.runfiles import CONFIG_FILE, METRICS_FILE, REFERENCE_COLUMN, read_seeds, seed_dir
 from marketsim.scenario import load_scenario
@@ -36,8 +37,6 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
 def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
     """A seed's greedy evaluation: the trained policy and threshold against always-accept in
     the first learning seat (``evaluation.csv``)."""
-    from marketsim.evaluation import BASELINE, read_evaluation, summarize
-
     rows = read_evaluation(run_dir)
     seat = rows[0]["seat"]
     by_policy = {s.policy: s for s in summarize(rows) if s.seat == seat}
@@ -178,8 +177,6 @@ def write_seeds_report(out_dir: str | Path) -> Path:
         "learning platform.",
         "",
     ]
-    from marketsim.evaluation import read_evaluation
-
     evaluated = [s for s in seeds if read_evaluation(seed_dir(out, s))]
     if evaluated:
         rows = [seed_row(seed_dir(out, s), s) for s in evaluated]
@@ -213,7 +210,7 @@ def write_seeds_report(out_dir: str | Path) -> Path:
 
 
 def _plot_curves(curves: dict[str, np.ndarray], path: Path, focal: str) -> None:
-    from marketsim.plots import new_figure, save_figure
+    from marketsim.plots import new_figure, save_figure  # matplotlib: only to draw
 
     episodes, gain = curves["episodes"], curves["gain"]
     fig = new_figure(8.0, 4.5)
