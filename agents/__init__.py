@@ -9,24 +9,30 @@ observation_space, action_space, layout=..., **params)`` for spaces of your own;
 from agents import rules  # noqa: F401  (registers the rule kinds; learners load on first use)
 from agents.base import (
     Agent,
+    AgentParams,
     ObservationLayout,
+    ParamsError,
     agent_class,
     kinds,
     load,
     make,
     param_defaults,
+    param_model,
     param_names,
     presets,
 )
 
 __all__ = [
     "Agent",
+    "AgentParams",
     "ObservationLayout",
+    "ParamsError",
     "agent_class",
     "kinds",
     "load",
     "make",
     "param_defaults",
+    "param_model",
     "param_names",
     "presets",
 ]

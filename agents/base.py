@@ -8,7 +8,6 @@ works on ``MarketEnv`` grid observations and on any flat Box observation.
 from __future__ import annotations
 
 import importlib
-import inspect
 import pickle
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,6 +16,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
+
+from agents import checkpoint
+from marketsim.schema import Config, ConfigError, unknown_message, validate
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,40 @@ class ObservationLayout:
         return plane[..., self.cell_ij[:, 0], self.cell_ij[:, 1]]
 
 
+class ParamsError(ConfigError):
+    """An agent parameter ``agents.make`` (or the agent's constructor) rejects.
+    ``str(err)`` is ``"<kind>: <parameter>: <problem>"``; ``field`` and ``problem`` as for
+    ``ConfigError``, so a scenario reports it under ``platforms.<p>.params.<parameter>``."""
+
+    def __init__(self, kind: str, field: str, problem: str) -> None:
+        super().__init__(field, problem)
+        self.kind = kind
+        self.args = (f"{kind}: {field}: {problem}" if field else f"{kind}: {problem}",)
+
+
+class AgentParams(Config):
+    """Base of an agent kind's parameter model (``Agent.Params``): the parameters
+    ``agents.make(kind, ...)`` takes beyond the spaces, the seed and the layout, each with its
+    rule and default (``marketsim.schema``).
+
+    ``PRESETS`` names sets of values; a model with presets declares a ``preset`` field, and
+    ``preset: NAME`` then stands in the preset's values for the defaults of the parameters
+    not given (given ones win). The validated model keeps ``preset`` as given.
+    """
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
+
+    @classmethod
+    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        preset = data.get("preset")
+        if preset is None or not cls.PRESETS:
+            return data
+        if not isinstance(preset, str) or preset not in cls.PRESETS:
+            shown = preset if isinstance(preset, str) else repr(preset)
+            raise ConfigError("preset", unknown_message(shown, tuple(cls.PRESETS), "preset"))
+        return {**cls.PRESETS[preset], **data}
+
+
 class Agent:
     """Base class of every policy. Subclasses override ``act`` and, if they learn, ``observe``.
 
@@ -62,13 +98,13 @@ class Agent:
         action_space: a Box; actions are returned inside its bounds.
         seed: seed of the agent's own generators (exploration, initialisation).
         layout: grid layout for (C, H, W) observations; None for flat observations.
+        **params: the kind's parameters, validated by its ``Params`` model; the validated
+            values are ``self.config`` (the model) and ``self.params`` (a plain dict).
     """
 
     kind: ClassVar[str] = ""
     learns: ClassVar[bool] = False
-    # Named sets of parameter values (``preset: NAME`` among an agent's parameters): the
-    # preset's values replace the constructor's defaults; parameters given explicitly win.
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
+    Params: ClassVar[type[AgentParams]] = AgentParams
 
     @property
     def uses_reward_by_cell(self) -> bool:
@@ -82,6 +118,7 @@ class Agent:
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
+        **params: Any,
     ) -> None:
         if not isinstance(action_space, spaces.Box):
             raise TypeError(f"{self.kind}: action space must be a Box, got {action_space}")
@@ -89,7 +126,8 @@ class Agent:
         self.action_space = action_space
         self.seed = seed
         self.layout = layout
-        self.params: dict[str, Any] = {}
+        self.config = validate_params(self.kind, type(self).Params, params)
+        self.params: dict[str, Any] = self.config.model_dump(mode="json")
 
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
         """The action for ``obs``; ``explore`` adds the learner's exploration noise."""
@@ -120,12 +158,42 @@ class Agent:
         return {}
 
     def save(self, path: str | Path) -> None:
-        """Write everything needed to restore this agent with ``agents.load``."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump({"kind": self.kind, "agent": self}, fh)
-        tmp.replace(path)
+        """Write everything needed to restore this agent with ``agents.load``: a checkpoint
+        folder of data only (``agents.checkpoint``), replacing one at ``path``."""
+        checkpoint.write(path, self.kind, self.checkpoint_config(), self.checkpoint_state())
+
+    def checkpoint_config(self) -> dict[str, Any]:
+        """What the constructor needs: seed, params, spaces and layout."""
+        return {
+            "seed": self.seed,
+            "params": self.params,
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+            "layout": self.layout,
+        }
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        """What changes as the agent acts and learns (nothing, for a rule)."""
+        return {}
+
+    @classmethod
+    def from_checkpoint(cls, saved: checkpoint.Saved) -> Agent:
+        """The agent a checkpoint describes: built from its config, then its state restored
+        (``restore_state``)."""
+        c = saved.config
+        layout = None if c["layout"] is None else ObservationLayout(**c["layout"])
+        agent = cls(
+            c["observation_space"],
+            c["action_space"],
+            seed=c["seed"],
+            layout=layout,
+            **c["params"],
+        )
+        agent.restore_state(saved)
+        return agent
+
+    def restore_state(self, saved: checkpoint.Saved) -> None:
+        """Take the state of a checkpoint (nothing, for a rule)."""
 
     def _constant(self, value: float | np.ndarray) -> np.ndarray:
         """An action of the action space's shape, clipped to its bounds."""
@@ -170,52 +238,41 @@ def agent_class(kind: str) -> type[Agent]:
         ) from None
 
 
-_COMMON = frozenset({"self", "observation_space", "action_space", "seed", "layout"})
-
-
 def presets(kind: str) -> dict[str, dict[str, Any]]:
-    """The named parameter presets of ``kind`` (``Agent.PRESETS``), e.g. DDPG's ``paper``."""
-    return agent_class(kind).PRESETS
+    """The named parameter presets of ``kind`` (``Params.PRESETS``), e.g. DDPG's ``paper``."""
+    return agent_class(kind).Params.PRESETS
+
+
+def param_model(kind: str) -> type[AgentParams]:
+    """The parameter model of ``kind`` (its class's ``Params``)."""
+    return agent_class(kind).Params
 
 
 def param_defaults(kind: str, preset: str | None = None) -> dict[str, Any]:
     """The parameters ``agents.make(kind, ...)`` accepts beyond the common ones, with their
-    defaults (``inspect.Parameter.empty`` for a required one), or with ``preset``'s values
-    where it sets them. A kind with presets also accepts ``preset`` (default None).
-
-    A constructor that ends in ``**kwargs`` passes them to its base class (pi-DDPG adds the
-    refiner's parameters to DDPG's), so the base classes' parameters count too.
+    defaults, or with ``preset``'s values where it sets them.
 
     Raises:
         ValueError: ``preset`` is not one of the kind's presets.
     """
-    defaults: dict[str, Any] = {}
-    named = presets(kind)
-    if named:
-        defaults["preset"] = None
-    if preset is not None and preset not in named:
-        raise ValueError(
-            f"{kind}: unknown preset {preset!r}; known: {', '.join(sorted(named)) or 'none'}"
-        )
-    for cls in agent_class(kind).__mro__:
-        init = cls.__dict__.get("__init__")
-        if init is None:
-            continue
-        params = inspect.signature(init).parameters
-        for name, p in params.items():
-            if name in _COMMON or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
-                continue
-            defaults.setdefault(name, p.default)
-        if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
-            break
+    model = param_model(kind)
+    if preset is not None and preset not in model.PRESETS:
+        known = ", ".join(sorted(model.PRESETS)) or "none"
+        raise ValueError(f"{kind}: unknown preset {preset!r}; known: {known}")
+    defaults = model.defaults()
     if preset is not None:
-        defaults.update(named[preset])
+        defaults.update(model.PRESETS[preset], preset=preset)
     return defaults
 
 
 def param_names(kind: str) -> tuple[str, ...]:
     """The parameters ``agents.make(kind, ...)`` accepts beyond the common ones."""
-    return tuple(param_defaults(kind))
+    return tuple(param_model(kind).model_fields)
+
+
+def validate_params(kind: str, model: type[AgentParams], params: dict[str, Any]) -> AgentParams:
+    """``params`` validated by ``model``; a ``ParamsError`` naming the parameter otherwise."""
+    return validate(model, params, error=lambda field, problem: ParamsError(kind, field, problem))
 
 
 def make(
@@ -228,7 +285,9 @@ def make(
     platform: str | None = None,
     **params: Any,
 ) -> Agent:
-    """Build an agent of ``kind``. Unknown parameters are a ValueError naming them.
+    """Build an agent of ``kind``, its parameters validated by the kind's model
+    (``param_model(kind)``): an unknown name, a wrong type or a value out of range is a
+    ``ParamsError`` (a ValueError) naming the parameter.
 
     ``agents.make(kind, env=env, platform=p)`` takes the platform's spaces and the grid
     layout from a ``MarketEnv``: what the paper's learners need. Otherwise give the spaces,
@@ -248,39 +307,49 @@ def make(
     elif observation_space is None or action_space is None:
         raise ValueError(f"{kind}: give observation_space and action_space, or env= and platform=")
     layout = params.pop("layout", None)
-    unknown = sorted(set(params) - set(param_names(kind)))
-    if unknown:
-        raise ValueError(
-            f"{kind}: unknown parameter(s) {', '.join(unknown)}; "
-            f"known: {', '.join(param_names(kind)) or 'none'}"
-        )
-    preset = params.pop("preset", None)
-    if preset is not None:
-        if not isinstance(preset, str) or preset not in cls.PRESETS:
-            raise ValueError(
-                f"{kind}: preset must be one of {', '.join(sorted(cls.PRESETS))}, got {preset!r}"
-            )
-        params = {**cls.PRESETS[preset], **params}
     return cls(observation_space, action_space, seed=seed, layout=layout, **params)
 
 
-def load(path: str | Path) -> Agent:
-    """Restore an agent written by ``Agent.save``."""
+def load(path: str | Path, *, trusted: bool | None = None) -> Agent:
+    """Restore an agent written by ``Agent.save``.
+
+    A checkpoint of the current format is data only and is checked against its manifest
+    before it is read (``agents.checkpoint``). An older, pickle-based one can run code while
+    it loads: it is refused unless ``trusted`` is true (default: the
+    ``MARKETSIM_TRUST_CHECKPOINTS`` environment variable, which ``--trust-checkpoints`` sets),
+    and then loads with a one-line warning.
+
+    Raises:
+        agents.checkpoint.CheckpointError: not a checkpoint, a damaged file (named), an old
+            format not trusted, or an unknown kind.
+    """
     path = Path(path)
+    if checkpoint.is_legacy(path):
+        if not (checkpoint.trusted_by_default() if trusted is None else trusted):
+            checkpoint.read(path)  # raises the message that says how to trust it
+        checkpoint.warn_legacy(path)
+        return _load_legacy(path)
+    saved = checkpoint.read(path)
+    try:
+        cls = agent_class(saved.kind)
+    except ValueError as err:
+        raise checkpoint.CheckpointError(f"{path}: {err}") from None
+    return cls.from_checkpoint(saved)
+
+
+def _load_legacy(path: Path) -> Agent:
+    """An agent of format 2 or before (pickles; only for trusted files)."""
     if path.is_dir():
-        loader = getattr(agent_class(_dir_kind(path)), "load_dir", None)
+        loader = getattr(agent_class(_dir_kind(path)), "load_legacy_dir", None)
         if loader is None:
-            raise ValueError(f"{path}: not an agent checkpoint")
+            raise checkpoint.CheckpointError(f"{path}: not an agent checkpoint")
         return loader(path)
     with open(path, "rb") as fh:
-        blob = pickle.load(fh)
+        blob = pickle.load(fh)  # noqa: S301 (the caller trusts this file: see load)
     if not isinstance(blob, dict) or "agent" not in blob:
-        raise ValueError(f"{path}: not an agent checkpoint")
+        raise checkpoint.CheckpointError(f"{path}: not an agent checkpoint")
     return blob["agent"]
 
 
 def _dir_kind(path: Path) -> str:
-    meta = path / "kind.txt"
-    if not meta.exists():
-        raise ValueError(f"{path}: not an agent checkpoint (no kind.txt)")
-    return meta.read_text().strip()
+    return checkpoint.kind_of(path)

@@ -77,19 +77,17 @@ for bit, given the same torch build and number of threads (which the runner fixe
 from __future__ import annotations
 
 import copy
-import json
-import os
 import pickle
-import shutil
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
 from gymnasium import spaces
+from pydantic import Field
 
-from agents.base import Agent, ObservationLayout, register
+from agents import checkpoint
+from agents.base import Agent, AgentParams, ObservationLayout, register
 from agents.frames import FrameStore
 from agents.networks import (
     Actor,
@@ -101,6 +99,7 @@ from agents.networks import (
 )
 from agents.noise import DecayingGaussianNoise
 from agents.replay import RankPrioritizedReplay
+from marketsim.schema import Choice, Flag, Integer, Integers, Number
 
 _CHECKPOINT_VERSION = 2
 ACTOR_OUTPUTS = ("tanh", "linear")
@@ -109,49 +108,13 @@ ACTOR_OUTPUTS = ("tanh", "linear")
 _LEGACY_KEYS = ("encoder.cell_mask", "cells.flat_index", "cells.onehot")
 
 
-@register("ddpg")
-class DDPG(Agent):
-    """DDPG (Algorithm 1) with a hex ConvLSTM encoder (grid) or an MLP (flat observations).
+class DDPGParams(AgentParams):
+    """``ddpg``'s parameters (and, with the refiner's, ``pi_ddpg``'s). Section 6.3 of the paper
+    gives actor_lr, critic_lr, tau, batch_size and noise_sigma; the rest are choices of this
+    implementation, explained in the module docstring."""
 
-    Args:
-        observation_space: a Box; (C, H, W) with ``layout`` for the grid encoder, else flat.
-        action_space: a Box with finite bounds.
-        seed: seed of the agent's generators (None: fresh entropy).
-        layout: the grid layout of a (C, H, W) observation, or None.
-        actor_lr: Adam step size of the actor (section 6.3: 1e-4).
-        critic_lr: Adam step size of the critic (section 6.3: 3e-4).
-        gamma: discount factor.
-        tau: soft target update rate (section 6.3: 0.005).
-        batch_size: minibatch size N; batches hold min(N, |R|) transitions (section 6.3: 128).
-        buffer_size: replay capacity in transitions (memory: module docstring).
-        learning_starts: updates begin once the buffer holds this many transitions. The
-            default, one full batch, avoids fitting the first few transitions hundreds of times.
-        noise_sigma: initial exploration sigma on the [0, 1] action (section 6.3: 0.1).
-        noise_decay_episodes: episodes over which sigma declines linearly to zero.
-        per_alpha: priority exponent of rank-based replay.
-        per_beta0: initial importance-sampling exponent, annealed to 1.
-        per_beta_steps: updates over which beta reaches 1 (default: 1,000 days of 96).
-        history_length: L, observations of the day that the encoder reads (current included).
-        hidden_channels: ConvLSTM and head channels of the grid networks (12: on the market
-            it learned no worse than 16 and costs less per update; docs/training.md).
-        hidden_sizes: MLP widths for flat observations; the first is the encoder's.
-        reward_scale: rewards are multiplied by this before learning (module docstring).
-        shared_encoder: the actor reads the critic's encoding instead of its own.
-        per_cell_credit: train the grid critic's per-cell values on per-cell rewards (module
-            docstring); ``observe`` then needs ``reward_by_cell``.
-        cell_bias: give the grid actor's output and the critic's first layer a bias per cell
-            (``Actor.for_grid``, ``Critic.for_grid``), so a cell's place in the city can shape
-            its policy and its value.
-        action_echo: False removes the platform's own previous action from what the learner
-            reads (module docstring, "Confounding"): the ``last_action`` channel is zeroed and
-            ``idle_on`` holds all idle drivers, ``idle_off`` none.
-        actor_output: "tanh" (section 6.3, onto [0, 1]) or "linear": 0.5 pre + 0.5 clipped to
-            [0, 1], trained with inverted gradients (module docstring).
-    """
-
-    learns = True
-    # ``preset: paper``: the paper's learner in every choice made beyond it here: one critic on
-    # the total reward, the market's observation as it is, no per-cell biases, rank-based
+    # ``preset: paper``: the paper's learner in every choice made beyond it here: one critic
+    # on the total reward, the market's observation as it is, no per-cell biases, rank-based
     # replay, sigma 0.1. The hyperparameters the scenario sets (gamma, schedules) still apply.
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
         "paper": {
@@ -164,63 +127,110 @@ class DDPG(Agent):
         },
     }
 
+    preset: Choice(("paper",), optional=True) = Field(
+        None,
+        description="`paper`: the paper's choices of `per_cell_credit`, `cell_bias`, "
+        "`action_echo`, `actor_output` (and `refine_bound` for `pi_ddpg`) plus `noise_sigma: "
+        "0.1` and `per_alpha: 0.7`, whatever the defaults become; parameters given beside it "
+        "win. `config.yaml` shows the values it resolved to",
+    )
+    actor_lr: Number(0, low_open=True) = Field(1e-4, description="Adam step of the actor (6.3)")
+    critic_lr: Number(0, low_open=True) = Field(3e-4, description="Adam step of the critic (6.3)")
+    gamma: Number(0, 1) = Field(0.99, description="discount factor")
+    tau: Number(0, 1, low_open=True) = Field(0.005, description="soft target update rate (6.3)")
+    batch_size: Integer(1) = Field(
+        128, description="minibatch size N; batches hold min(N, |R|) transitions (6.3)"
+    )
+    buffer_size: Integer(1) = Field(
+        50_000, description="replay capacity in transitions (~2.6 kB each on the market)"
+    )
+    learning_starts: Integer(1) = Field(
+        128, description="updates begin once the buffer holds this many transitions"
+    )
+    noise_sigma: Number(0) = Field(
+        0.1, description="initial exploration sigma on the [0, 1] action (6.3)"
+    )
+    noise_decay_episodes: Integer(1) = Field(
+        1000, description="episodes over which sigma declines linearly to zero"
+    )
+    per_alpha: Number(0) = Field(0.7, description="priority exponent of rank-based replay")
+    per_beta0: Number(0, 1) = Field(
+        0.5, description="initial importance-sampling exponent, annealed to 1"
+    )
+    per_beta_steps: Integer(0) = Field(
+        96_000, description="updates over which beta reaches 1 (1,000 days of 96)"
+    )
+    history_length: Integer(1, 255) = Field(
+        4, description="L, observations of the day the encoder reads (current included)"
+    )
+    hidden_channels: Integer(1) = Field(
+        12, description="ConvLSTM and head channels of the grid networks"
+    )
+    hidden_sizes: Integers(1) = Field(
+        [256, 256], description="MLP widths for flat observations; the first is the encoder's"
+    )
+    reward_scale: Number(0, low_open=True) = Field(
+        0.01, description="rewards are multiplied by this before learning"
+    )
+    shared_encoder: Flag() = Field(
+        True, description="the actor reads the critic's encoding instead of its own"
+    )
+    per_cell_credit: Flag() = Field(
+        False,
+        description="train each cell's value of the grid critic on that cell's own fares "
+        '(`infos[p]["revenue_by_cell"]`)',
+    )
+    cell_bias: Flag() = Field(
+        False,
+        description="a bias per cell in the actor's output and the critic's first layer, so a "
+        "cell's place in the city can shape its policy",
+    )
+    action_echo: Flag() = Field(
+        True,
+        description="`false`: the learner does not read its own previous action (the "
+        "`last_action` channel zeroed; `idle_on` holds all idle drivers, `idle_off` none)",
+    )
+    actor_output: Choice(ACTOR_OUTPUTS) = Field(
+        "tanh",
+        description="`tanh`: the paper's output onto [0, 1], which saturates where the best "
+        "ratio is 1; `linear`: 0.5 pre + 0.5 clipped to [0, 1], trained with inverted "
+        "gradients (Hausknecht and Stone 2016), so a ratio near a bound can still move",
+    )
+
+
+@register("ddpg")
+class DDPG(Agent):
+    """DDPG (Algorithm 1) with a hex ConvLSTM encoder (grid) or an MLP (flat observations).
+
+    Args:
+        observation_space: a Box; (C, H, W) with ``layout`` for the grid encoder, else flat.
+        action_space: a Box with finite bounds.
+        seed: seed of the agent's generators (None: fresh entropy).
+        layout: the grid layout of a (C, H, W) observation, or None.
+        **params: ``DDPGParams``, each with its rule and default. Those beyond the paper:
+            ``hidden_channels`` 12 (on the market it learned no worse than 16 and costs less
+            per update; docs/training.md), ``learning_starts`` one full batch (avoids fitting
+            the first few transitions hundreds of times), ``reward_scale``,
+            ``shared_encoder``, ``per_cell_credit``, ``cell_bias``, ``action_echo`` and
+            ``actor_output`` (the module docstring).
+    """
+
+    learns = True
+    Params = DDPGParams
+
     def __init__(
         self,
         observation_space: spaces.Space,
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
-        actor_lr: float = 1e-4,
-        critic_lr: float = 3e-4,
-        gamma: float = 0.99,
-        tau: float = 0.005,
-        batch_size: int = 128,
-        buffer_size: int = 50_000,
-        learning_starts: int = 128,
-        noise_sigma: float = 0.1,
-        noise_decay_episodes: int = 1000,
-        per_alpha: float = 0.7,
-        per_beta0: float = 0.5,
-        per_beta_steps: int = 96_000,
-        history_length: int = 4,
-        hidden_channels: int = 12,
-        hidden_sizes: Sequence[int] = (256, 256),
-        reward_scale: float = 0.01,
-        shared_encoder: bool = True,
-        per_cell_credit: bool = False,
-        cell_bias: bool = False,
-        action_echo: bool = True,
-        actor_output: str = "tanh",
+        **params: Any,
     ) -> None:
-        super().__init__(observation_space, action_space, seed, layout)
+        super().__init__(observation_space, action_space, seed, layout, **params)
         if not isinstance(observation_space, spaces.Box):
             raise TypeError(
                 f"{self.kind}: observation space must be a Box, got {observation_space}"
             )
-        self.params = _validated(
-            self.kind,
-            actor_lr=actor_lr,
-            critic_lr=critic_lr,
-            gamma=gamma,
-            tau=tau,
-            batch_size=batch_size,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            noise_sigma=noise_sigma,
-            noise_decay_episodes=noise_decay_episodes,
-            per_alpha=per_alpha,
-            per_beta0=per_beta0,
-            per_beta_steps=per_beta_steps,
-            history_length=history_length,
-            hidden_channels=hidden_channels,
-            hidden_sizes=hidden_sizes,
-            reward_scale=reward_scale,
-            shared_encoder=shared_encoder,
-            per_cell_credit=per_cell_credit,
-            cell_bias=cell_bias,
-            action_echo=action_echo,
-            actor_output=actor_output,
-        )
         low = np.asarray(action_space.low, dtype=np.float32)
         high = np.asarray(action_space.high, dtype=np.float32)
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
@@ -711,51 +721,35 @@ class DDPG(Agent):
         self._stats = copy.deepcopy(prog["stats"])
 
     def save(self, path: str | Path) -> None:
-        """Write a checkpoint directory for ``agents.load``.
-
-        Layout: ``kind.txt``; ``params.json`` (readable copy of the parameters);
-        ``config.pkl`` (spaces, layout, seed, parameters: what the constructor needs);
-        ``networks.pt`` (actor, critic, their targets, both optimisers, the initialisation
-        generator); ``state.pkl`` (replay buffer with priorities and generator, frame ring,
-        noise schedule and generator, episode and update counters, the running day's history).
-        The directory is written next to ``path`` and moved into place with ``os.replace``; an
-        existing checkpoint at ``path`` is replaced.
-        """
-        path = Path(path)
-        tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
+        """Write a checkpoint folder for ``agents.load`` (``agents.checkpoint``, format 3):
+        ``networks.pt`` holds the actor, the critic, their targets, both optimisers and the
+        initialisation generator as tensors; ``agent.json`` and ``arrays.npz`` hold the
+        replay buffer with its priorities and generator, the frame ring, the noise schedule
+        and its generator, the episode and update counters and the running day's history;
+        ``manifest.json`` their sizes and SHA-256. Written beside ``path`` and moved into
+        place; an existing checkpoint at ``path`` is replaced."""
         state = self.state_dict()
-        (tmp / "kind.txt").write_text(self.kind + "\n")
-        (tmp / "params.json").write_text(json.dumps(self.params, indent=2, sort_keys=True) + "\n")
-        config = {
-            "observation_space": self.observation_space,
-            "action_space": self.action_space,
-            "seed": self.seed,
-            "layout": self.layout,
-            "params": self.params,
-        }
-        with open(tmp / "config.pkl", "wb") as fh:
-            pickle.dump(config, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        torch.save(state.pop("networks"), tmp / "networks.pt")
-        with open(tmp / "state.pkl", "wb") as fh:
-            pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        if path.exists():
-            # os.replace cannot overwrite a non-empty directory: move the old one aside first.
-            old = path.with_name(f"{path.name}.old-{os.getpid()}")
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, path)
+        networks = state.pop("networks")
+        checkpoint.write(path, self.kind, self.checkpoint_config(), state, tensors=networks)
+
+    def restore_state(self, saved: checkpoint.Saved) -> None:
+        state = dict(saved.state)
+        state["networks"] = saved.tensors()
+        try:
+            self.load_state_dict(state)
+        except (KeyError, RuntimeError, TypeError, ValueError) as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise checkpoint.CheckpointError(
+                f"{saved.path}: inconsistent state ({first})"
+            ) from None
 
     @classmethod
-    def load_dir(cls, path: str | Path) -> DDPG:
-        """Restore an agent written by ``save``."""
+    def load_legacy_dir(cls, path: str | Path) -> DDPG:
+        """Restore an agent saved in format 2 or before (pickles: only for trusted files,
+        ``agents.load(path, trusted=True)``)."""
         path = Path(path)
         with open(path / "config.pkl", "rb") as fh:
-            config = pickle.load(fh)
+            config = pickle.load(fh)  # noqa: S301 (trusted by the caller)
         agent = cls(
             config["observation_space"],
             config["action_space"],
@@ -764,7 +758,7 @@ class DDPG(Agent):
             **config["params"],
         )
         with open(path / "state.pkl", "rb") as fh:
-            state = pickle.load(fh)
+            state = pickle.load(fh)  # noqa: S301 (trusted by the caller)
         state["networks"] = torch.load(path / "networks.pt", weights_only=True)
         agent.load_state_dict(state)
         return agent
@@ -804,69 +798,3 @@ def _check_layout(kind: str, layout: ObservationLayout, obs_shape: tuple[int, ..
         raise ValueError(f"{kind}: layout.cell_ij lies outside the {h} x {w} matrix")
     if len({(int(a), int(b)) for a, b in ij}) != n:
         raise ValueError(f"{kind}: layout.cell_ij repeats a cell")
-
-
-def _validated(kind: str, **params: Any) -> dict[str, Any]:
-    """Check each parameter's type and range; return them normalised (plain Python values)."""
-    out: dict[str, Any] = {}
-
-    def number(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False):
-        value = params[name]
-        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-            raise ValueError(f"{kind}: {name} must be a number, got {value!r}")
-        value = float(value)
-        below = value <= lo if lo_open else value < lo
-        above = value >= hi if hi_open else value > hi
-        if not np.isfinite(value) or below or above:
-            left, right = "(" if lo_open else "[", ")" if hi_open else "]"
-            raise ValueError(f"{kind}: {name} must lie in {left}{lo}, {hi}{right}, got {value}")
-        out[name] = value
-
-    def integer(name: str, lo: int):
-        value = params[name]
-        if isinstance(value, bool) or not isinstance(value, int | np.integer):
-            raise ValueError(f"{kind}: {name} must be an integer, got {value!r}")
-        if value < lo:
-            raise ValueError(f"{kind}: {name} must be >= {lo}, got {value}")
-        out[name] = int(value)
-
-    inf = float("inf")
-    number("actor_lr", 0.0, inf, lo_open=True)
-    number("critic_lr", 0.0, inf, lo_open=True)
-    number("gamma", 0.0, 1.0)
-    number("tau", 0.0, 1.0, lo_open=True)
-    integer("batch_size", 1)
-    integer("buffer_size", 1)
-    integer("learning_starts", 1)
-    number("noise_sigma", 0.0, inf)
-    integer("noise_decay_episodes", 1)
-    number("per_alpha", 0.0, inf)
-    number("per_beta0", 0.0, 1.0)
-    integer("per_beta_steps", 0)
-    integer("history_length", 1)
-    integer("hidden_channels", 1)
-    number("reward_scale", 0.0, inf, lo_open=True)
-    if out["history_length"] > 255:
-        raise ValueError(f"{kind}: history_length must be <= 255, got {out['history_length']}")
-    sizes = params["hidden_sizes"]
-    if (
-        isinstance(sizes, str | bytes)
-        or not isinstance(sizes, Sequence)
-        or not sizes
-        or any(isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 1 for s in sizes)
-    ):
-        raise ValueError(
-            f"{kind}: hidden_sizes must be a non-empty list of integers >= 1, got {sizes!r}"
-        )
-    out["hidden_sizes"] = [int(s) for s in sizes]
-    for name in ("shared_encoder", "per_cell_credit", "cell_bias", "action_echo"):
-        if not isinstance(params[name], bool | np.bool_):
-            raise ValueError(f"{kind}: {name} must be true or false, got {params[name]!r}")
-        out[name] = bool(params[name])
-    if params["actor_output"] not in ACTOR_OUTPUTS:
-        raise ValueError(
-            f"{kind}: actor_output must be one of {', '.join(ACTOR_OUTPUTS)}, "
-            f"got {params['actor_output']!r}"
-        )
-    out["actor_output"] = str(params["actor_output"])
-    return out

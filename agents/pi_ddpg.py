@@ -10,18 +10,36 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
 import torch
-from gymnasium import spaces
+from pydantic import Field
 
-from agents.base import ObservationLayout, register
-from agents.ddpg import DDPG
+from agents.base import register
+from agents.ddpg import DDPG, DDPGParams
 from agents.refiner import BOUNDS, refine, refine_steps
+from marketsim.schema import Choice, Integer, Number
+
+
+class PiDDPGParams(DDPGParams):
+    """``pi_ddpg``'s parameters: DDPG's and the refiner's (section 5)."""
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {**DDPGParams.PRESETS["paper"], "refine_bound": "freeze"},
+    }
+
+    refine_steps_max: Integer(0) = Field(
+        10, description="K_max, the most refinement steps per decision (6.3)"
+    )
+    refine_lr: Number(0) = Field(0.1, description="eta, the refiner's gradient step (6.3)")
+    refine_bound: Choice(BOUNDS) = Field(
+        "freeze",
+        description="`freeze`: the paper's refiner, a ratio that reaches 0 or 1 stops moving; "
+        "`project`: projected steps, which leave a bound when the slope turns inward",
+    )
 
 
 @register("pi_ddpg")
 class PiDDPG(DDPG):
-    """DDPG plus the refiner (paper section 5). Parameters as ``DDPG``, and:
+    """DDPG plus the refiner (paper section 5). Parameters: ``PiDDPGParams``, DDPG's and:
 
     Args:
         refine_steps_max: K_max, the most refinement steps per decision (section 6.3: 10).
@@ -31,41 +49,7 @@ class PiDDPG(DDPG):
             ``agents.refiner``).
     """
 
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
-        "paper": {**DDPG.PRESETS["paper"], "refine_bound": "freeze"},
-    }
-
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        seed: int | None = None,
-        layout: ObservationLayout | None = None,
-        refine_steps_max: int = 10,
-        refine_lr: float = 0.1,
-        refine_bound: str = "freeze",
-        **ddpg_params: Any,
-    ) -> None:
-        # Every DDPG parameter passes through unchanged (agents.param_defaults follows **).
-        super().__init__(observation_space, action_space, seed, layout, **ddpg_params)
-        if isinstance(refine_steps_max, bool) or not isinstance(refine_steps_max, int | np.integer):
-            raise ValueError(
-                f"{self.kind}: refine_steps_max must be an integer, got {refine_steps_max!r}"
-            )
-        if refine_steps_max < 0:
-            raise ValueError(f"{self.kind}: refine_steps_max must be >= 0, got {refine_steps_max}")
-        if isinstance(refine_lr, bool) or not isinstance(refine_lr, int | float | np.number):
-            raise ValueError(f"{self.kind}: refine_lr must be a number, got {refine_lr!r}")
-        if not (np.isfinite(refine_lr) and refine_lr >= 0):
-            raise ValueError(f"{self.kind}: refine_lr must be finite and >= 0, got {refine_lr}")
-        if refine_bound not in BOUNDS:
-            raise ValueError(
-                f"{self.kind}: refine_bound must be one of {', '.join(BOUNDS)}, "
-                f"got {refine_bound!r}"
-            )
-        self.params["refine_steps_max"] = int(refine_steps_max)
-        self.params["refine_bound"] = str(refine_bound)
-        self.params["refine_lr"] = float(refine_lr)
+    Params = PiDDPGParams
 
     @property
     def refine_steps(self) -> int:

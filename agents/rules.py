@@ -4,17 +4,40 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from pydantic import Field
 
-from agents.base import Agent, ObservationLayout, register
+from agents.base import Agent, AgentParams, ObservationLayout, register
+from marketsim.schema import Number
+
+
+class FixedRatioParams(AgentParams):
+    """``fixed_ratio``'s parameters."""
+
+    ratio: Number(0, 1) = Field(
+        0.3, description="share of idle drivers with the discount option on, everywhere, always"
+    )
+
+
+class ThresholdParams(AgentParams):
+    """``threshold``'s parameters (the rule: ``Threshold``)."""
+
+    share: Number(0) = Field(
+        0.5,
+        description="drivers kept option-off per waiting type 2 or 3 order in the cell (0 gives "
+        "always-accept); near the best on `beijing`, where 1.0 loses to always-accept; 1.0 is "
+        "better on `beijing_sparse` (`tools/tune_threshold.py`)",
+    )
+    floor: Number(0, 1) = Field(0.0, description="lowest ratio the rule sets")
 
 
 @register("fixed_ratio")
 class FixedRatio(Agent):
     """The same discount ratio in every cell and interval (the paper's rivals use 0.3).
 
-    Args:
-        ratio: share of idle drivers with the discount option on, in [0, 1].
+    Parameters: ``FixedRatioParams`` (``ratio``, in [0, 1]).
     """
+
+    Params = FixedRatioParams
 
     def __init__(
         self,
@@ -22,14 +45,13 @@ class FixedRatio(Agent):
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
-        ratio: float = 0.3,
+        **params: float,
     ) -> None:
-        super().__init__(observation_space, action_space, seed, layout)
-        ratio = float(ratio)
-        if not 0.0 <= ratio <= 1.0:
-            raise ValueError(f"fixed_ratio: ratio must lie in [0, 1], got {ratio}")
-        self.params = {"ratio": ratio}
-        self._action = self._constant(ratio)
+        super().__init__(observation_space, action_space, seed, layout, **params)
+        self._action = self._constant(self._ratio())
+
+    def _ratio(self) -> float:
+        return self.config.ratio
 
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
         return self._action.copy()
@@ -39,15 +61,10 @@ class FixedRatio(Agent):
 class AlwaysAccept(FixedRatio):
     """Every idle driver accepts Discount Express orders (ratio 1 everywhere)."""
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        seed: int | None = None,
-        layout: ObservationLayout | None = None,
-    ) -> None:
-        super().__init__(observation_space, action_space, seed, layout, ratio=1.0)
-        self.params = {}
+    Params = AgentParams  # no parameters
+
+    def _ratio(self) -> float:
+        return 1.0
 
 
 @register("threshold")
@@ -76,11 +93,13 @@ class Threshold(Agent):
     Needs a grid observation with the channels ``idle_on``, ``idle_off``, ``orders_2`` and
     ``orders_3`` (``layout``).
 
-    Args:
+    Parameters (``ThresholdParams``):
         share: drivers kept off per waiting type 2 or 3 order in the cell, >= 0 (rivals' option-
             off drivers compete for the same orders, so less than one; 0 gives always-accept).
         floor: lowest ratio the rule sets, in [0, 1].
     """
+
+    Params = ThresholdParams
 
     def __init__(
         self,
@@ -88,20 +107,13 @@ class Threshold(Agent):
         action_space: spaces.Box,
         seed: int | None = None,
         layout: ObservationLayout | None = None,
-        share: float = 0.5,
-        floor: float = 0.0,
+        **params: float,
     ) -> None:
-        super().__init__(observation_space, action_space, seed, layout)
+        super().__init__(observation_space, action_space, seed, layout, **params)
         if layout is None:
             raise ValueError("threshold: needs the grid layout of a MarketEnv observation")
         for name in ("idle_on", "idle_off", "orders_2", "orders_3"):
             layout.channel(name)
-        share, floor = float(share), float(floor)
-        if share < 0:
-            raise ValueError(f"threshold: share must be >= 0, got {share}")
-        if not 0.0 <= floor <= 1.0:
-            raise ValueError(f"threshold: floor must lie in [0, 1], got {floor}")
-        self.params = {"share": share, "floor": floor}
 
     def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
         lay = self.layout

@@ -3,9 +3,11 @@
 A checkpoint after E finished episodes is the folder ``RUN_DIR/checkpoints/ep-<E:06d>/``::
 
     platform_1/ or platform_1     each platform's agent, as its ``save`` writes it (a learner
-    ...                           writes a folder, a rule a pickle file)
+    ...                           writes a folder of data only: ``agents.checkpoint``)
     runner.npz                    the runner's arrays (running sums of traces.npz)
-    runner.json                   the runner's state; written last, it marks the folder complete
+    runner.json                   the runner's state and ``files``, every other file of the
+                                  folder with its size and SHA-256; written last, it marks
+                                  the folder complete
 
 Writing (``write_checkpoint``): everything goes into ``ep-<E>.tmp-<pid>/``; every file and the
 folder are fsynced; the folder is renamed to ``ep-<E>/`` (atomic on POSIX) and the parent
@@ -14,6 +16,11 @@ fsynced. A crash at any point leaves either the previous checkpoints untouched b
 folder whose ``runner.json`` parses, so even a half-copied folder (no ``runner.json``) is never
 picked. After a successful write, older complete checkpoints beyond the last two, incomplete
 folders and leftover ``.tmp-*`` folders are removed.
+
+Integrity (``intact``, ``newest_intact_checkpoint``): a complete checkpoint can still be
+damaged afterwards (a full disk, a bad copy). Before a checkpoint is used, every file it lists
+is compared with its size and SHA-256; a resume skips a damaged one, says which file is
+damaged, and continues from the newest intact one.
 
 The module knows nothing of what a runner or an agent stores: ``write_checkpoint`` takes a
 function that fills the folder, and the runner's state as a JSON-ready mapping.
@@ -31,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from marketsim.files import fsync_dir
+from marketsim.manifest import DamagedFile, check_files, describe
 
 CHECKPOINTS_DIR = "checkpoints"
 STATE_FILE = "runner.json"
@@ -86,6 +94,36 @@ def newest_checkpoint(run_dir: str | Path) -> Checkpoint | None:
     return found[-1] if found else None
 
 
+def intact(checkpoint: Checkpoint) -> DamagedFile | None:
+    """None if every file the checkpoint lists has its recorded size and SHA-256, else the
+    problem with the first that has not (a checkpoint written before the lists existed has
+    nothing to compare and counts as intact)."""
+    files = checkpoint.state.get("files")
+    if files is None:
+        return None
+    if not isinstance(files, dict):
+        return DamagedFile(checkpoint.path / STATE_FILE, "its file list is not a mapping")
+    try:
+        check_files(checkpoint.path, files)
+    except DamagedFile as err:
+        return err
+    return None
+
+
+def newest_intact_checkpoint(
+    run_dir: str | Path, warn: Callable[[str], None] | None = None
+) -> Checkpoint | None:
+    """The newest complete checkpoint whose files are intact, or None. Each damaged one
+    passed over is reported through ``warn`` (one line naming the file)."""
+    for found in reversed(list_checkpoints(run_dir)):
+        problem = intact(found)
+        if problem is None:
+            return found
+        if warn is not None:
+            warn(f"skipping the damaged checkpoint {found.path.name}: {problem}")
+    return None
+
+
 def write_checkpoint(
     run_dir: str | Path,
     episodes: int,
@@ -111,7 +149,7 @@ def write_checkpoint(
         shutil.rmtree(tmp)
     tmp.mkdir()
     fill(tmp)
-    full_state = {**state, "episodes_done": episodes}
+    full_state = {**state, "episodes_done": episodes, "files": describe(tmp, skip=(STATE_FILE,))}
     (tmp / STATE_FILE).write_text(json.dumps(full_state, indent=1, sort_keys=True) + "\n")
     _fsync_tree(tmp)
     if final.exists():  # a checkpoint of the same episode (a rerun after resume): replace it

@@ -35,6 +35,8 @@ from marketsim.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     OneLineParser,
+    add_trust_flag,
+    apply_trust_flag,
     count,
     fail,
     positive,
@@ -118,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         "2 is ~1.35x faster on 2 idle cores; on --resume, the run's)",
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_trust_flag(run)
 
     evaluate = verbs.add_parser(
         "evaluate",
@@ -143,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--threads", type=positive, metavar="N", help="torch threads")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_trust_flag(evaluate)
 
     # Verbs that bring their own parser and handler (set as ``args.handler``).
     from marketsim.calibration import cli as calibration_cli
@@ -158,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``marketsim`` and ``python -m marketsim``. Returns the exit code."""
     args = build_parser().parse_args(argv)
+    apply_trust_flag(args)
     handler = getattr(args, "handler", None)
     if handler is not None:
         from marketsim.calibration.logs import CalibrationError

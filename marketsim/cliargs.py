@@ -7,7 +7,9 @@ No dependencies beyond the standard library, so every room's CLI may use it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
@@ -62,7 +64,37 @@ def run_verb(
     verbs = parser.add_subparsers(dest="command", parser_class=OneLineParser)
     add(verbs)
     args = parser.parse_args([verb, *(sys.argv[1:] if argv is None else argv)])
+    apply_trust_flag(args)
     try:
         return args.handler(args)
     except errors as err:
         fail(str(err))
+
+
+
+def add_trust_flag(parser: argparse.ArgumentParser) -> None:
+    """``--trust-checkpoints``: load old, pickle-based checkpoints (``docs/training.md``)."""
+    parser.add_argument(
+        "--trust-checkpoints",
+        action="store_true",
+        help="also load checkpoints of the old pickle-based format, which can run code while "
+        "they load: only for files from a source you trust",
+    )
+
+
+def apply_trust_flag(args: argparse.Namespace) -> None:
+    """With ``--trust-checkpoints``, trust old checkpoints in this process and the workers it
+    starts (``MARKETSIM_TRUST_CHECKPOINTS=1``); warnings about them print as one line."""
+    if getattr(args, "trust_checkpoints", False):
+        from agents.checkpoint import TRUST_VARIABLE  # numpy: only when the flag is given
+
+        os.environ[TRUST_VARIABLE] = "1"
+    original = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+        if category.__name__ == "UntrustedCheckpointWarning":
+            print(f"marketsim: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            original(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show

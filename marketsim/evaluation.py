@@ -33,11 +33,17 @@ from typing import Any
 
 from tqdm import tqdm
 
-from marketsim.checkpoints import CHECKPOINTS_DIR, newest_checkpoint
+from marketsim.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
 from marketsim.files import csv_cells, folder_lock, parse_cell, write_text_atomic
 from marketsim.rollout import play_greedy_day, set_torch_threads
 from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
-from marketsim.scenario import agent_layout, evaluation_seed, load_scenario, make_env
+from marketsim.scenario import (
+    agent_layout,
+    evaluation_seed,
+    load_checked,
+    load_scenario,
+    make_env,
+)
 from marketsim.stats import PairedDifference, paired_difference
 
 BASELINE = "always_accept"
@@ -105,6 +111,9 @@ def _evaluate_locked(
     checkpoint = newest_checkpoint(run_dir)
     if checkpoint is None:
         raise EvaluationError(f"no checkpoint in {run_dir / CHECKPOINTS_DIR} to evaluate")
+    problem = intact(checkpoint)
+    if problem is not None:
+        raise EvaluationError(f"the newest checkpoint is damaged: {problem}")
     days = scenario.evaluation.episodes if episodes is None else episodes
     if isinstance(days, bool) or not isinstance(days, int) or days < 1:
         raise ValueError(f"evaluation episodes must be an integer >= 1, got {days!r}")
@@ -115,7 +124,9 @@ def _evaluate_locked(
 
     env = make_env(scenario)
     platforms = list(env.possible_agents)
-    lineup = {p: agents.load(checkpoint.path / p) for p in platforms}
+    lineup = {
+        p: load_checked(checkpoint.path / p, scenario.platforms[p].agent, env, p) for p in platforms
+    }
     seats = scenario.learners or (scenario.focal,)
     policies: dict[str, list[tuple[str, Any]]] = {}
     for seat in seats:

@@ -58,7 +58,8 @@ from tqdm import tqdm
 from marketsim.checkpoints import (
     CHECKPOINTS_DIR,
     Checkpoint,
-    newest_checkpoint,
+    list_checkpoints,
+    newest_intact_checkpoint,
     prune,
     write_checkpoint,
 )
@@ -87,6 +88,7 @@ from marketsim.scenario import (
     agent_seed,
     build_agent,
     episode_seed,
+    load_checked,
     load_scenario,
     make_env,
 )
@@ -272,7 +274,6 @@ class Runner:
         Raises:
             ResumeError: the checkpoint does not fit the scenario or the run folder.
         """
-        import agents
 
         state = checkpoint.state
         if state.get("version") != RUNNER_STATE_VERSION:
@@ -295,9 +296,10 @@ class Runner:
                     f"{checkpoint.path}: {platform} was {entry['agent']} (learn: "
                     f"{entry['learn']}), the scenario says {cfg.agent} (learn: {cfg.learn})"
                 )
-            agent = agents.load(checkpoint.path / entry["file"])
-            if agent.kind != cfg.agent:
-                raise ResumeError(f"{checkpoint.path / entry['file']}: holds a {agent.kind!r}")
+            try:
+                agent = load_checked(checkpoint.path / entry["file"], cfg.agent, self.env, platform)
+            except ValueError as err:
+                raise ResumeError(str(err)) from None
             self.agents[platform] = agent
         self._build_reference()
 
@@ -718,7 +720,7 @@ def _resume_locked(
     if scenario is not None:
         given = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         if seed is not None:
-            given = dataclasses.replace(given, seed=seed)
+            given = given.model_copy(update={"seed": seed})
         differences = scenario_differences(recorded, given)
         if differences:
             where, mine, theirs = differences[0]
@@ -732,10 +734,11 @@ def _resume_locked(
             )
     elif seed is not None and seed != recorded.seed:
         raise ResumeError(f"--seed {seed} differs from the run's seed {recorded.seed} ({config})")
-    checkpoint = newest_checkpoint(run_dir)
+    checkpoint = newest_intact_checkpoint(run_dir, warn=warn)
     if checkpoint is None:
+        damaged = " intact" if list_checkpoints(run_dir) else ""
         raise ResumeError(
-            f"no checkpoint in {run_dir / CHECKPOINTS_DIR} to resume from "
+            f"no{damaged} checkpoint in {run_dir / CHECKPOINTS_DIR} to resume from "
             "(the run stopped before its first one); start it again in a new folder"
         )
     total = recorded.training.episodes if episodes is None else episodes
@@ -763,6 +766,11 @@ def _resume_locked(
     )
 
 
+def warn(message: str) -> None:
+    """A one-line warning on stderr (``marketsim: warning: ...``)."""
+    print(f"marketsim: warning: {message}", file=sys.stderr, flush=True)
+
+
 def with_overrides(
     scenario: Scenario, *, episodes: int | None, seed: int | None, every: int | None
 ) -> Scenario:
@@ -770,16 +778,16 @@ def with_overrides(
     if episodes is not None:
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
             raise ValueError(f"episodes must be an integer >= 0, got {episodes!r}")
-        training = dataclasses.replace(training, episodes=episodes)
+        training = training.model_copy(update={"episodes": episodes})
     if every is not None:
         if isinstance(every, bool) or not isinstance(every, int) or every < 0:
             raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
-        training = dataclasses.replace(training, checkpoint_every=every)
+        training = training.model_copy(update={"checkpoint_every": every})
     if seed is not None:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-        scenario = dataclasses.replace(scenario, seed=seed)
-    return dataclasses.replace(scenario, training=training)
+        scenario = scenario.model_copy(update={"seed": seed})
+    return scenario.model_copy(update={"training": training})
 
 
 def _train(runner: Runner, episodes: int, *, report: bool) -> None:

@@ -1,14 +1,17 @@
 """Scenario files: a market plus a lineup of platform policies, validated once at load.
 
-A scenario is read from YAML by ``load_scenario`` into frozen dataclasses. Everything a run
-needs is checked there, so a typo fails before the first episode with the dotted path of the
-bad field (``platforms.platform_2.params.ratio: must lie in [0, 1], got 1.5``):
+A scenario is read from YAML by ``load_scenario`` into frozen, typed models
+(``marketsim.schema``). Everything a run needs is checked there, so a typo fails before the
+first episode with the dotted path of the bad field (``platforms.platform_2.params.ratio: must
+lie in [0, 1], got 1.5``):
 
 - unknown keys at every level (with the closest known key suggested),
 - wrong types (``true`` is not an integer, ``"3"`` is not a number),
 - bad ranges (negative episodes, ``patience < 1``, fares <= 0, ...),
-- unknown agent kinds and parameters, and parameter values the agent itself rejects: every
-  agent is built once against the real observation and action spaces of the scenario's market,
+- unknown agent kinds, and each platform's ``params`` by its kind's own model
+  (``agents.param_model(kind)``: a union of the registered kinds, discriminated on ``agent``,
+  resolved through the registry so a kind registered later joins it); then every agent is
+  built once against the real observation and action spaces of the scenario's market,
 - platform names the market does not have, a focal platform outside the lineup,
 - a missing scenario file, YAML syntax errors (with the line), a missing profile or checkpoint.
 
@@ -16,30 +19,35 @@ Relative paths in a scenario (``market.profile`` when it names a ``.npz`` file, 
 ``checkpoint``) are relative to the folder of the YAML file; ``Scenario.to_dict`` writes them
 absolute, so a run's ``config.yaml`` loads from anywhere. ``output.dir`` is relative to the
 working directory of the run. The schema, with every default and range, is in
-``docs/scenarios.md``.
+``docs/scenarios.md``, whose tables are generated from these models
+(``python -m marketsim.docs_tables``).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import inspect
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
+from pydantic import Field, ModelWrapValidatorHandler, PrivateAttr, ValidationInfo, model_validator
 
-from marketsim.fields import (
-    ScenarioError,
-    as_bool,
-    as_int,
-    as_mapping,
-    as_number,
-    as_str,
-    read_yaml,
+from marketsim.core.fares import BILLING_CHOICES
+from marketsim.core.integrator import MATCHERS
+from marketsim.fields import ScenarioError, read_yaml
+from marketsim.schema import (
+    Choice,
+    Config,
+    ConfigError,
+    Flag,
+    Integer,
+    Mapping,
+    Number,
+    Text,
+    settle,
+    type_name,
     unknown_message,
+    validate,
 )
 
 if TYPE_CHECKING:  # the env imports heavy modules; scenario.py stays importable without it
@@ -48,119 +56,307 @@ if TYPE_CHECKING:  # the env imports heavy modules; scenario.py stays importable
 DEFAULT_PROFILE = "beijing"
 DEFAULT_MATCHING = "priority"
 DEFAULT_ENTRY = "default"  # the ``platforms`` entry applied to every platform not listed
-TYPE3_BILLING = ("discount", "standard")
 
 
 # --------------------------------------------------------------------------- configuration
 
 
-@dataclass(frozen=True)
-class FaresConfig:
-    """Fare overrides (``market.fares``); a None field keeps the profile's value.
+def _base_dir(info: ValidationInfo) -> Path:
+    """The folder relative paths are resolved against (``validate``'s context)."""
+    context = info.context or {}
+    return Path(context.get("base_dir") or Path.cwd())
 
-    Attributes:
-        base: fare of a zero-distance Standard trip, > 0 (normalised so f(1) = 1 by default).
-        per_distance: Standard fare per unit of grid distance, > 0.
-        discount_factor: Discount fare / Standard fare, in (0, 1].
-        type3_on_billing: how a type 3 order served by an option-on driver is billed,
-            ``"discount"`` or ``"standard"``.
-    """
 
-    base: float | None = None
-    per_distance: float | None = None
-    discount_factor: float | None = None
-    type3_on_billing: str | None = None
+class FaresConfig(Config):
+    """Fare overrides (``market.fares``); a null field keeps the profile's value. The ranges
+    are those ``marketsim.core.fares.Fares`` enforces (``tests/test_scenario.py`` checks they
+    agree)."""
+
+    base: Number(0, low_open=True, optional=True) = Field(
+        None,
+        description="Fare of a zero-distance Standard trip",
+        json_schema_extra={"shown": "profile's (0.6)"},
+    )
+    per_distance: Number(0, optional=True) = Field(
+        None,
+        description="Standard fare per unit of grid distance (f increases with d)",
+        json_schema_extra={"shown": "profile's (0.4)"},
+    )
+    discount_factor: Number(0, 1, low_open=True, optional=True) = Field(
+        None,
+        description="Discount Express fare / Standard fare",
+        json_schema_extra={"shown": "profile's (0.7)"},
+    )
+    type3_on_billing: Choice(BILLING_CHOICES, optional=True) = Field(
+        None,
+        description='how an "either" (type 3) order served by a driver with the option on is '
+        "billed",
+        json_schema_extra={"shown": "profile's (`discount`)"},
+    )
 
     def overrides(self) -> dict[str, Any]:
         """The fields that were set, as keyword arguments of ``marketsim.core.fares.Fares``."""
-        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+        return {k: v for k, v in self.model_dump().items() if v is not None}
 
 
-@dataclass(frozen=True)
-class MarketConfig:
+class MarketConfig(Config):
     """The market: city profile, episode length, integrator rule and fares.
 
-    Attributes:
-        profile: a built-in profile name, or the absolute path of a profile ``.npz``.
-        horizon: intervals (of the profile's length, 15 minutes in the built-in ones) per
-            episode; None = the profile's whole day.
-        matching: name of the integrator's matching rule.
-        patience: intervals an unmatched order waits before it expires, >= 1.
-        fares: fare overrides.
+    ``profile`` is resolved at validation: a built-in name stays, a ``.npz`` path becomes
+    absolute (relative to the YAML file's folder) and is read once to check it.
     """
 
-    profile: str = DEFAULT_PROFILE
-    horizon: int | None = None
-    matching: str = DEFAULT_MATCHING
-    patience: int = 1
-    fares: FaresConfig = field(default_factory=FaresConfig)
+    profile: Text() = Field(
+        DEFAULT_PROFILE,
+        description="a built-in profile name (`beijing`: synthetic, 37 H3 cells of resolution "
+        "6, 5 platforms, about 39,000 orders a day; `beijing_sparse`: the same cells at a tenth "
+        "of the volume, docs/model.md), or the path of a profile `.npz` file "
+        "(`marketsim.profiles.save`), **relative to the YAML file's folder**. The profile fixes "
+        "the cells, the demand, the supply and the platforms' names",
+    )
+    horizon: Integer(1, optional=True) = Field(
+        None,
+        description="at most the profile's day (96). Intervals per episode (of the profile's "
+        "length, 15 minutes in the built-in ones); `null` = the whole day",
+    )
+    matching: Choice(tuple(sorted(MATCHERS))) = Field(
+        DEFAULT_MATCHING, description="the integrator's matching rule (`docs/model.md`)"
+    )
+    patience: Integer(1) = Field(
+        1, description="intervals an unmatched order waits before it expires"
+    )
+    fares: FaresConfig = Field(
+        default_factory=FaresConfig,
+        description="overrides, each key optional; the others keep the profile's values",
+        json_schema_extra={"shown": "the profile's fares"},
+    )
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _resolved(
+        cls, data: Any, handler: ModelWrapValidatorHandler[MarketConfig], info: ValidationInfo
+    ) -> MarketConfig:
+        market = handler(data)
+        if isinstance(data, MarketConfig):
+            return market
+        profile = _resolve_profile(market.profile, _base_dir(info))
+        from marketsim.core import profiles  # the world; light, but only needed here
+
+        day = profiles.get(profile).n_intervals
+        if market.horizon is not None and market.horizon > day:
+            raise ConfigError(
+                "horizon", f"must lie in [1, {day}] (the profile's day), got {market.horizon}"
+            )
+        return settle(market, profile=profile)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The section as a resolved scenario writes it (fares only where overridden)."""
+        section = self.model_dump(exclude={"fares"})
+        fares = self.fares.overrides()
+        if fares:
+            section["fares"] = fares
+        return section
 
 
-@dataclass(frozen=True)
-class PlatformConfig:
-    """One platform's policy.
+class PlatformConfig(Config):
+    """One platform's policy. ``params`` is validated by the kind's own model
+    (``agents.param_model(agent)``) and holds every parameter, defaults filled in.
 
     Attributes:
         agent: agent kind (``agents.kinds()``).
-        params: the agent's parameters, with its defaults filled in. Treat as read-only.
+        params: the agent's parameters, resolved. Treat as read-only.
         learn: whether the agent explores and learns during the run (learner kinds only).
         checkpoint: absolute path of a saved agent (``Agent.save``) to start from, or None.
     """
 
-    agent: str
-    params: dict[str, Any] = field(default_factory=dict)
-    learn: bool = False
-    checkpoint: str | None = None
+    agent: Text() = Field(
+        description="an agent kind: `always_accept`, `fixed_ratio`, `threshold`, `ddpg`, "
+        "`pi_ddpg` (`agents.kinds()`)"
+    )
+    params: Mapping() = Field(
+        default_factory=dict,
+        description="the kind's parameters (below; `agents.param_names(kind)`), checked by the "
+        "kind's model; unknown names are an error. The agent is then built once at load "
+        "against the market's real observation and action spaces. The resolved scenario lists "
+        "every parameter, defaults filled in",
+        json_schema_extra={"shown": "`{}`"},
+    )
+    learn: Flag() = Field(
+        False,
+        description="`true` only for learner kinds (`ddpg`, `pi_ddpg`): the agent explores "
+        "(`act(obs, explore=True)`) and learns (`observe(...)`) during the run. Otherwise it "
+        "only acts",
+    )
+    checkpoint: Text(optional=True) = Field(
+        None,
+        description="path of a saved agent (`Agent.save`, a file or folder), relative to the "
+        "YAML file's folder; must exist. The run restores this agent instead of building a "
+        "fresh one; it must be of kind `agent`, and `params` is then ignored",
+        json_schema_extra={"shown": "none"},
+    )
+
+    @classmethod
+    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        import agents
+
+        if "agent" not in data:
+            raise ConfigError("agent", f"missing; known kinds: {', '.join(agents.kinds())}")
+        kind = data["agent"]
+        if isinstance(kind, str) and kind.strip() and kind not in agents.kinds():
+            raise ConfigError("agent", unknown_message(kind, agents.kinds(), "agent kind"))
+        return data
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _resolved(
+        cls, data: Any, handler: ModelWrapValidatorHandler[PlatformConfig], info: ValidationInfo
+    ) -> PlatformConfig:
+        cfg = handler(data)
+        if isinstance(data, PlatformConfig):
+            return cfg
+        return cls._resolve(cfg, info, data)
+
+    @classmethod
+    def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
+        """The validated entry with its params resolved by the kind's model and its
+        checkpoint made absolute (``given``: the raw entry)."""
+        import agents
+
+        params = validate(agents.param_model(cfg.agent), cfg.params, prefix="params")
+        if cfg.learn and not agents.agent_class(cfg.agent).learns:
+            learners = [k for k in agents.kinds() if agents.agent_class(k).learns]
+            raise ConfigError(
+                "learn",
+                f"{cfg.agent!r} does not learn; learn: true needs a learner kind "
+                f"({', '.join(learners) or 'none registered'})",
+            )
+        checkpoint = cfg.checkpoint
+        if checkpoint is not None:
+            resolved = (_base_dir(info) / Path(checkpoint).expanduser()).resolve()
+            if not resolved.exists():
+                raise ConfigError("checkpoint", f"checkpoint not found: {resolved}")
+            checkpoint = str(resolved)
+        return settle(cfg, params=params.model_dump(mode="json"), checkpoint=checkpoint)
 
 
-@dataclass(frozen=True)
-class TrainingConfig:
-    """Training budget. Attributes: episodes (>= 0) played by ``marketsim run``;
-    checkpoint_every (>= 0, 0 = never): episodes between agent checkpoints."""
+class TrainingConfig(Config):
+    """Training budget."""
 
-    episodes: int = 10
-    checkpoint_every: int = 10
-
-
-@dataclass(frozen=True)
-class EvaluationConfig:
-    """Evaluation budget. Attributes: episodes (>= 0) of an evaluation without exploration."""
-
-    episodes: int = 5
+    episodes: Integer(0) = Field(
+        10, description="episodes (days) `marketsim run` plays; `--episodes N` overrides it"
+    )
+    checkpoint_every: Integer(0) = Field(
+        10,
+        description="episodes between checkpoints (`checkpoints/ep-<E>/`, every platform's agent "
+        "and the runner's state); 0 = only after the last episode and on SIGINT / SIGTERM. "
+        "`--checkpoint-every N` overrides it. See `docs/training.md`",
+    )
 
 
-@dataclass(frozen=True)
-class OutputConfig:
-    """Where runs go. Attributes: dir, relative to the working directory of the run."""
+class EvaluationConfig(Config):
+    """Evaluation budget."""
 
-    dir: str = "runs"
+    episodes: Integer(0) = Field(
+        5,
+        description="days of the greedy evaluation (`evaluation.csv`) at the end of `marketsim "
+        "run` when a platform learns; 0 = skip it. The default of `marketsim evaluate "
+        "--episodes`",
+    )
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """A validated scenario. Build it with ``load_scenario`` or ``Scenario.from_dict``.
+class OutputConfig(Config):
+    """Where runs go."""
+
+    dir: Text() = Field(
+        "runs",
+        description="parent of run folders, relative to the **working directory** of the run: a "
+        "run goes to `<dir>/<name>/<YYYYmmdd-HHMMSS>/` unless `--out` names its folder",
+    )
+
+
+class Scenario(Config):
+    """A validated scenario. Build it with ``load_scenario`` or ``Scenario.from_dict``; change
+    a copy with ``scenario.model_copy(update={...})``.
 
     Attributes:
         name: scenario name (the file stem unless given); names the run folder.
         seed: root seed (>= 0) of every random stream of a run.
         market: the market.
         focal: the platform the report and progress bar centre on.
-        platforms: every platform of the market, in the market's order, with its policy.
+        platforms: every platform of the market, in the market's order, with its policy
+            (the file's ``default`` entry given to every platform it does not list).
         training: training budget.
         evaluation: evaluation budget.
         output: output location.
         source: the file the scenario was read from (not part of equality).
     """
 
-    name: str
-    seed: int
-    market: MarketConfig
-    focal: str
-    platforms: dict[str, PlatformConfig]
-    training: TrainingConfig = field(default_factory=TrainingConfig)
-    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
-    output: OutputConfig = field(default_factory=OutputConfig)
-    source: Path | None = field(default=None, compare=False, repr=False)
+    name: Text(optional=True) = Field(
+        None,
+        description="names the run folder `runs/<name>/...`; no `/`",
+        json_schema_extra={"shown": "the file's stem"},
+    )
+    seed: Integer(0) = Field(0, description="root of every random stream of a run (see below)")
+    market: MarketConfig = Field(default_factory=MarketConfig, description="the market, below")
+    focal: Text(optional=True) = Field(
+        None,
+        description="one of the market's platforms; the report and the progress bar centre on it",
+        json_schema_extra={"shown": "the first platform (`platform_1`)"},
+    )
+    platforms: dict[str, PlatformConfig] = Field(
+        description="the lineup, below: a platform name or `default` (every platform not "
+        "listed) -> its policy"
+    )
+    training: TrainingConfig = Field(default_factory=TrainingConfig, description="below")
+    evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig, description="below")
+    output: OutputConfig = Field(default_factory=OutputConfig, description="below")
+
+    _source: Path | None = PrivateAttr(None)
+
+    @property
+    def source(self) -> Path | None:
+        """The file the scenario was read from, if any."""
+        return self._source
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Scenario) and self.__dict__ == other.__dict__
+
+    __hash__ = None  # type: ignore[assignment]  (params are dicts)
+
+    @classmethod
+    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        if "platforms" not in data:
+            raise ConfigError(
+                "platforms",
+                f"missing; give each platform an agent, or a {DEFAULT_ENTRY!r} entry",
+            )
+        platforms = data["platforms"]
+        if platforms is None:
+            return {**data, "platforms": {}}
+        if not isinstance(platforms, dict):
+            raise ConfigError("platforms", f"must be a mapping, got {type_name(platforms)}")
+        return data
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _resolved(
+        cls, data: Any, handler: ModelWrapValidatorHandler[Scenario], info: ValidationInfo
+    ) -> Scenario:
+        scenario = handler(data)
+        if isinstance(data, Scenario):
+            return scenario
+        context = info.context or {}
+        name = scenario.name or context.get("name") or "scenario"
+        if "/" in name or "\\" in name or name in (".", ".."):
+            raise ConfigError("name", f"must not contain path separators, got {name!r}")
+        # The market fixes the platforms and the spaces every agent is checked against.
+        env = build_env(scenario.market)
+        possible = tuple(env.possible_agents)
+        platforms = _lineup(scenario.platforms, possible, env, scenario.seed)
+        focal = scenario.focal or possible[0]
+        if focal not in platforms:
+            raise ConfigError("focal", unknown_message(focal, list(platforms), "platform"))
+        return settle(scenario, name=name, platforms=platforms, focal=focal)
 
     @property
     def learners(self) -> tuple[str, ...]:
@@ -169,21 +365,11 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved scenario as plain YAML-ready data; ``from_dict`` of it gives it back."""
-        market: dict[str, Any] = {
-            "profile": self.market.profile,
-            "horizon": self.market.horizon,
-            "matching": self.market.matching,
-            "patience": self.market.patience,
-        }
-        fares = self.market.fares.overrides()
-        if fares:
-            market["fares"] = fares
+        market = self.market.to_dict()
         platforms: dict[str, Any] = {}
         for name, cfg in self.platforms.items():
-            entry: dict[str, Any] = {"agent": cfg.agent, "params": dict(cfg.params)}
-            entry["learn"] = cfg.learn
-            if cfg.checkpoint is not None:
-                entry["checkpoint"] = cfg.checkpoint
+            entry = cfg.model_dump(exclude_none=True)
+            entry["params"] = dict(cfg.params)
             platforms[name] = entry
         return {
             "name": self.name,
@@ -191,9 +377,9 @@ class Scenario:
             "market": market,
             "focal": self.focal,
             "platforms": platforms,
-            "training": dataclasses.asdict(self.training),
-            "evaluation": dataclasses.asdict(self.evaluation),
-            "output": dataclasses.asdict(self.output),
+            "training": self.training.model_dump(),
+            "evaluation": self.evaluation.model_dump(),
+            "output": self.output.model_dump(),
         }
 
     def to_yaml(self) -> str:
@@ -221,12 +407,11 @@ class Scenario:
         Raises:
             ScenarioError: naming the dotted path of the first bad field.
         """
-        try:
-            return _parse(data, Path(base_dir or Path.cwd()), name, source)
-        except ScenarioError as err:
-            if err.file is None and source is not None:
-                err.file = Path(source)
-            raise
+        context = {"base_dir": Path(base_dir or Path.cwd()), "name": name}
+        error = lambda field, problem: ScenarioError(field, problem, source)  # noqa: E731
+        scenario = validate(cls, data, error=error, context=context)
+        scenario._source = None if source is None else Path(source)
+        return scenario
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -298,18 +483,16 @@ def agent_layout(env: Any) -> Any:
 def build_agent(
     env: Any, platform: str, cfg: PlatformConfig, seed: int | None
 ) -> Any:  # -> agents.Agent
-    """The agent of ``platform`` as configured: restored from ``cfg.checkpoint`` if given,
-    otherwise ``agents.make(cfg.agent, ..., seed=seed, layout=..., **cfg.params)``."""
+    """The agent of ``platform`` as configured: restored from ``cfg.checkpoint`` if given
+    (``load_checked``), otherwise ``agents.make(cfg.agent, ..., seed=seed, layout=...,
+    **cfg.params)``."""
     import agents
 
     if cfg.checkpoint is not None:
-        agent = agents.load(cfg.checkpoint)
-        if agent.kind != cfg.agent:
-            raise ScenarioError(
-                f"platforms.{platform}.checkpoint",
-                f"holds a {agent.kind!r} agent, but the platform's agent is {cfg.agent!r}",
-            )
-        return agent
+        try:
+            return load_checked(cfg.checkpoint, cfg.agent, env, platform)
+        except ValueError as err:
+            raise ScenarioError(f"platforms.{platform}.checkpoint", str(err)) from None
     return agents.make(
         cfg.agent,
         env.observation_space(platform),
@@ -320,130 +503,57 @@ def build_agent(
     )
 
 
-# --------------------------------------------------------------------------- parsing
+def load_checked(path: str | Path, kind: str, env: Any, platform: str) -> Any:
+    """``agents.load(path)``, checked against what will use it: the agent ``kind`` and the
+    platform's observation and action shapes in ``env``.
+
+    Raises:
+        agents.checkpoint.CheckpointError: one line naming the file: damaged, not a
+            checkpoint, an old format not trusted, another kind, or other shapes.
+    """
+    import agents
+    from agents.checkpoint import CheckpointError
+
+    agent = agents.load(path)
+    if agent.kind != kind:
+        raise CheckpointError(f"{path}: holds a {agent.kind!r} agent, expected {kind!r}")
+    for what, mine, theirs in (
+        ("observation", agent.observation_space, env.observation_space(platform)),
+        ("action", agent.action_space, env.action_space(platform)),
+    ):
+        if tuple(mine.shape) != tuple(theirs.shape):
+            raise CheckpointError(
+                f"{path}: made for {what}s of shape {tuple(mine.shape)}, {platform} has "
+                f"{tuple(theirs.shape)}"
+            )
+    return agent
 
 
-def _known(cls: type) -> tuple[str, ...]:
-    return tuple(f.name for f in dataclasses.fields(cls) if f.name != "source")
+# --------------------------------------------------------------------------- resolving
 
 
-def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> Scenario:
-    top = as_mapping(data, "", _known(Scenario))
-    name = as_str(top["name"], "name") if "name" in top else (default_name or "scenario")
-    if "/" in name or "\\" in name or name in (".", ".."):
-        raise ScenarioError("name", f"must not contain path separators, got {name!r}")
-    seed = as_int(top.get("seed", 0), "seed", minimum=0)
-    market = _parse_market(top.get("market", {}), base_dir)
-    training = _parse_counts(top.get("training", {}), "training", TrainingConfig)
-    evaluation = _parse_counts(top.get("evaluation", {}), "evaluation", EvaluationConfig)
-    output = _parse_output(top.get("output", {}))
+def _resolve_profile(profile: str, base_dir: Path) -> str:
+    """A built-in profile name as it is, or a profile file's absolute path (read once)."""
+    from marketsim.core import profiles
 
-    # The market fixes the platforms and the spaces every agent is checked against.
-    env = _build_env(market)
-    possible = tuple(env.possible_agents)
-    if "platforms" not in top:
-        raise ScenarioError(
-            "platforms",
-            f"missing; give each of {', '.join(possible)} an agent, or a {DEFAULT_ENTRY!r} entry",
-        )
-    platforms = _parse_platforms(top["platforms"], possible, env, base_dir, seed)
-
-    focal = as_str(top["focal"], "focal") if "focal" in top else possible[0]
-    if focal not in platforms:
-        raise ScenarioError("focal", unknown_message(focal, list(platforms), "platform"))
-    return Scenario(
-        name=name,
-        seed=seed,
-        market=market,
-        focal=focal,
-        platforms=platforms,
-        training=training,
-        evaluation=evaluation,
-        output=output,
-        source=None if source is None else Path(source),
-    )
-
-
-def _parse_market(value: Any, base_dir: Path) -> MarketConfig:
-    section = as_mapping(value, "market", _known(MarketConfig))
-    profile = _parse_profile(section.get("profile", DEFAULT_PROFILE), base_dir)
-    horizon = section.get("horizon")
-    if horizon is not None:
-        horizon = as_int(horizon, "market.horizon", minimum=1)
-    matching = as_str(section.get("matching", DEFAULT_MATCHING), "market.matching")
-    patience = as_int(section.get("patience", 1), "market.patience", minimum=1)
-    fares = _parse_fares(section.get("fares", {}))
-    return MarketConfig(profile, horizon, matching, patience, fares)
-
-
-def _parse_profile(value: Any, base_dir: Path) -> str:
-    profile = as_str(value, "market.profile")
-    builtin = _builtin_profiles()
+    builtin = tuple(profiles.BUILTIN)
     if profile in builtin:
         return profile
     looks_like_path = profile.endswith(".npz") or "/" in profile or "\\" in profile
     if not looks_like_path:
-        raise ScenarioError(
-            "market.profile",
+        raise ConfigError(
+            "profile",
             unknown_message(profile, list(builtin), "built-in profile")
             + "; or give the path of a profile .npz file",
         )
     path = (base_dir / Path(profile).expanduser()).resolve()
     if not path.is_file():
-        raise ScenarioError("market.profile", f"profile file not found: {path}")
-    from marketsim.core import profiles
-
+        raise ConfigError("profile", f"profile file not found: {path}")
     try:
         profiles.load(path)
     except profiles.ProfileError as err:
-        raise ScenarioError("market.profile", str(err)) from None
+        raise ConfigError("profile", str(err)) from None
     return str(path)
-
-
-def _builtin_profiles() -> tuple[str, ...]:
-    """Names of the profiles shipped with the package."""
-    from marketsim.core import profiles
-
-    return tuple(profiles.BUILTIN)
-
-
-def _parse_fares(value: Any) -> FaresConfig:
-    section = as_mapping(value, "market.fares", _known(FaresConfig))
-    given: dict[str, Any] = {}
-    for key in ("base", "per_distance"):
-        if key in section:
-            given[key] = as_number(section[key], f"market.fares.{key}")
-            if given[key] <= 0:
-                raise ScenarioError(f"market.fares.{key}", f"must be > 0, got {given[key]}")
-    if "discount_factor" in section:
-        factor = as_number(section["discount_factor"], "market.fares.discount_factor")
-        if not 0.0 < factor <= 1.0:
-            raise ScenarioError("market.fares.discount_factor", f"must lie in (0, 1], got {factor}")
-        given["discount_factor"] = factor
-    if "type3_on_billing" in section:
-        billing = as_str(section["type3_on_billing"], "market.fares.type3_on_billing")
-        if billing not in TYPE3_BILLING:
-            raise ScenarioError(
-                "market.fares.type3_on_billing",
-                f"must be one of {', '.join(TYPE3_BILLING)}, got {billing!r}",
-            )
-        given["type3_on_billing"] = billing
-    return FaresConfig(**given)
-
-
-def _parse_counts(value: Any, path: str, cls: type) -> Any:
-    section = as_mapping(value, path, _known(cls))
-    defaults = cls()
-    counts = {
-        key: as_int(section.get(key, getattr(defaults, key)), f"{path}.{key}", minimum=0)
-        for key in _known(cls)
-    }
-    return cls(**counts)
-
-
-def _parse_output(value: Any) -> OutputConfig:
-    section = as_mapping(value, "output", _known(OutputConfig))
-    return OutputConfig(dir=as_str(section.get("dir", OutputConfig.dir), "output.dir"))
 
 
 def _env_kwargs(market: MarketConfig) -> dict[str, Any]:
@@ -451,163 +561,68 @@ def _env_kwargs(market: MarketConfig) -> dict[str, Any]:
     from marketsim.core import profiles
 
     profile = profiles.get(market.profile)  # built-ins are cached; files are read each time
+    overrides = market.fares.overrides()
     return {
         "profile": profile,
         "horizon": market.horizon,
         "matching": market.matching,
-        "fares": _fares(market.fares, profile),
+        "fares": profile.fares.replace(**overrides) if overrides else None,
         "patience": market.patience,
     }
 
 
-def _fares(fares: FaresConfig, profile: Any) -> Any:
-    """The profile's ``Fares`` with the scenario's overrides applied, or None if there are none."""
-    overrides = fares.overrides()
-    if not overrides:
-        return None
-    return dataclasses.replace(profile.fares, **overrides)
-
-
-def _build_env(market: MarketConfig) -> Any:
+def build_env(market: MarketConfig) -> Any:
+    """The market's env; every value it takes was checked by ``MarketConfig``, so what it
+    still rejects (fares the profile's own make impossible, say) concerns the market as a
+    whole."""
     from marketsim.env import MarketEnv
 
     try:
         return MarketEnv(**_env_kwargs(market))
-    except (ValueError, TypeError, KeyError) as err:
-        message = _message(err)
-        # Point at the market key the env complains about, if its message names one.
-        lowered = message.lower()
-        named = [(lowered.find(k), k) for k in _known(MarketConfig) if k in lowered]
-        key = min(named)[1] if named else None
-        raise ScenarioError(f"market.{key}" if key else "market", message) from None
+    except (ValueError, TypeError) as err:
+        raise ConfigError("market", str(err)) from None
 
 
-def _parse_platforms(
-    value: Any, possible: tuple[str, ...], env: Any, base_dir: Path, seed: int
+def _lineup(
+    given: dict[str, PlatformConfig], possible: tuple[str, ...], env: Any, seed: int
 ) -> dict[str, PlatformConfig]:
-    section = as_mapping(value, "platforms")
-    for key in section:
+    """Every platform of the market with its policy (``default`` for those not listed), each
+    agent built once against the market's spaces."""
+    for key in given:
         if key not in possible and key != DEFAULT_ENTRY:
-            raise ScenarioError(
+            raise ConfigError(
                 f"platforms.{key}",
                 unknown_message(key, possible, "platform") + f", or {DEFAULT_ENTRY!r} for the rest",
             )
-    missing = [p for p in possible if p not in section]
-    if missing and DEFAULT_ENTRY not in section:
-        raise ScenarioError(
+    missing = [p for p in possible if p not in given]
+    if missing and DEFAULT_ENTRY not in given:
+        raise ConfigError(
             "platforms",
             f"no agent for {', '.join(missing)}; list them or add a {DEFAULT_ENTRY!r} entry",
         )
     platforms: dict[str, PlatformConfig] = {}
     for index, platform in enumerate(possible):
-        key = platform if platform in section else DEFAULT_ENTRY
-        path = f"platforms.{key}"
-        cfg = _parse_platform(section[key], path, base_dir)
-        _check_agent(cfg, path, platform, env, agent_seed(seed, index))
+        key = platform if platform in given else DEFAULT_ENTRY
+        cfg = given[key]
+        check_agent(cfg, f"platforms.{key}", platform, env, agent_seed(seed, index))
         platforms[platform] = cfg
     return platforms
 
 
-def _parse_platform(value: Any, path: str, base_dir: Path) -> PlatformConfig:
+def check_agent(cfg: PlatformConfig, path: str, platform: str, env: Any, seed: int) -> None:
+    """Build the agent once, so what only the market's spaces can show fails at load."""
     import agents
 
-    entry = as_mapping(value, path, _known(PlatformConfig))
-    if "agent" not in entry:
-        raise ScenarioError(f"{path}.agent", f"missing; known kinds: {', '.join(agents.kinds())}")
-    kind = as_str(entry["agent"], f"{path}.agent")
-    if kind not in agents.kinds():
-        raise ScenarioError(f"{path}.agent", unknown_message(kind, agents.kinds(), "agent kind"))
-    params = _parse_params(entry.get("params", {}), f"{path}.params", kind)
-    learn = as_bool(entry.get("learn", False), f"{path}.learn")
-    if learn and not agents.agent_class(kind).learns:
-        learners = [k for k in agents.kinds() if agents.agent_class(k).learns]
-        raise ScenarioError(
-            f"{path}.learn",
-            f"{kind!r} does not learn; learn: true needs a learner kind "
-            f"({', '.join(learners) or 'none registered'})",
-        )
-    checkpoint = entry.get("checkpoint")
-    if checkpoint is not None:
-        resolved = (
-            base_dir / Path(as_str(checkpoint, f"{path}.checkpoint")).expanduser()
-        ).resolve()
-        if not resolved.exists():
-            raise ScenarioError(f"{path}.checkpoint", f"checkpoint not found: {resolved}")
-        checkpoint = str(resolved)
-    return PlatformConfig(agent=kind, params=params, learn=learn, checkpoint=checkpoint)
-
-
-# Values a parameter may take, judged by the type of its default in the agent's constructor.
-_PARAM_CHECKS: tuple[tuple[type, Callable[[Any, str], Any]], ...] = (
-    (bool, as_bool),
-    (int, as_int),
-    (float, as_number),
-    (str, as_str),
-)
-
-
-def _parse_params(value: Any, path: str, kind: str) -> dict[str, Any]:
-    import agents
-
-    names = tuple(agents.param_defaults(kind))
-    given = as_mapping(value, path, names)
-    preset = given.get("preset")
-    if preset is not None:
-        preset = as_str(preset, f"{path}.preset")
-        known = agents.presets(kind)
-        if preset not in known:
-            raise ScenarioError(f"{path}.preset", unknown_message(preset, tuple(known), "preset"))
-    # A preset's values stand in for the defaults; the resolved params keep its name too.
-    defaults = agents.param_defaults(kind, preset)
-    params: dict[str, Any] = {}
-    for name in names:
-        default = defaults[name]
-        if name in given:
-            params[name] = _check_param(given[name], f"{path}.{name}", default)
-        elif _plain(default):
-            # Resolved: config.yaml shows every value the agent runs with.
-            params[name] = list(default) if isinstance(default, tuple) else default
-    return params
-
-
-def _check_param(value: Any, path: str, default: Any) -> Any:
-    if default is inspect.Parameter.empty or default is None:
-        return value
-    for kind, check in _PARAM_CHECKS:
-        if isinstance(default, kind):
-            return check(value, path)
-    return value
-
-
-def _plain(value: Any) -> bool:
-    """Whether ``value`` writes to YAML and reads back equal."""
-    if value is None or isinstance(value, bool | int | float | str):
-        return value is not inspect.Parameter.empty
-    if isinstance(value, list | tuple):
-        return all(_plain(v) for v in value)
-    if isinstance(value, Mapping):
-        return all(isinstance(k, str) and _plain(v) for k, v in value.items())
-    return False
-
-
-def _check_agent(cfg: PlatformConfig, path: str, platform: str, env: Any, seed: int) -> None:
-    """Build the agent once, so values its constructor rejects fail at load, with their path."""
-    if cfg.checkpoint is not None:
-        return  # restored, not built; the kind is checked when the run loads it
     try:
+        if cfg.checkpoint is not None:  # restored, not built: integrity, kind and shapes
+            load_checked(cfg.checkpoint, cfg.agent, env, platform)
+            return
         build_agent(env, platform, cfg, seed)
+    except agents.ParamsError as err:
+        raise ConfigError(
+            f"{path}.params.{err.field}" if err.field else path, err.problem
+        ) from None
     except (ValueError, TypeError, KeyError) as err:
-        message = _message(err)
-        # Agents word their errors "<kind>: <param> <problem>"; point at the parameter.
-        prefix = f"{cfg.agent}: "
-        if message.startswith(prefix):
-            message = message[len(prefix) :]
-        first, _, rest = message.partition(" ")
-        if first in cfg.params and rest:
-            raise ScenarioError(f"{path}.params.{first}", rest) from None
-        raise ScenarioError(f"{path}.params" if cfg.params else f"{path}.agent", message) from None
-
-
-def _message(err: BaseException) -> str:
-    # KeyError's str() adds quotes around its message.
-    return str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+        message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+        where = f"{path}.checkpoint" if cfg.checkpoint is not None else path
+        raise ConfigError(where, message) from None

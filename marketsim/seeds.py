@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from marketsim.checkpoints import list_checkpoints
+from marketsim.checkpoints import intact, list_checkpoints
 from marketsim.evaluation import evaluate_run
 from marketsim.files import folder_lock, write_text_atomic
 from marketsim.runfiles import (
@@ -55,6 +55,7 @@ from marketsim.runner import (
     check_run_dir,
     default_run_dir,
     evaluated_checkpoint,
+    warn,
     with_overrides,
 )
 from marketsim.scenario import Scenario, load_scenario
@@ -141,7 +142,7 @@ class SeedRuns:
         self.progress = progress
         self.runners = [
             Runner(
-                dataclasses.replace(scenario, seed=seed),
+                scenario.model_copy(update={"seed": seed}),
                 seed_dir(out_dir, seed),
                 progress=False,
                 threads=threads,
@@ -343,12 +344,12 @@ def _resume_locked(
         scenarios.append(load_scenario(config))
     first = scenarios[0]
     for seed, other in zip(seeds, scenarios, strict=True):
-        if other.seed != seed or dataclasses.replace(other, seed=first.seed) != first:
+        if other.seed != seed or other.model_copy(update={"seed": first.seed}) != first:
             raise ResumeError(
                 f"{seed_dir(out, seed) / CONFIG_FILE}: not the scenario of the other seeds "
                 f"with seed {seed}"
             )
-    held = [{c.episodes for c in list_checkpoints(seed_dir(out, s))} for s in seeds]
+    held = [_intact_episodes(seed_dir(out, s)) for s in seeds]
     common = set.intersection(*held)
     if not common:
         raise ResumeError(
@@ -447,3 +448,15 @@ def evaluate_seeds(
         evaluate_run(seed_dir(out, seed), episodes=episodes, progress=progress, threads=threads)
         write_report(seed_dir(out, seed))
     return write_seeds_report(out)
+
+
+def _intact_episodes(run_dir: Path) -> set[int]:
+    """The episodes of a seed's intact checkpoints; each damaged one is reported and left out."""
+    held = set()
+    for found in list_checkpoints(run_dir):
+        problem = intact(found)
+        if problem is None:
+            held.add(found.episodes)
+        else:
+            warn(f"skipping the damaged checkpoint {run_dir.name}/{found.path.name}: {problem}")
+    return held

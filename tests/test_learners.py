@@ -19,6 +19,7 @@ from gymnasium import spaces
 
 import agents
 from agents.base import ObservationLayout
+from agents.checkpoint import kind_of
 from agents.ddpg import DDPG
 from agents.noise import DecayingGaussianNoise
 from agents.pi_ddpg import PiDDPG
@@ -316,7 +317,7 @@ def test_inverted_gradients_scale_the_critics_slope_by_the_room_to_the_bound():
     # -0.5 sum_b dq room / B
     torch.testing.assert_close(bias_grad, -0.5 * (dq * room).sum(dim=0) / 2)
     assert float(loss.detach()) == pytest.approx(-float(q.detach().mean()))
-    with pytest.raises(ValueError, match="actor_output must be one of tanh, linear"):
+    with pytest.raises(ValueError, match="actor_output: must be one of tanh, linear"):
         agents.make("ddpg", spaces.Box(-1, 1, (2,)), spaces.Box(0, 1, (3,)), actor_output="relu")
 
 
@@ -346,7 +347,7 @@ def test_save_then_load_continues_bit_for_bit(kind: str, shared: bool, market, t
     path = tmp_path / "ckpt"
     agent.save(path)
     agent.save(path)  # overwriting an existing checkpoint works
-    assert (path / "kind.txt").read_text().strip() == kind
+    assert kind_of(path) == kind
     restored = agents.load(path)
     assert type(restored) is type(agent) and restored.params == agent.params
     assert all(
@@ -451,7 +452,7 @@ def test_per_cell_credit_needs_a_grid_and_the_rewards_per_cell(market):
     obs_space, act_space, layout, pool = market
     with pytest.raises(ValueError, match="per_cell_credit needs a grid"):
         agents.make("ddpg", spaces.Box(-1, 1, (3,)), spaces.Box(0, 1, (2,)), per_cell_credit=True)
-    with pytest.raises(ValueError, match="per_cell_credit must be true or false"):
+    with pytest.raises(ValueError, match="per_cell_credit: must be true or false"):
         agents.make("ddpg", obs_space, act_space, layout=layout, per_cell_credit=1)
     agent = agents.make(
         "pi_ddpg", obs_space, act_space, seed=0, layout=layout, per_cell_credit=True, **SMALL_GRID
@@ -643,7 +644,7 @@ def test_the_paper_preset_sets_the_papers_choices_and_given_values_win(market):
     )
     assert mixed.params["noise_sigma"] == 0.3 and mixed.params["per_alpha"] == 0.7
     assert agents.param_defaults("ddpg", "paper")["noise_sigma"] == 0.1
-    with pytest.raises(ValueError, match="preset must be one of paper"):
+    with pytest.raises(ValueError, match="preset: unknown preset"):
         agents.make("ddpg", obs_space, act_space, layout=layout, preset="papr")
     with pytest.raises(ValueError, match="unknown preset 'papr'"):
         agents.param_defaults("ddpg", "papr")

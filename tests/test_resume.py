@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 import agents
+from agents.checkpoint import kind_of
 from marketsim.checkpoints import list_checkpoints, newest_checkpoint
 from marketsim.runfiles import REFERENCE_COLUMN
 from marketsim.runner import StopRequests, run_scenario
@@ -144,9 +145,9 @@ def test_a_run_checkpoints_every_platform_and_keeps_the_last_two(reference: Path
     kept = list_checkpoints(reference)
     assert [c.episodes for c in kept] == [6, 8]  # every 2 episodes and at the end; last two
     newest = kept[-1].path
-    assert (newest / "platform_1" / "kind.txt").read_text().strip() == "pi_ddpg"
+    assert kind_of(newest / "platform_1") == "pi_ddpg"
     for k in range(2, 6):
-        assert (newest / f"platform_{k}").is_file()  # rule agents pickle to one file
+        assert kind_of(newest / f"platform_{k}") == "fixed_ratio"  # a folder, as every agent
     state = json.loads((newest / "runner.json").read_text())
     assert state["episodes_done"] == EPISODES and state["threads"] == 1
     assert not list((reference / "checkpoints").glob("*.tmp-*"))
@@ -296,8 +297,7 @@ def test_two_platforms_learn_at_once_each_with_its_own_checkpoint(tmp_path: Path
         assert [r["agent"] for r in mine] == [agent] * 3
         assert mine[-1]["critic_loss"] != "" and mine[-1][REFERENCE_COLUMN] != ""
         assert (out / "actions" / f"{platform}.npy").is_file()
-        kind = out / "checkpoints" / "ep-000003" / platform / "kind.txt"
-        assert kind.read_text().strip() == agent
+        assert kind_of(out / "checkpoints" / "ep-000003" / platform) == agent
     assert all(r["q_refined"] == "" for r in rows if r["platform"] == "platform_2")
     assert not (out / "evaluation.csv").exists()  # evaluation.episodes: 0 skips it
 
@@ -393,3 +393,71 @@ def test_a_folder_in_use_by_another_process_is_a_one_line_error(workdir: Path) -
     resumed = marketsim("run", "--out", out, "--resume", "--episodes", more, "--no-progress",
                         cwd=workdir)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr
+
+
+# --------------------------------------------------------------------------- damaged checkpoints
+
+
+@pytest.fixture(scope="module")
+def short_run(workdir: Path) -> Path:
+    """The scenario's own budget (SHORT episodes): checkpoints after 4 and 6 episodes."""
+    out = workdir / "short_for_damage"
+    done = marketsim(
+        "run", "tiny_learning.yaml", "--out", out, "--threads", "1", "--no-progress", cwd=workdir
+    )
+    assert done.returncode == 0, done.stderr
+    assert [c.episodes for c in list_checkpoints(out)] == [SHORT - 2, SHORT]
+    return out
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _zero(path: Path) -> None:
+    path.write_bytes(bytes(path.stat().st_size))
+
+
+def _flip_a_bit(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize(
+    ("damage", "file"),
+    [
+        (_truncate, "platform_1/networks.pt"),
+        (_zero, "platform_1/arrays.npz"),
+        (_flip_a_bit, "platform_1/networks.pt"),
+        (_flip_a_bit, "runner.npz"),
+    ],
+    ids=["truncated-networks", "zeroed-arrays", "bit-flipped-networks", "bit-flipped-runner"],
+)
+def test_a_damaged_newest_checkpoint_is_skipped_and_the_result_unchanged(
+    damage, file: str, workdir: Path, reference: Path, short_run: Path
+) -> None:
+    out = workdir / f"damaged-{damage.__name__}-{file.replace('/', '-')}"
+    shutil.copytree(short_run, out)
+    damaged = out / "checkpoints" / f"ep-{SHORT:06d}" / file
+    damage(damaged)
+    resumed = marketsim(
+        "run", "--out", out, "--resume", "--episodes", EPISODES, "--no-progress", cwd=workdir
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    warnings = [line for line in resumed.stderr.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and str(damaged) in warnings[0], resumed.stderr
+    assert "Traceback" not in resumed.stderr
+    assert f"resumed from the checkpoint after episode {SHORT - 2}" in resumed.stdout
+    assert results(out) == results(reference)
+
+
+def test_evaluate_on_a_damaged_checkpoint_is_a_one_line_error_naming_the_file(
+    workdir: Path, short_run: Path
+) -> None:
+    out = workdir / "damaged-for-evaluate"
+    shutil.copytree(short_run, out)
+    damaged = out / "checkpoints" / f"ep-{SHORT:06d}" / "platform_1" / "networks.pt"
+    _truncate(damaged)
+    result = marketsim("evaluate", out, "--episodes", "1", "--no-progress", cwd=workdir)
+    assert_one_line_error(result, str(damaged), "damaged")

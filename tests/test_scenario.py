@@ -120,7 +120,7 @@ REJECTIONS = [
     (changed("market.horizon", 0), "market.horizon: must be >= 1, got 0"),
     (changed("market.horizon", 10_000), "market.horizon: "),
     (changed("market.fares.base", 0), "market.fares.base: must be > 0"),
-    (changed("market.fares.per_distance", -0.4), "market.fares.per_distance: must be > 0"),
+    (changed("market.fares.per_distance", -0.4), "market.fares.per_distance: must be >= 0"),
     (
         changed("market.fares.discount_factor", 0.0),
         "market.fares.discount_factor: must lie in (0, 1]",
@@ -316,14 +316,13 @@ def test_checkpoint_of_another_kind_is_refused(tmp_path: Path) -> None:
     agents.make(
         "always_accept", env.observation_space("platform_1"), env.action_space("platform_1")
     ).save(tmp_path / "a.pkl")
-    scenario = Scenario.from_dict(
-        changed("platforms.platform_2", {"agent": "fixed_ratio", "checkpoint": "a.pkl"}),
-        base_dir=tmp_path,
-    )
-    with pytest.raises(
-        ScenarioError, match="platforms.platform_2.checkpoint: holds a 'always_accept'"
-    ):
-        build_agent(env, "platform_2", scenario.platforms["platform_2"], seed=0)
+    with pytest.raises(ScenarioError) as caught:  # checked at load: kind, shapes, integrity
+        Scenario.from_dict(
+            changed("platforms.platform_2", {"agent": "fixed_ratio", "checkpoint": "a.pkl"}),
+            base_dir=tmp_path,
+        )
+    assert caught.value.field == "platforms.platform_2.checkpoint"
+    assert "holds a 'always_accept' agent, expected 'fixed_ratio'" in caught.value.problem
 
 
 def test_make_env_follows_the_market_and_overrides(tmp_path: Path) -> None:
@@ -345,21 +344,6 @@ def test_seeds_are_derived_and_distinct() -> None:
     assert len({episode_seed(0, e) for e in range(50)}) == 50
     assert episode_seed(0, 1) != episode_seed(1, 1)
     assert len({agent_seed(0, k) for k in range(5)} | {episode_seed(0, e) for e in range(5)}) == 10
-
-
-def test_docs_state_the_rule_agents_parameter_defaults() -> None:
-    # docs/scenarios.md's table of agent parameters must not drift from the code.
-    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text("utf-8")
-    rows = [line.split("|")[1:-1] for line in text.splitlines() if line.startswith("| `")]
-    documented = {
-        (cells[0].strip().strip("`"), cells[1].strip().strip("`")): cells[3].strip()
-        for cells in rows
-        if len(cells) >= 4 and cells[0].strip().strip("`") in agents.kinds()
-    }
-    assert documented, "no agent parameter rows found in docs/scenarios.md"
-    for kind in ("fixed_ratio", "threshold"):
-        for name, default in agents.param_defaults(kind).items():
-            assert documented.get((kind, name)) == repr(default), (kind, name)
 
 
 def test_a_learner_preset_resolves_to_its_values_and_keeps_its_name() -> None:

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from marketsim.cliargs import EXIT_INTERRUPTED, EXIT_OK, positive, run_verb
+from marketsim.cliargs import EXIT_INTERRUPTED, EXIT_OK, add_trust_flag, positive, run_verb
 from marketsim.tournament.config import TournamentError
 
 EXIT_FAILED_MATCHES = 1
@@ -82,6 +82,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "same tournament is resumed",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_trust_flag(parser)
     parser.set_defaults(handler=run_cli)
     return parser
 

@@ -1,16 +1,17 @@
 """Tournament files: entrants, the seats they take, the backgrounds they face, validated once.
 
-A tournament is read from YAML by ``load_tournament`` into frozen dataclasses; every problem
-is a ``TournamentError`` with the dotted path of the bad field, as for scenarios
-(``entrants.pi.params.batch_size: must be >= 1, got 0``):
+A tournament is read from YAML by ``load_tournament``, validated by the ``TournamentFile``
+model (``marketsim.schema``, with the scenario's models for the market and each agent spec),
+into a frozen ``Tournament``; every problem is a ``TournamentError`` with the dotted path of
+the bad field, as for scenarios (``entrants.pi.params.batch_size: must be >= 1, got 0``):
 
 - unknown keys at every level (with the closest known key suggested),
 - wrong types, bad ranges, duplicate seeds or seats, an empty seat list,
 - seats the market does not have, backgrounds naming an unknown entrant, an unknown
   ``reference``,
-- everything a scenario checks about the market and about each agent spec: both go through
-  ``marketsim.scenario.Scenario.from_dict`` (every agent is built once against the market's
-  real spaces), and its errors come back with the tournament's path.
+- everything a scenario checks about the market and about each agent spec: the same models
+  (``MarketConfig``, ``PlatformConfig``), and every agent is built once against the market's
+  real spaces.
 
 The schema (``docs/tournaments.md``)::
 
@@ -38,24 +39,30 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from pydantic import Field, ModelWrapValidatorHandler, ValidationInfo, model_validator
 
-from marketsim.fields import (  # the scenario's field checkers: one wording for both files
-    ConfigError,
-    as_int,
-    as_mapping,
-    as_str,
-    read_yaml,
-    type_name,
-    unknown_message,
-)
+from marketsim.fields import read_yaml
 from marketsim.scenario import (
-    DEFAULT_ENTRY,
     EvaluationConfig,
     MarketConfig,
     PlatformConfig,
     Scenario,
-    ScenarioError,
     TrainingConfig,
+    build_env,
+    check_agent,
+)
+from marketsim.schema import (
+    Config,
+    ConfigError,
+    Integer,
+    Rule,
+    Text,
+    check_integer,
+    check_text,
+    settle,
+    type_name,
+    unknown_message,
+    validate,
 )
 
 # Characters of entrant and background names: they name files (matches/<key>.json).
@@ -63,19 +70,6 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 KEY_SEPARATOR = "__"  # between the parts of a match key; forbidden inside names
 REFERENCE_DEFAULT = "always"  # the reference entrant if one has this name
 REFERENCE_KIND = "always_accept"  # else the first entrant of this kind, else the first
-TOP_KEYS = (
-    "name",
-    "market",
-    "entrants",
-    "seats",
-    "backgrounds",
-    "seeds",
-    "eval_episodes",
-    "reference",
-    "threads",
-)
-SPEC_KEYS = ("agent", "params", "learn", "checkpoint")
-ENTRANT_KEYS = (*SPEC_KEYS, "train_episodes")
 EVAL_EPISODES_DEFAULT = 5
 THREADS_DEFAULT = 1
 
@@ -189,7 +183,7 @@ class Tournament:
         entrant = self.entrants[match.entrant]
         background = self.backgrounds[match.background]
         platforms = {p: entrant.spec if p == match.seat else background for p in self.platforms}
-        return Scenario(
+        return Scenario.model_construct(  # of validated parts: nothing to check again
             name=f"{self.name}.{match.key}",
             seed=match.seed,
             market=self.market,
@@ -202,7 +196,7 @@ class Tournament:
     def to_dict(self) -> dict[str, Any]:
         """The resolved tournament as plain YAML-ready data (parameters with their defaults,
         paths absolute); ``from_dict`` of it gives it back."""
-        market = _market_section(self.market)
+        market = self.market.to_dict()
         entrants = {}
         for name, entrant in self.entrants.items():
             entry = _spec_dict(entrant.spec)
@@ -245,14 +239,10 @@ class Tournament:
         Raises:
             TournamentError: naming the dotted path of the first bad field.
         """
-        try:
-            return _parse(data, Path(base_dir or Path.cwd()), name, source)
-        except ScenarioError as err:  # from the scenario's own checkers: same path scheme
-            raise TournamentError(err.field, err.problem, source) from None
-        except TournamentError as err:
-            if err.file is None and source is not None:
-                err.file = Path(source)
-            raise
+        context = {"base_dir": Path(base_dir or Path.cwd())}
+        error = lambda path, problem: TournamentError(path, problem, source)  # noqa: E731
+        parsed = validate(TournamentFile, data, error=error, context=context)
+        return _tournament(parsed, name, source)
 
 
 def load_tournament(path: str | Path) -> Tournament:
@@ -267,203 +257,237 @@ def load_tournament(path: str | Path) -> Tournament:
     return Tournament.from_dict(data, base_dir=path.parent, name=path.stem, source=path)
 
 
-# --------------------------------------------------------------------------- parsing
+# --------------------------------------------------------------------------- the file
 
 
-def _parse(data: Any, base_dir: Path, default_name: str | None, source: Any) -> Tournament:
-    top = as_mapping(data, "", TOP_KEYS)
-    name = as_str(top["name"], "name") if "name" in top else (default_name or "tournament")
-    if not NAME_PATTERN.match(name):
-        raise TournamentError("name", f"letters, digits, '_', '.', '-' only, got {name!r}")
+def _names_rule(what: str) -> Any:
+    """A non-empty list of distinct non-empty strings (seats; backgrounds' shorthand)."""
 
-    # The market through a scenario: the same checks, the same paths (market.horizon, ...).
-    probe = _probe({"market": top.get("market", {})}, base_dir)
-    market = probe.market
-    possible = tuple(probe.platforms)
+    def check(value: Any) -> list[str]:
+        if not isinstance(value, list):
+            raise ConfigError("", f"must be a list, got {type_name(value)}")
+        if not value:
+            raise ConfigError("", f"must list at least one {what}")
+        names: list[str] = []
+        for k, item in enumerate(value):
+            try:
+                item = check_text(item)
+            except ConfigError as err:
+                raise ConfigError(f"[{k}]", err.problem) from None
+            if item in names:
+                raise ConfigError(f"[{k}]", f"{item!r} is listed twice")
+            names.append(item)
+        return names
 
-    for key in ("entrants", "seats", "backgrounds", "seeds"):
-        if key not in top:
-            raise TournamentError(key, "missing")
-    # The cheap checks first: building the entrants' agents may import torch.
-    seats = _parse_names(top["seats"], "seats", possible, "platform")
-    seeds = _parse_seeds(top["seeds"])
-    eval_episodes = as_int(
-        top.get("eval_episodes", EVAL_EPISODES_DEFAULT), "eval_episodes", minimum=1
+    return Rule("list of strings", "", check)
+
+
+def _seeds(value: Any) -> list[int]:
+    if not isinstance(value, list):
+        raise ConfigError("", f"must be a list of integers, got {type_name(value)}")
+    if not value:
+        raise ConfigError("", "must list at least one seed")
+    seeds: list[int] = []
+    for k, item in enumerate(value):
+        try:
+            seed = check_integer(item, minimum=0)
+        except ConfigError as err:
+            raise ConfigError(f"[{k}]", err.problem) from None
+        if seed in seeds:
+            raise ConfigError(f"[{k}]", f"duplicate seed {seed}")
+        seeds.append(seed)
+    return seeds
+
+
+def _backgrounds(value: Any) -> Any:
+    if isinstance(value, list):  # shorthand: a list of entrant names
+        return _names_rule("background").check(value)
+    if not isinstance(value, dict):
+        raise ConfigError("", f"must be a mapping, got {type_name(value)}")
+    if not value:
+        raise ConfigError("", "must name at least one background")
+    return value
+
+
+def _rule_type(rule: Rule, python_type: Any) -> Any:
+    from typing import Annotated
+
+    from pydantic import PlainValidator
+
+    return Annotated[
+        python_type, PlainValidator(rule.check, json_schema_input_type=python_type), rule
+    ]
+
+
+Seats = _rule_type(_names_rule("platform"), list[str])
+Seeds = _rule_type(Rule("list of integers", "each >= 0, distinct", _seeds), list[int])
+Backgrounds = _rule_type(Rule("mapping or list", "", _backgrounds), Any)
+
+
+class EntrantConfig(PlatformConfig):
+    """An entrant: an agent spec, as a scenario platform, plus its training days."""
+
+    train_episodes: Integer(0) = Field(
+        0,
+        description="training days in each of its matches (>= 1 if it learns, else 0); "
+        "`learn` defaults to `true` for a learner kind given training days",
     )
-    threads = as_int(top.get("threads", THREADS_DEFAULT), "threads", minimum=1)
-    entrants = _parse_entrants(top["entrants"], market, possible, base_dir)
-    backgrounds = _parse_backgrounds(top["backgrounds"], entrants, market, possible, base_dir)
-    if "reference" in top:
-        reference = as_str(top["reference"], "reference")
-        if reference not in entrants:
-            raise TournamentError(
-                "reference", unknown_message(reference, list(entrants), "entrant")
+
+    @classmethod
+    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        import agents
+
+        data = super()._prepare(data)
+        if "learn" not in data:  # train_episodes says a learner learns, unless told otherwise
+            train = data.get("train_episodes", 0)
+            learner = (
+                agents.agent_class(data["agent"]).learns
+                if isinstance(data["agent"], str) and data["agent"] in agents.kinds()
+                else False
             )
-    else:
-        reference = _default_reference(entrants)
+            data = {**data, "learn": isinstance(train, int) and train > 0 and learner}
+        return data
+
+    @classmethod
+    def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
+        cfg = super()._resolve(cfg, info, given)
+        train = cfg.train_episodes
+        if cfg.learn and train == 0:
+            raise ConfigError(
+                "train_episodes",
+                "learn: true needs train_episodes >= 1 (days of training in each match)",
+            )
+        if train > 0 and not cfg.learn:
+            told = isinstance(given, dict) and "learn" in given
+            raise ConfigError(
+                "train_episodes",
+                f"{train} training days, but the entrant does not learn "
+                f"({'learn: false' if told else repr(cfg.agent) + ' is a rule'})",
+            )
+        return cfg
+
+    def spec(self) -> PlatformConfig:
+        """The agent spec alone (what the scenario of a match gives its platform)."""
+        return PlatformConfig.model_construct(
+            agent=self.agent, params=self.params, learn=self.learn, checkpoint=self.checkpoint
+        )
+
+
+class TournamentFile(Config):
+    """A tournament file's keys (the schema above); ``Tournament`` is what it resolves to."""
+
+    name: Text(optional=True) = Field(
+        None,
+        description="names the default output folder; letters, digits, `_`, `.`, `-`",
+        json_schema_extra={"shown": "the file's stem"},
+    )
+    market: MarketConfig = Field(
+        default_factory=MarketConfig, description="the scenario's market section"
+    )
+    entrants: dict[str, EntrantConfig] = Field(
+        description="name -> agent spec, as a scenario platform, plus `train_episodes`"
+    )
+    seats: Seats = Field(description="the platforms the focal entrant takes in turn")
+    backgrounds: Backgrounds = Field(
+        description="what the other platforms play: name -> a spec (no `learn`), or the name "
+        "of a non-learning entrant; or a list of entrant names"
+    )
+    seeds: Seeds = Field(description="tournament seeds: training and evaluation days")
+    eval_episodes: Integer(1) = Field(
+        EVAL_EPISODES_DEFAULT, description="greedy evaluation days per match"
+    )
+    reference: Text(optional=True) = Field(
+        None,
+        description="the entrant the ranking is compared with",
+        json_schema_extra={"shown": f"`{REFERENCE_DEFAULT}`, else the first `{REFERENCE_KIND}`"},
+    )
+    threads: Integer(1) = Field(
+        THREADS_DEFAULT, description="torch threads of each match (results depend on it)"
+    )
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _resolved(
+        cls, data: Any, handler: ModelWrapValidatorHandler[TournamentFile], info: ValidationInfo
+    ) -> TournamentFile:
+        parsed = handler(data)
+        if isinstance(data, TournamentFile):
+            return parsed
+        if parsed.name is not None and not NAME_PATTERN.match(parsed.name):
+            raise ConfigError("name", f"letters, digits, '_', '.', '-' only, got {parsed.name!r}")
+        env = build_env(parsed.market)
+        possible = tuple(env.possible_agents)
+        for k, seat in enumerate(parsed.seats):
+            if seat not in possible:
+                raise ConfigError(f"seats[{k}]", unknown_message(seat, possible, "platform"))
+        if not parsed.entrants:
+            raise ConfigError("entrants", "must name at least one entrant")
+        for name, entrant in parsed.entrants.items():
+            _check_name(name, f"entrants.{name}")
+            check_agent(entrant, f"entrants.{name}", possible[0], env, seed=0)
+        backgrounds = parsed.backgrounds
+        if isinstance(backgrounds, list):
+            for k, item in enumerate(backgrounds):
+                if item not in parsed.entrants:
+                    raise ConfigError(
+                        f"backgrounds[{k}]", unknown_message(item, list(parsed.entrants), "entrant")
+                    )
+            backgrounds = dict(zip(backgrounds, backgrounds, strict=True))
+        resolved: dict[str, PlatformConfig] = {}
+        for name, raw in backgrounds.items():
+            path = f"backgrounds.{name}"
+            _check_name(name, path)
+            if isinstance(raw, str):  # the name of an entrant: play its policy, without learning
+                if raw not in parsed.entrants:
+                    raise ConfigError(path, unknown_message(raw, list(parsed.entrants), "entrant"))
+                entrant = parsed.entrants[raw]
+                if entrant.learn:
+                    raise ConfigError(
+                        path,
+                        f"entrant {raw!r} learns in its matches; a background does not train "
+                        "(give a spec with a checkpoint instead)",
+                    )
+                resolved[name] = entrant.spec()
+                continue
+            if isinstance(raw, dict) and raw.get("learn") is True:
+                raise ConfigError(
+                    f"{path}.learn",
+                    "backgrounds do not learn in a tournament (only the entrant does)",
+                )
+            spec = validate(PlatformConfig, raw, context=info.context, prefix=path)
+            check_agent(spec, path, possible[0], env, seed=0)
+            resolved[name] = spec
+        if parsed.reference is not None and parsed.reference not in parsed.entrants:
+            raise ConfigError(
+                "reference", unknown_message(parsed.reference, list(parsed.entrants), "entrant")
+            )
+        return settle(parsed, backgrounds=resolved)
+
+
+def _tournament(parsed: TournamentFile, default_name: str | None, source: Any) -> Tournament:
+    entrants = {
+        name: Entrant(name=name, spec=e.spec(), train_episodes=e.train_episodes)
+        for name, e in parsed.entrants.items()
+    }
+    platforms = tuple(build_env(parsed.market).possible_agents)
     return Tournament(
-        name=name,
-        market=market,
+        name=parsed.name or default_name or "tournament",
+        market=parsed.market,
         entrants=entrants,
-        seats=seats,
-        backgrounds=backgrounds,
-        seeds=seeds,
-        platforms=possible,
-        eval_episodes=eval_episodes,
-        reference=reference,
-        threads=threads,
+        seats=tuple(parsed.seats),
+        backgrounds=dict(parsed.backgrounds),
+        seeds=tuple(parsed.seeds),
+        platforms=platforms,
+        eval_episodes=parsed.eval_episodes,
+        reference=parsed.reference or _default_reference(entrants),
+        threads=parsed.threads,
         source=None if source is None else Path(source),
     )
 
 
-def _probe(data: dict[str, Any], base_dir: Path, remap: tuple[str, str] | None = None) -> Scenario:
-    """``Scenario.from_dict`` of a lineup, its error paths rewritten from the scenario's
-    (``platforms.default.params.ratio``) to the tournament's (``backgrounds.low.params.ratio``)."""
-    data = {"platforms": {DEFAULT_ENTRY: {"agent": "fixed_ratio"}}, **data}
-    try:
-        return Scenario.from_dict(data, base_dir=base_dir)
-    except ScenarioError as err:
-        where = err.field
-        if remap is not None and (where == remap[0] or where.startswith(remap[0] + ".")):
-            where = remap[1] + where[len(remap[0]) :]
-        raise TournamentError(where, err.problem) from None
-
-
-def _market_section(market: MarketConfig) -> dict[str, Any]:
-    """The resolved ``market`` section of a market config (as a scenario writes it)."""
-    probe = Scenario(name="probe", seed=0, market=market, focal="", platforms={})
-    return probe.to_dict()["market"]
-
-
-def _parse_entrants(
-    value: Any, market: MarketConfig, possible: tuple[str, ...], base_dir: Path
-) -> dict[str, Entrant]:
-    section = as_mapping(value, "entrants")
-    if not section:
-        raise TournamentError("entrants", "must name at least one entrant")
-    entrants = {}
-    for name, raw in section.items():
-        path = f"entrants.{name}"
-        _check_name(name, path)
-        entry = as_mapping(raw, path, ENTRANT_KEYS)
-        train = as_int(entry.get("train_episodes", 0), f"{path}.train_episodes", minimum=0)
-        spec = {k: v for k, v in entry.items() if k != "train_episodes"}
-        if "learn" not in spec:  # train_episodes says a learner learns, unless told otherwise
-            spec["learn"] = train > 0 and _is_learner(entry.get("agent"))
-        cfg = _parse_spec(spec, path, market, possible, base_dir)
-        if cfg.learn and train == 0:
-            raise TournamentError(
-                f"{path}.train_episodes",
-                "learn: true needs train_episodes >= 1 (days of training in each match)",
-            )
-        if train > 0 and not cfg.learn:
-            raise TournamentError(
-                f"{path}.train_episodes",
-                f"{train} training days, but the entrant does not learn "
-                f"({'learn: false' if 'learn' in entry else repr(cfg.agent) + ' is a rule'})",
-            )
-        entrants[name] = Entrant(name=name, spec=cfg, train_episodes=train)
-    return entrants
-
-
-def _parse_spec(
-    spec: dict[str, Any],
-    path: str,
-    market: MarketConfig,
-    possible: tuple[str, ...],
-    base_dir: Path,
-) -> PlatformConfig:
-    """One agent spec, checked as the first platform of a scenario in this market (so the
-    agent is built once against the market's spaces)."""
-    first = possible[0]
-    data = {
-        "market": _market_section(market),
-        "platforms": {first: spec, DEFAULT_ENTRY: {"agent": "fixed_ratio"}},
-    }
-    return _probe(data, base_dir, (f"platforms.{first}", path)).platforms[first]
-
-
-def _is_learner(kind: Any) -> bool:
-    import agents
-
-    try:
-        return isinstance(kind, str) and agents.agent_class(kind).learns
-    except ValueError:  # an unknown kind: the spec check names it
-        return False
-
-
-def _parse_backgrounds(
-    value: Any,
-    entrants: dict[str, Entrant],
-    market: MarketConfig,
-    possible: tuple[str, ...],
-    base_dir: Path,
-) -> dict[str, PlatformConfig]:
-    if isinstance(value, list):  # shorthand: a list of entrant names
-        names = _parse_names(value, "backgrounds", tuple(entrants), "entrant")
-        value = dict(zip(names, names, strict=True))
-    section = as_mapping(value, "backgrounds")
-    if not section:
-        raise TournamentError("backgrounds", "must name at least one background")
-    backgrounds = {}
-    for name, raw in section.items():
-        path = f"backgrounds.{name}"
-        _check_name(name, path)
-        if isinstance(raw, str):  # the name of an entrant: play its policy, without learning
-            if raw not in entrants:
-                raise TournamentError(path, unknown_message(raw, list(entrants), "entrant"))
-            entrant = entrants[raw]
-            if entrant.learns:
-                raise TournamentError(
-                    path,
-                    f"entrant {raw!r} learns in its matches; a background does not train "
-                    "(give a spec with a checkpoint instead)",
-                )
-            backgrounds[name] = entrant.spec
-            continue
-        entry = as_mapping(raw, path, SPEC_KEYS)
-        if entry.get("learn") is True:
-            raise TournamentError(
-                f"{path}.learn", "backgrounds do not learn in a tournament (only the entrant does)"
-            )
-        backgrounds[name] = _parse_spec(entry, path, market, possible, base_dir)
-    return backgrounds
-
-
-def _parse_names(value: Any, path: str, known: tuple[str, ...], what: str) -> tuple[str, ...]:
-    if not isinstance(value, list):
-        raise TournamentError(path, f"must be a list, got {type_name(value)}")
-    if not value:
-        raise TournamentError(path, f"must list at least one {what}")
-    names: list[str] = []
-    for k, item in enumerate(value):
-        where = f"{path}[{k}]"
-        item = as_str(item, where)
-        if item not in known:
-            raise TournamentError(where, unknown_message(item, list(known), what))
-        if item in names:
-            raise TournamentError(where, f"{item!r} is listed twice")
-        names.append(item)
-    return tuple(names)
-
-
-def _parse_seeds(value: Any) -> tuple[int, ...]:
-    if not isinstance(value, list):
-        raise TournamentError("seeds", f"must be a list of integers, got {type_name(value)}")
-    if not value:
-        raise TournamentError("seeds", "must list at least one seed")
-    seeds: list[int] = []
-    for k, item in enumerate(value):
-        seed = as_int(item, f"seeds[{k}]", minimum=0)
-        if seed in seeds:
-            raise TournamentError(f"seeds[{k}]", f"duplicate seed {seed}")
-        seeds.append(seed)
-    return tuple(seeds)
-
-
 def _check_name(name: str, path: str) -> None:
     if not NAME_PATTERN.match(name) or KEY_SEPARATOR in name:
-        raise TournamentError(
+        raise ConfigError(
             path,
             f"names may hold letters, digits, '_', '.', '-' (not '{KEY_SEPARATOR}'), got {name!r}",
         )

@@ -1,0 +1,116 @@
+"""The key tables of ``docs/scenarios.md`` and ``docs/tournaments.md``, generated from the
+models that validate those files, so what the docs say is what is checked.
+
+A table sits between ``<!-- BEGIN generated: NAME -->`` and ``<!-- END generated: NAME -->``;
+everything else in the docs is written by hand. ``python -m marketsim.docs_tables`` rewrites
+the tables in place; ``--check`` only says whether they are current (``tests/test_docs.py``
+runs it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import agents
+from marketsim import scenario
+from marketsim.schema import Config, field_default, field_meaning, field_type, markdown_table
+from marketsim.tournament import config as tournament
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+BLOCK = re.compile(
+    r"(<!-- BEGIN generated: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)"
+    r"(<!-- END generated: (?P=name) -->)",
+    re.DOTALL,
+)
+
+
+def params_table(kinds: tuple[str, ...] | None = None) -> str:
+    """Every agent kind's parameters: kind, parameter, type, default, range and meaning. A
+    kind that extends another lists only the parameters it adds."""
+    rows = ["| kind | parameter | type | default | range / meaning |", "|---|---|---|---|---|"]
+    for kind in kinds or agents.kinds():
+        model = agents.param_model(kind)
+        inherited = _inherited(model)
+        own = [n for n in model.model_fields if n not in inherited]
+        if not model.model_fields:
+            rows.append(f"| `{kind}` | (none) | | | |")
+        for name in own:
+            info = model.model_fields[name]
+            rows.append(
+                f"| `{kind}` | `{name}` | {field_type(info)} | {field_default(info)} | "
+                f"{field_meaning(info)} |"
+            )
+        if inherited:
+            base = _kind_of(_parent(model))
+            rows.append(f"| `{kind}` | every parameter of `{base}` | | | as for `{base}` |")
+    return "\n".join(rows)
+
+
+def _parent(model: type[Config]) -> type[Config]:
+    return next(b for b in model.__mro__[1:] if issubclass(b, Config) and b.model_fields)
+
+
+def _inherited(model: type[Config]) -> set[str]:
+    parents = [b for b in model.__mro__[1:] if issubclass(b, Config) and b.model_fields]
+    return set(parents[0].model_fields) if parents else set()
+
+
+def _kind_of(model: type[Config]) -> str:
+    return next(k for k in agents.kinds() if agents.param_model(k) is model)
+
+
+TABLES: dict[str, Callable[[], str]] = {
+    "scenario": lambda: markdown_table(scenario.Scenario),
+    "scenario.market": lambda: markdown_table(scenario.MarketConfig),
+    "scenario.market.fares": lambda: markdown_table(scenario.FaresConfig),
+    "scenario.platform": lambda: markdown_table(scenario.PlatformConfig),
+    "agent.params": params_table,
+    "scenario.training": lambda: markdown_table(scenario.TrainingConfig),
+    "scenario.evaluation": lambda: markdown_table(scenario.EvaluationConfig),
+    "scenario.output": lambda: markdown_table(scenario.OutputConfig),
+    "tournament": lambda: markdown_table(tournament.TournamentFile),
+    "tournament.entrant": lambda: markdown_table(
+        tournament.EntrantConfig, names=["train_episodes"]
+    ),
+}
+FILES = ("scenarios.md", "tournaments.md")
+
+
+def render(text: str) -> str:
+    """``text`` with every generated block replaced by its current table."""
+
+    def replace(match: re.Match[str]) -> str:
+        name = match["name"]
+        if name not in TABLES:
+            raise KeyError(f"unknown generated table {name!r}; known: {', '.join(TABLES)}")
+        return f"{match[1]}{TABLES[name]()}\n{match[4]}"
+
+    return BLOCK.sub(replace, text)
+
+
+def stale(docs: Path = DOCS) -> list[Path]:
+    """The docs whose generated tables are out of date."""
+    return [docs / f for f in FILES if render((docs / f).read_text()) != (docs / f).read_text()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m marketsim.docs_tables", description=__doc__)
+    parser.add_argument("--check", action="store_true", help="only report stale tables")
+    args = parser.parse_args(argv)
+    old = stale()
+    if args.check:
+        for path in old:
+            print(f"{path}: generated tables are stale; run python -m marketsim.docs_tables")
+        return 1 if old else 0
+    for path in old:
+        path.write_text(render(path.read_text()))
+        print(f"rewrote the tables of {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
