@@ -71,7 +71,6 @@ def run_verb(
         fail(str(err))
 
 
-
 def add_trust_flag(parser: argparse.ArgumentParser) -> None:
     """``--trust-checkpoints``: load old, pickle-based checkpoints (``docs/training.md``)."""
     parser.add_argument(
