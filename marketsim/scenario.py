@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
-from pydantic import Field, ModelWrapValidatorHandler, PrivateAttr, ValidationInfo, model_validator
+from pydantic import Field, PrivateAttr, ValidationInfo
 
 from marketsim.core.fares import BILLING_CHOICES
 from marketsim.core.integrator import MATCHERS
@@ -131,14 +131,8 @@ class MarketConfig(Config):
         json_schema_extra={"shown": "the profile's fares"},
     )
 
-    @model_validator(mode="wrap")
     @classmethod
-    def _resolved(
-        cls, data: Any, handler: ModelWrapValidatorHandler[MarketConfig], info: ValidationInfo
-    ) -> MarketConfig:
-        market = handler(data)
-        if isinstance(data, MarketConfig):
-            return market
+    def _resolve(cls, market: Any, info: ValidationInfo, given: Any) -> Any:
         profile = _resolve_profile(market.profile, _base_dir(info))
         from marketsim.core import profiles  # the world; light, but only needed here
 
@@ -205,16 +199,6 @@ class PlatformConfig(Config):
         if isinstance(kind, str) and kind.strip() and kind not in agents.kinds():
             raise ConfigError("agent", unknown_message(kind, agents.kinds(), "agent kind"))
         return data
-
-    @model_validator(mode="wrap")
-    @classmethod
-    def _resolved(
-        cls, data: Any, handler: ModelWrapValidatorHandler[PlatformConfig], info: ValidationInfo
-    ) -> PlatformConfig:
-        cfg = handler(data)
-        if isinstance(data, PlatformConfig):
-            return cfg
-        return cls._resolve(cfg, info, data)
 
     @classmethod
     def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
@@ -337,14 +321,8 @@ class Scenario(Config):
             raise ConfigError("platforms", f"must be a mapping, got {type_name(platforms)}")
         return data
 
-    @model_validator(mode="wrap")
     @classmethod
-    def _resolved(
-        cls, data: Any, handler: ModelWrapValidatorHandler[Scenario], info: ValidationInfo
-    ) -> Scenario:
-        scenario = handler(data)
-        if isinstance(data, Scenario):
-            return scenario
+    def _resolve(cls, scenario: Any, info: ValidationInfo, given: Any) -> Any:
         context = info.context or {}
         name = scenario.name or context.get("name") or "scenario"
         if "/" in name or "\\" in name or name in (".", ".."):

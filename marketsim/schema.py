@@ -34,7 +34,15 @@ from numbers import Integral, Real
 from pathlib import Path
 from typing import Annotated, Any, ClassVar
 
-from pydantic import BaseModel, ConfigDict, PlainValidator, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    ModelWrapValidatorHandler,
+    PlainValidator,
+    ValidationError,
+    ValidationInfo,
+    model_validator,
+)
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
@@ -335,6 +343,21 @@ class Config(BaseModel):
     def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
         """Hook: the checked mapping, rewritten before the fields are validated."""
         return data
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _resolved(cls, data: Any, handler: ModelWrapValidatorHandler, info: ValidationInfo) -> Any:
+        model = handler(data)
+        if isinstance(data, cls):  # already validated (a default, or a model passed in)
+            return model
+        return cls._resolve(model, info, data)
+
+    @classmethod
+    def _resolve(cls, model: Any, info: ValidationInfo, given: Any) -> Any:
+        """Hook: checks across fields and against the validation context (``validate``'s
+        ``context``) once the fields are valid; may ``settle`` resolved values. ``given``
+        is the raw data."""
+        return model
 
     @classmethod
     def defaults(cls) -> dict[str, Any]:

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import Field, ModelWrapValidatorHandler, ValidationInfo, model_validator
+from pydantic import Field, ValidationInfo
 
 from marketsim.fields import read_yaml
 from marketsim.scenario import (
@@ -405,14 +405,8 @@ class TournamentFile(Config):
         THREADS_DEFAULT, description="torch threads of each match (results depend on it)"
     )
 
-    @model_validator(mode="wrap")
     @classmethod
-    def _resolved(
-        cls, data: Any, handler: ModelWrapValidatorHandler[TournamentFile], info: ValidationInfo
-    ) -> TournamentFile:
-        parsed = handler(data)
-        if isinstance(data, TournamentFile):
-            return parsed
+    def _resolve(cls, parsed: Any, info: ValidationInfo, given: Any) -> Any:
         if parsed.name is not None and not NAME_PATTERN.match(parsed.name):
             raise ConfigError("name", f"letters, digits, '_', '.', '-' only, got {parsed.name!r}")
         env = build_env(parsed.market)
