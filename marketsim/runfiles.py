@@ -268,7 +268,11 @@ class ActionLog:
         """
         for platform in self.actions:
             path = self.path(platform)
-            held = np.load(path) if path.exists() else np.zeros((0, *self.shape), np.float16)
+            held = (
+                np.load(path, allow_pickle=False)
+                if path.exists()
+                else np.zeros((0, *self.shape), np.float16)
+            )
             if len(held) < episodes:
                 raise ResumeError(
                     f"{path} holds {len(held)} episode(s), fewer than the checkpoint's {episodes}"
@@ -471,4 +475,4 @@ def read_actions(run_dir: str | Path, platform: str) -> np.ndarray | None:
     path = Path(run_dir) / ACTIONS_DIR / f"{platform}.npy"
     if not path.exists():
         return None
-    return np.load(path)
+    return np.load(path, allow_pickle=False)
