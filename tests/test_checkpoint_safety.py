@@ -240,3 +240,40 @@ def test_a_tournament_entrant_from_a_damaged_checkpoint_is_a_one_line_error(
     assert caught.value.field == "entrants.mine.checkpoint"
     assert str(tmp_path / "mine" / "agent.json") in str(caught.value)
     assert "\n" not in str(caught.value)
+
+
+def test_no_unsafe_load_outside_the_trusted_path_for_old_checkpoints() -> None:
+    """Every ``pickle.load``, ``torch.load`` and ``np.load`` of the project reads data only,
+    except in the two functions that load old checkpoints when the caller trusts them."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    trusted = {"_load_legacy", "load_legacy_dir"}
+    found = []
+
+    class Calls(ast.NodeVisitor):
+        def __init__(self, path: Path) -> None:
+            self.path, self.within = path, [""]
+
+        def visit_FunctionDef(self, node: ast.FunctionDef) -> None:  # noqa: N802
+            self.within.append(node.name)
+            self.generic_visit(node)
+            self.within.pop()
+
+        def visit_Call(self, node: ast.Call) -> None:  # noqa: N802
+            if isinstance(node.func, ast.Attribute):
+                call = f"{getattr(node.func.value, 'id', '')}.{node.func.attr}"
+                words = {k.arg: getattr(k.value, "value", None) for k in node.keywords}
+                unsafe = (
+                    call in ("pickle.load", "pickle.loads")
+                    or (call == "torch.load" and words.get("weights_only") is not True)
+                    or (call == "np.load" and words.get("allow_pickle") is not False)
+                )
+                if unsafe and self.within[-1] not in trusted:
+                    where = self.path.relative_to(root)
+                    found.append(f"{where}:{node.lineno} {call} in {self.within[-1]}")
+            self.generic_visit(node)
+
+    for path in [*root.glob("marketsim/**/*.py"), *root.glob("agents/**/*.py")]:
+        Calls(path).visit(ast.parse(path.read_text(encoding="utf-8")))
+    assert found == []
