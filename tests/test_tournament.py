@@ -221,7 +221,7 @@ def test_report_shows_the_winner_first_with_every_figure(reference_run: Path) ->
 
 
 def test_ranking_pairs_days_and_counts_wins() -> None:
-    from marketsim.tournament.report import standings
+    from marketsim.tournament.standings import standings
 
     config = {
         "entrants": {"a": {"agent": "x"}, "b": {"agent": "y"}, "ref": {"agent": "z"}},
