@@ -72,6 +72,10 @@ Randomness: one ``numpy.random.SeedSequence(seed)`` spawns the network initialis
 ``torch.Generator``, the exploration noise's and the replay buffer's numpy generators. Nothing
 else draws random numbers (no dropout), so the same seed gives the same actions and weights bit
 for bit, given the same torch build and number of threads (which the runner fixes).
+
+Length (about 800 lines, a hundred of them this docstring): one algorithm in one file, its
+parameter model, acting, learning, statistics and state, because pi-DDPG and the population
+override its parts (``_decision``, ``_losses``) and read best beside them.
 """
 
 from __future__ import annotations

@@ -48,6 +48,10 @@ the ``torch.Generator`` passed to ``init_parameters``.
 The ConvLSTM omits the peephole terms of Shi et al. (W_c o C in the gates): Greff et al. (2017,
 "LSTM: a search space odyssey") found they make no measurable difference, and they cost three
 element-wise products per step in the training hot path.
+
+Length (about 700 lines): the one family of networks the learners build, encoders, heads, the
+scaler and the per-cell critic, kept together because the actor, the critic and the refiner
+must agree on shapes and on the order of the cells.
 """
 
 from __future__ import annotations

@@ -20,6 +20,8 @@ The functions are used by ``tests/test_facts.py`` and by ``tools/make_model_figu
 Constant policies run on ``Market`` directly (no observation is built, about 7x faster);
 ``agents.Agent`` policies run through ``MarketEnv``, exactly as a user would run them. Both give
 the same day for the same seed and policy (``tests/test_facts.py`` checks it).
+
+Length (about 550 lines): one measurement per fact, with the paired-day machinery they share.
 """
 
 from __future__ import annotations

@@ -21,6 +21,10 @@ absolute, so a run's ``config.yaml`` loads from anywhere. ``output.dir`` is rela
 working directory of the run. The schema, with every default and range, is in
 ``docs/scenarios.md``, whose tables are generated from these models
 (``python -m marketsim.docs_tables``).
+
+Length (about 600 lines): the scenario's models with the documentation of every key (the
+docs' tables are generated from it), the checks that need the market, and the seeds of a
+run; one job, validating what a run is given.
 """
 
 from __future__ import annotations
