@@ -188,7 +188,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     # Imported here so `marketsim --help` and flag errors answer without loading the model.
-    from marketsim.runner import RunDirError, RunInterrupted, check_run_dir, run_scenario
+    from marketsim.runner import RunDirError, RunInterrupted, check_run_dir
+    from marketsim.runs import run_scenario
     from marketsim.scenario import ScenarioError, load_scenario
     from marketsim.seeds import check_seeds_dir
 
@@ -269,7 +270,8 @@ def _resume_seeds(args: argparse.Namespace) -> int:
 
 def _resume(args: argparse.Namespace) -> int:
     from marketsim.runfiles import is_seeds_dir
-    from marketsim.runner import ResumeError, RunInterrupted, resume_run
+    from marketsim.runner import ResumeError, RunInterrupted
+    from marketsim.runs import resume_run
     from marketsim.scenario import ScenarioError
 
     if args.out is None:

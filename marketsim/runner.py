@@ -41,7 +41,6 @@ folder's file names, columns and writers are in ``marketsim.runfiles``.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import signal
 import sys
@@ -56,24 +55,16 @@ import numpy as np
 from tqdm import tqdm
 
 from marketsim.checkpoints import (
-    CHECKPOINTS_DIR,
     Checkpoint,
-    list_checkpoints,
-    newest_intact_checkpoint,
     prune,
     write_checkpoint,
 )
-from marketsim.fields import differences
-from marketsim.files import folder_lock
 from marketsim.rollout import set_torch_threads
 from marketsim.runfiles import (
     ACTIONS_DIR,
-    CONFIG_FILE,
-    EVALUATION_FILE,
     METRIC_COLUMNS,
     METRICS_FILE,
     REFERENCE_COLUMN,
-    REPORT_FILE,
     RUN_FILES,
     TRACES_FILE,
     ActionLog,
@@ -89,7 +80,6 @@ from marketsim.scenario import (
     build_agent,
     episode_seed,
     load_checked,
-    load_scenario,
     make_env,
 )
 
@@ -125,27 +115,6 @@ class RunInterrupted(KeyboardInterrupt):
         self.episodes_done = episodes_done
         self.checkpoint = checkpoint
         self.during = during
-
-
-@dataclasses.dataclass(frozen=True)
-class ResumeOutcome:
-    """What ``resume_run`` did.
-
-    Attributes:
-        run_dir: the run folder.
-        resumed_from: episodes of the checkpoint it continued from.
-        episodes: episodes the run now has (its total budget).
-        played: episodes played by this call (0 if it only evaluated or found it complete).
-        evaluated: whether this call ran the greedy evaluation.
-        was_complete: the run had its whole budget and evaluation before this call.
-    """
-
-    run_dir: Path
-    resumed_from: int
-    episodes: int
-    played: int
-    evaluated: bool
-    was_complete: bool
 
 
 @dataclasses.dataclass
@@ -599,266 +568,6 @@ class StopRequests:
         )
 
 
-def run_scenario(
-    scenario: Scenario | str | Path,
-    *,
-    episodes: int | None = None,
-    seed: int | None = None,
-    out_dir: str | Path | None = None,
-    progress: bool = True,
-    report: bool = True,
-    checkpoint_every: int | None = None,
-    threads: int | None = None,
-    evaluate: bool = True,
-) -> Path:
-    """Play a scenario and write its run folder.
-
-    Args:
-        scenario: a ``Scenario`` or the path of a scenario file.
-        episodes: episodes to play (default: ``training.episodes``); recorded in config.yaml.
-        seed: root seed replacing the scenario's; recorded in config.yaml.
-        out_dir: the run folder; default ``<output.dir>/<name>/<YYYYmmdd-HHMMSS>``.
-        progress: show a progress bar.
-        report: write ``report.md`` and its figures at the end.
-        checkpoint_every: episodes between checkpoints, replacing ``training.checkpoint_every``
-            (recorded in config.yaml).
-        threads: torch threads (default: ``DEFAULT_THREADS``).
-        evaluate: after training, run the greedy evaluation (``evaluation.episodes`` days) if
-            the scenario has learning platforms.
-
-    Returns:
-        The run folder.
-
-    Raises:
-        ScenarioError: invalid scenario.
-        RunDirError: ``out_dir`` already holds a run (nothing in it is touched).
-        RunInterrupted: SIGINT / SIGTERM; finished episodes are written and checkpointed, and
-            reported if ``report``.
-    """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    scenario = with_overrides(scenario, episodes=episodes, seed=seed, every=checkpoint_every)
-    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
-
-    with folder_lock(run_dir):  # a second process on the same folder stops at once
-        runner = Runner(scenario, run_dir, progress=progress, threads=threads)
-        runner.prepare()
-        _train(runner, scenario.training.episodes, report=report)
-        _conclude(runner, report=report, evaluate=evaluate)
-    return run_dir
-
-
-def resume_run(
-    run_dir: str | Path,
-    *,
-    scenario: Scenario | str | Path | None = None,
-    episodes: int | None = None,
-    seed: int | None = None,
-    checkpoint_every: int | None = None,
-    threads: int | None = None,
-    progress: bool = True,
-    report: bool = True,
-    evaluate: bool = True,
-) -> ResumeOutcome:
-    """Continue a run from the newest complete checkpoint in its folder.
-
-    The run's scenario is ``run_dir/config.yaml``. A ``scenario`` given as well must equal it
-    except for ``training.episodes``, ``training.checkpoint_every`` and ``output`` (the seed
-    compared is ``seed`` if given); ``seed`` alone must equal the recorded one. Rows of
-    ``metrics.csv`` and action logs written after the checkpoint are replaced, so the result
-    equals an uninterrupted run's.
-
-    Args:
-        run_dir: the run folder.
-        scenario: the scenario the run was started with, to check (optional).
-        episodes: the run's total budget (default: the recorded ``training.episodes``);
-            larger than the recorded one extends the run.
-        seed: the root seed, to check.
-        checkpoint_every: replaces ``training.checkpoint_every`` (recorded in config.yaml).
-        threads: torch threads (default: the checkpoint's).
-        progress: show a progress bar.
-        report: rewrite ``report.md`` at the end.
-        evaluate: run the greedy evaluation after training if the run has learners.
-
-    Raises:
-        ResumeError: no run or no checkpoint in ``run_dir``, a different scenario or seed,
-            or a budget below the episodes already checkpointed.
-        RunInterrupted: SIGINT / SIGTERM, as in ``run_scenario``.
-    """
-    run_dir = Path(run_dir)
-    config = run_dir / CONFIG_FILE
-    if not config.is_file():
-        raise ResumeError(f"{run_dir} holds no run to resume (no {CONFIG_FILE})")
-    with folder_lock(run_dir):  # a second process on the same folder stops at once
-        return _resume_locked(
-            run_dir,
-            scenario=scenario,
-            episodes=episodes,
-            seed=seed,
-            checkpoint_every=checkpoint_every,
-            threads=threads,
-            progress=progress,
-            report=report,
-            evaluate=evaluate,
-        )
-
-
-def _resume_locked(
-    run_dir: Path,
-    *,
-    scenario: Scenario | str | Path | None,
-    episodes: int | None,
-    seed: int | None,
-    checkpoint_every: int | None,
-    threads: int | None,
-    progress: bool,
-    report: bool,
-    evaluate: bool,
-) -> ResumeOutcome:
-    config = run_dir / CONFIG_FILE
-    recorded = load_scenario(config)
-    if scenario is not None:
-        given = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        if seed is not None:
-            given = given.model_copy(update={"seed": seed})
-        differences = scenario_differences(recorded, given)
-        if differences:
-            where, mine, theirs = differences[0]
-            others = [path for path, _, _ in differences[1:]]
-            more = f" (also {', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
-            more = more if others else ""
-            raise ResumeError(
-                f"the scenario differs from {config} at {where}: {theirs!r} given, "
-                f"{mine!r} recorded{more}; --resume continues the recorded run "
-                f"(pass {config} or omit SCENARIO)"
-            )
-    elif seed is not None and seed != recorded.seed:
-        raise ResumeError(f"--seed {seed} differs from the run's seed {recorded.seed} ({config})")
-    checkpoint = newest_intact_checkpoint(run_dir, warn=warn)
-    if checkpoint is None:
-        damaged = " intact" if list_checkpoints(run_dir) else ""
-        raise ResumeError(
-            f"no{damaged} checkpoint in {run_dir / CHECKPOINTS_DIR} to resume from "
-            "(the run stopped before its first one); start it again in a new folder"
-        )
-    total = recorded.training.episodes if episodes is None else episodes
-    if isinstance(total, bool) or not isinstance(total, int) or total < checkpoint.episodes:
-        raise ResumeError(
-            f"--episodes {total}: the run already has {checkpoint.episodes} checkpointed "
-            "episode(s); give at least that many"
-        )
-    scenario = with_overrides(recorded, episodes=total, seed=None, every=checkpoint_every)
-    wants_evaluation = evaluate and bool(scenario.learners) and scenario.evaluation.episodes > 0
-    evaluated = evaluated_checkpoint(run_dir) == checkpoint.episodes
-    if total == checkpoint.episodes and (evaluated or not wants_evaluation):
-        if report and not (run_dir / REPORT_FILE).exists():
-            _report(run_dir)
-        return ResumeOutcome(run_dir, checkpoint.episodes, total, 0, False, True)
-    if scenario != recorded:
-        write_config(run_dir, scenario)
-
-    runner = Runner(scenario, run_dir, progress=progress, threads=threads)
-    runner.restore(checkpoint)
-    _train(runner, total - checkpoint.episodes, report=report)
-    did_evaluate = _conclude(runner, report=report, evaluate=evaluate)
-    return ResumeOutcome(
-        run_dir, checkpoint.episodes, total, total - checkpoint.episodes, did_evaluate, False
-    )
-
-
-def warn(message: str) -> None:
-    """A one-line warning on stderr (``marketsim: warning: ...``)."""
-    print(f"marketsim: warning: {message}", file=sys.stderr, flush=True)
-
-
-def with_overrides(
-    scenario: Scenario, *, episodes: int | None, seed: int | None, every: int | None
-) -> Scenario:
-    training = scenario.training
-    if episodes is not None:
-        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
-            raise ValueError(f"episodes must be an integer >= 0, got {episodes!r}")
-        training = training.model_copy(update={"episodes": episodes})
-    if every is not None:
-        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
-            raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
-        training = training.model_copy(update={"checkpoint_every": every})
-    if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-        scenario = scenario.model_copy(update={"seed": seed})
-    return scenario.model_copy(update={"training": training})
-
-
-def _train(runner: Runner, episodes: int, *, report: bool) -> None:
-    try:
-        runner.run(episodes)
-    except RunInterrupted:
-        if report and runner.episodes_done:
-            _report(runner.run_dir)
-        raise
-
-
-def _conclude(runner: Runner, *, report: bool, evaluate: bool) -> bool:
-    """The end of a run: the greedy evaluation (learning runs), then the report.
-
-    Returns:
-        Whether the evaluation ran.
-    """
-    scenario = runner.scenario
-    days = scenario.evaluation.episodes
-    evaluated = False
-    if evaluate and scenario.learners and days > 0:
-        from marketsim.evaluation import evaluate_run
-
-        try:
-            # From the checkpoint just written, into fresh agents: the training lineup's state
-            # (e.g. a learner's statistics) is left as it is.
-            evaluate_run(runner.run_dir, episodes=days, progress=runner.progress)
-        except KeyboardInterrupt:
-            if report:
-                _report(runner.run_dir)
-            raise RunInterrupted(
-                runner.run_dir, runner.episodes_done, runner.last_checkpoint, "evaluation"
-            ) from None
-        evaluated = True
-    if report:
-        _report(runner.run_dir)
-    return evaluated
-
-
-def scenario_differences(a: Scenario, b: Scenario) -> list[tuple[str, Any, Any]]:
-    """Fields where two scenarios differ, as (dotted path, value in a, value in b), ignoring
-    what does not change a run's results: ``training.episodes`` (the budget),
-    ``training.checkpoint_every`` and ``output``."""
-    ignored = {"training.episodes", "training.checkpoint_every", "output"}
-    return differences(a.to_dict(), b.to_dict(), ignored)
-
-
-def evaluated_checkpoint(run_dir: str | Path) -> int | None:
-    """Episodes of the checkpoint ``evaluation.csv`` evaluated, or None if there is none."""
-    path = Path(run_dir) / EVALUATION_FILE
-    if not path.exists():
-        return None
-    with open(path, newline="", encoding="utf-8") as fh:
-        first = next(csv.DictReader(fh), None)
-    try:
-        return int(first["checkpoint_episodes"]) if first else None
-    except (KeyError, TypeError, ValueError):
-        return None
-
-
-def default_run_dir(scenario: Scenario, now: datetime | None = None) -> Path:
-    """``<output.dir>/<name>/<YYYYmmdd-HHMMSS>``, with ``-2``, ``-3``... if that exists."""
-    stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
-    base = Path(scenario.output.dir) / scenario.name / stamp
-    candidate, k = base, 1
-    while candidate.exists():
-        k += 1
-        candidate = base.with_name(f"{stamp}-{k}")
-    return candidate
-
-
 def check_run_dir(path: Path) -> None:
     """Refuse a folder that already holds a run: its results would be overwritten.
 
@@ -873,12 +582,6 @@ def check_run_dir(path: Path) -> None:
                 f"{path} already holds a run ({', '.join(held)}); "
                 "choose another output folder, nothing was changed"
             )
-
-
-def _report(run_dir: Path) -> None:
-    from marketsim.report import write_report
-
-    write_report(run_dir)
 
 
 def _scalar(value: Any) -> Any:

@@ -53,11 +53,8 @@ from marketsim.runner import (
     Runner,
     StopRequests,
     check_run_dir,
-    default_run_dir,
-    evaluated_checkpoint,
-    warn,
-    with_overrides,
 )
+from marketsim.runs import default_run_dir, evaluated_checkpoint, warn, with_overrides
 from marketsim.scenario import Scenario, load_scenario
 from marketsim.seeds_report import write_seeds_report
 
@@ -272,7 +269,7 @@ def run_seeds(
 ) -> SeedsOutcome:
     """Run a scenario on every seed of ``seeds``, its learners trained as populations.
 
-    Arguments as ``runner.run_scenario``. Returns the outcome; the seeds folder holds one run
+    Arguments as ``runs.run_scenario``. Returns the outcome; the seeds folder holds one run
     folder per seed and ``report.md``.
 
     Raises:

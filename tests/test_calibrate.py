@@ -632,7 +632,7 @@ def test_shipped_city_passes_pettingzoo_conformance() -> None:
 
 
 def test_city_scenario_runs_through_the_runner(tmp_path: Path) -> None:
-    from marketsim.runner import run_scenario
+    from marketsim.runs import run_scenario
     from marketsim.scenario import load_scenario
 
     scenario = load_scenario(ROOT / "scenarios" / "shenzhen.yaml")

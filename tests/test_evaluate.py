@@ -21,7 +21,7 @@ from marketsim.evaluation import (
     summarize,
 )
 from marketsim.runfiles import read_metrics
-from marketsim.runner import run_scenario
+from marketsim.runs import run_scenario
 from marketsim.scenario import Scenario, evaluation_seed
 from marketsim.stats import paired_difference, t_cdf, t_quantile
 

@@ -14,7 +14,8 @@ from marketsim import plots
 from marketsim.core.grid import HexGrid
 from marketsim.report import write_report
 from marketsim.runfiles import METRIC_COLUMNS, MetricsWriter, read_metrics, read_traces
-from marketsim.runner import RunDirError, check_run_dir, run_scenario
+from marketsim.runner import RunDirError, check_run_dir
+from marketsim.runs import run_scenario
 from marketsim.scenario import Scenario, make_env
 
 ROOT = Path(__file__).parents[1]

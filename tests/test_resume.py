@@ -22,7 +22,8 @@ import agents
 from agents.checkpoint import kind_of
 from marketsim.checkpoints import list_checkpoints, newest_checkpoint
 from marketsim.runfiles import REFERENCE_COLUMN
-from marketsim.runner import StopRequests, run_scenario
+from marketsim.runner import StopRequests
+from marketsim.runs import run_scenario
 from marketsim.scenario import load_scenario
 
 ROOT = Path(__file__).parents[1]

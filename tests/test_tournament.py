@@ -375,7 +375,7 @@ def test_ray_backend_without_ray_is_a_clear_error(
 def test_multi_learner_section_against_the_all_03_market(tmp_path: Path) -> None:
     from marketsim.report_learners import ACTION_PNG, REVENUE_PNG, multi_learner_section
     from marketsim.runfiles import read_metrics
-    from marketsim.runner import run_scenario
+    from marketsim.runs import run_scenario
     from marketsim.scenario import Scenario, load_scenario
 
     for name, learners in (("two_learn", 2), ("all_learn", 5)):
