@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from marketsim.manifest import MANIFEST_FILE, DamagedFile, verify, write_manifest
 
@@ -125,7 +126,7 @@ def write(
     (tmp / AGENT_FILE).write_text(json.dumps(body, indent=1, sort_keys=True) + "\n")
     np.savez(tmp / ARRAYS_FILE, **arrays)
     if tensors is not None:
-        import torch
+        import torch  # only learners have tensors
 
         torch.save(tensors, tmp / TENSORS_FILE)
     write_manifest(tmp, format=FORMAT, kind=kind)
@@ -140,8 +141,6 @@ def write(
 
 
 def _config_tree(config: dict[str, Any]) -> dict[str, Any]:
-    from gymnasium import spaces
-
     tree = dict(config)
     for name in ("observation_space", "action_space"):
         space = tree[name]
@@ -245,8 +244,6 @@ def _looks_pickled(path: Path) -> bool:
 
 
 def _config_back(tree: dict[str, Any]) -> dict[str, Any]:
-    from gymnasium import spaces
-
     config = dict(tree)
     for name in ("observation_space", "action_space"):
         box = config[name]

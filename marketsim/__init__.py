@@ -23,13 +23,14 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str):
-    # Scenario-level helpers import agents; load them on first use to keep the core light.
+    # The harness (yaml, pydantic, agents) loads on first use (PEP 562), so that importing
+    # the world (`marketsim.core`) or the env does not pull it in.
     if name in ("load_scenario", "make_env"):
-        from marketsim import scenario
+        from marketsim import scenario  # the harness, on first use
 
         return getattr(scenario, name)
     if name == "SingleAgentMarketEnv":
-        from marketsim.single import SingleAgentMarketEnv
+        from marketsim.single import SingleAgentMarketEnv  # as above: it reads scenarios
 
         return SingleAgentMarketEnv
     raise AttributeError(f"module 'marketsim' has no attribute {name!r}")

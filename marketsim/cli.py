@@ -29,8 +29,10 @@ import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from marketsim.calibration import cli as calibration_cli
+from marketsim.calibration import synthlogs
+from marketsim.calibration.logs import CalibrationError
 from marketsim.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -41,14 +43,18 @@ from marketsim.cliargs import (
     fail,
     positive,
 )
-
-if TYPE_CHECKING:  # the runner imports the model; the CLI loads it only when a verb runs
-    from marketsim.runner import RunInterrupted
+from marketsim.evaluation import EvaluationError, evaluate_run
+from marketsim.fields import parse_seeds
+from marketsim.runfiles import ResumeError, is_seeds_dir
+from marketsim.runner import RunDirError, RunInterrupted, check_run_dir
+from marketsim.runs import resume_run, run_scenario
+from marketsim.scenario import ScenarioError, load_scenario
+from marketsim.seeds import check_seeds_dir, evaluate_seeds, resume_seeds, run_seeds
+from marketsim.tournament.cli import add_cli as add_tournament_cli
+from marketsim.tournament.config import TournamentError
 
 
 def _seeds(text: str) -> list[int]:
-    from marketsim.fields import parse_seeds
-
     try:
         return parse_seeds(text)
     except ValueError as err:
@@ -149,10 +155,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_trust_flag(evaluate)
 
     # Verbs that bring their own parser and handler (set as ``args.handler``).
-    from marketsim.calibration import cli as calibration_cli
-    from marketsim.calibration import synthlogs
-    from marketsim.tournament.cli import add_cli as add_tournament_cli
-
     calibration_cli.add_cli(verbs)
     synthlogs.add_cli(verbs)
     add_tournament_cli(verbs)
@@ -165,9 +167,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     apply_trust_flag(args)
     handler = getattr(args, "handler", None)
     if handler is not None:
-        from marketsim.calibration.logs import CalibrationError
-        from marketsim.tournament.config import TournamentError
-
         try:
             return handler(args)
         except (CalibrationError, TournamentError) as err:
@@ -187,12 +186,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    # Imported here so `marketsim --help` and flag errors answer without loading the model.
-    from marketsim.runner import RunDirError, RunInterrupted, check_run_dir
-    from marketsim.runs import run_scenario
-    from marketsim.scenario import ScenarioError, load_scenario
-    from marketsim.seeds import check_seeds_dir
-
     if args.scenario is None:
         fail("the following arguments are required: SCENARIO (or --out DIR --resume)")
     if args.seeds is not None and args.seed is not None:
@@ -216,8 +209,6 @@ def _run(args: argparse.Namespace) -> int:
     )
     try:
         if args.seeds is not None:
-            from marketsim.seeds import run_seeds
-
             run_dir = run_seeds(scenario, args.seeds, **common).out_dir
         else:
             run_dir = run_scenario(scenario, seed=args.seed, **common)
@@ -230,10 +221,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _resume_seeds(args: argparse.Namespace) -> int:
-    from marketsim.runner import ResumeError, RunInterrupted
-    from marketsim.scenario import ScenarioError
-    from marketsim.seeds import resume_seeds
-
     if args.scenario is not None or args.seeds is not None or args.seed is not None:
         fail(
             f"{args.out} is a run over seeds: resume it with --out DIR --resume alone "
@@ -269,11 +256,6 @@ def _resume_seeds(args: argparse.Namespace) -> int:
 
 
 def _resume(args: argparse.Namespace) -> int:
-    from marketsim.runfiles import is_seeds_dir
-    from marketsim.runner import ResumeError, RunInterrupted
-    from marketsim.runs import resume_run
-    from marketsim.scenario import ScenarioError
-
     if args.out is None:
         fail("--resume needs --out DIR, the run folder to continue")
     if is_seeds_dir(args.out):
@@ -314,11 +296,6 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from marketsim.evaluation import EvaluationError, evaluate_run
-    from marketsim.runfiles import ResumeError, is_seeds_dir
-    from marketsim.scenario import ScenarioError
-    from marketsim.seeds import evaluate_seeds
-
     if is_seeds_dir(args.run_dir):
         if args.seed is not None:
             fail("--seed does not apply to a run over seeds: each seed evaluates on its own days")
@@ -354,7 +331,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("marketsim: evaluation interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    from marketsim.report import write_report
+    from marketsim.report import write_report  # matplotlib: only when a report is written
 
     report = write_report(args.run_dir)
     print(f"evaluation: {path}")

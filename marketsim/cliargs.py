@@ -13,6 +13,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
+from agents.checkpoint import TRUST_VARIABLE
+
 EXIT_OK = 0
 EXIT_USAGE = 2  # argparse's code for bad input
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell convention
@@ -85,8 +87,6 @@ def apply_trust_flag(args: argparse.Namespace) -> None:
     """With ``--trust-checkpoints``, trust old checkpoints in this process and the workers it
     starts (``MARKETSIM_TRUST_CHECKPOINTS=1``); warnings about them print as one line."""
     if getattr(args, "trust_checkpoints", False):
-        from agents.checkpoint import TRUST_VARIABLE  # numpy: only when the flag is given
-
         os.environ[TRUST_VARIABLE] = "1"
     original = warnings.showwarning
 

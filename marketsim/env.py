@@ -320,7 +320,7 @@ class MarketEnv(ParallelEnv):
             return None
         if self.render_mode == "ansi":
             return self._render_ansi()
-        from marketsim.plots import render_rgb
+        from marketsim.plots import render_rgb  # matplotlib: only to draw a frame
 
         values = self._last_action[0] if self._last is not None else np.zeros(self.grid.n_cells)
         return render_rgb(self.grid, values)

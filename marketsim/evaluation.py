@@ -33,6 +33,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+import agents
 from marketsim.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
 from marketsim.files import csv_cells, folder_lock, parse_cell, write_text_atomic
 from marketsim.rollout import play_greedy_day, set_torch_threads
@@ -105,8 +106,6 @@ def evaluate_run(
 def _evaluate_locked(
     run_dir: Path, episodes: int | None, seed: int | None, progress: bool, threads: int | None
 ) -> Path:
-    import agents  # torch, once the folder is known to be a run
-
     scenario = load_scenario(run_dir / CONFIG_FILE)
     checkpoint = newest_checkpoint(run_dir)
     if checkpoint is None:

@@ -32,9 +32,11 @@ from typing import Any
 
 import numpy as np
 
+import agents
 from marketsim.core.market import Market
 from marketsim.core.profiles import Profile
 from marketsim.core.profiles import get as get_profile
+from marketsim.env import MarketEnv
 
 FOCAL = 0  # platform_1
 RIVALS_RATIO = 0.3  # the paper's rivals: 30% of their idle drivers accept Discount Express
@@ -172,8 +174,6 @@ def focal_day(
 def _agent_day(
     profile: Profile, agent: Any, seed: int, rivals_ratio: float, focal: int
 ) -> dict[str, Any]:
-    from marketsim.env import MarketEnv
-
     env = MarketEnv(profile)
     obs, _ = env.reset(seed=seed)
     names = env.possible_agents
@@ -265,9 +265,6 @@ def _run_seeds(
 def make_threshold(profile: str | Profile = "beijing", seed: int | None = None, **params: Any):
     """The ``threshold`` agent for the focal platform of ``profile`` (default parameters
     unless given)."""
-    import agents
-    from marketsim.env import MarketEnv
-
     env = MarketEnv(_profile(profile))
     layout = agents.ObservationLayout(
         channels=tuple(env.observation_channels), cell_ij=env.grid.ij, shape=env.grid.shape

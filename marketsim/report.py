@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 from matplotlib.ticker import MaxNLocator
 
+import agents
 from marketsim import formatting as fmt
 from marketsim import plots
 from marketsim.core.grid import HexGrid
@@ -513,8 +514,6 @@ def _agent_label(cfg: dict[str, Any]) -> str:
 
 def _non_default_params(kind: str, params: dict[str, Any]) -> dict[str, Any]:
     try:
-        import agents
-
         defaults = agents.param_defaults(kind)
     except (ImportError, ValueError):  # an agent kind this install lacks: show everything
         return params

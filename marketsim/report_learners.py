@@ -25,8 +25,13 @@ from typing import Any
 
 import numpy as np
 
+import agents
 from marketsim import formatting as fmt
 from marketsim import plots
+from marketsim.rollout import play_greedy_day
+from marketsim.runfiles import CONFIG_FILE, read_actions, read_config, read_metrics
+from marketsim.scenario import agent_layout, episode_seed, load_scenario, make_env
+from marketsim.stats import smooth, smoothing_window
 
 BASELINE_RATIO = 0.3
 REVENUE_PNG = "multi_learner_revenue.png"
@@ -36,11 +41,6 @@ ACTION_PNG = "multi_learner_action.png"
 def baseline_days(run_dir: str | Path, episodes: Sequence[int]) -> dict[int, list[dict[str, Any]]]:
     """Per episode, the day rows (``DayLog.day_rows``, platforms in order) of the all-0.3
     market on that episode's seed."""
-    import agents
-    from marketsim.rollout import play_greedy_day
-    from marketsim.runfiles import CONFIG_FILE
-    from marketsim.scenario import agent_layout, episode_seed, load_scenario, make_env
-
     scenario = load_scenario(Path(run_dir) / CONFIG_FILE)
     env = make_env(scenario)
     players = {
@@ -65,9 +65,6 @@ def multi_learner_section(run_dir: str | Path) -> str:
     Raises:
         FileNotFoundError: ``run_dir`` is not a run folder.
     """
-    from marketsim.runfiles import read_actions, read_config, read_metrics
-    from marketsim.stats import smooth, smoothing_window
-
     run_dir = Path(run_dir)
     config = read_config(run_dir)
     rows = read_metrics(run_dir)
@@ -205,7 +202,6 @@ def _mean_action(
         return np.ones(n)
     if cfg["agent"] == "fixed_ratio":
         return np.full(n, float((cfg.get("params") or {}).get("ratio", BASELINE_RATIO)))
-    from marketsim.runfiles import read_metrics
 
     rows = read_metrics(run_dir)
     episodes = sorted({int(r["episode"]) for r in rows})[:n]

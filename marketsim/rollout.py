@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
+import agents
 from marketsim.runfiles import DayLog
 from marketsim.scenario import Scenario
 
@@ -29,8 +30,6 @@ def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | N
     Returns:
         The threads set, or None if the lineup does not use torch.
     """
-    import agents
-
     uses_torch = "torch" in sys.modules or any(
         agents.agent_class(cfg.agent).learns for cfg in scenario.platforms.values()
     )
@@ -40,7 +39,7 @@ def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | N
         threads = DEFAULT_THREADS
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
-    import torch
+    import torch  # only runs with learners set torch's threads
 
     torch.set_num_threads(threads)
     return threads

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+import agents
 from marketsim.checkpoints import (
     Checkpoint,
     prune,
@@ -307,7 +308,6 @@ class Runner:
         """The reference lineup: every learner on always_accept, the rest as configured."""
         if not self.learners:
             return
-        import agents
 
         self.reference_env = make_env(self.scenario)
         env = self.reference_env

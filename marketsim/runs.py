@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, list_checkpoints, newest_intact_checkpoint
+from marketsim.evaluation import evaluate_run
 from marketsim.fields import differences
 from marketsim.files import folder_lock
 from marketsim.runfiles import CONFIG_FILE, EVALUATION_FILE, REPORT_FILE, ResumeError, write_config
@@ -255,8 +256,6 @@ def _conclude(runner: Runner, *, report: bool, evaluate: bool) -> bool:
     days = scenario.evaluation.episodes
     evaluated = False
     if evaluate and scenario.learners and days > 0:
-        from marketsim.evaluation import evaluate_run
-
         try:
             # From the checkpoint just written, into fresh agents: the training lineup's state
             # (e.g. a learner's statistics) is left as it is.
@@ -306,6 +305,6 @@ def default_run_dir(scenario: Scenario, now: datetime | None = None) -> Path:
 
 
 def _report(run_dir: Path) -> None:
-    from marketsim.report import write_report
+    from marketsim.report import write_report  # matplotlib: only when a report is written
 
     write_report(run_dir)

@@ -30,14 +30,19 @@ run; one job, validating what a run is given.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import yaml
 from pydantic import Field, PrivateAttr, ValidationInfo
 
+import agents
+from agents import ObservationLayout
+from agents.checkpoint import CheckpointError
+from marketsim.core import profiles
 from marketsim.core.fares import BILLING_CHOICES
 from marketsim.core.integrator import MATCHERS
+from marketsim.env import MarketEnv
 from marketsim.fields import ScenarioError, read_yaml
 from marketsim.schema import (
     Choice,
@@ -53,9 +58,6 @@ from marketsim.schema import (
     unknown_message,
     validate,
 )
-
-if TYPE_CHECKING:  # the env imports heavy modules; scenario.py stays importable without it
-    from marketsim.env import MarketEnv
 
 DEFAULT_PROFILE = "beijing"
 DEFAULT_MATCHING = "priority"
@@ -138,8 +140,6 @@ class MarketConfig(Config):
     @classmethod
     def _resolve(cls, market: Any, info: ValidationInfo, given: Any) -> Any:
         profile = _resolve_profile(market.profile, _base_dir(info))
-        from marketsim.core import profiles  # the world; light, but only needed here
-
         day = profiles.get(profile).n_intervals
         if market.horizon is not None and market.horizon > day:
             raise ConfigError(
@@ -195,8 +195,6 @@ class PlatformConfig(Config):
 
     @classmethod
     def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
-        import agents
-
         if "agent" not in data:
             raise ConfigError("agent", f"missing; known kinds: {', '.join(agents.kinds())}")
         kind = data["agent"]
@@ -208,8 +206,6 @@ class PlatformConfig(Config):
     def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
         """The validated entry with its params resolved by the kind's model and its
         checkpoint made absolute (``given``: the raw entry)."""
-        import agents
-
         params = validate(agents.param_model(cfg.agent), cfg.params, prefix="params")
         if cfg.learn and not agents.agent_class(cfg.agent).learns:
             learners = [k for k in agents.kinds() if agents.agent_class(k).learns]
@@ -421,8 +417,6 @@ def make_env(scenario_or_path: Scenario | str | Path, **overrides: Any) -> Marke
         if isinstance(scenario_or_path, Scenario)
         else load_scenario(scenario_or_path)
     )
-    from marketsim.env import MarketEnv
-
     kwargs = _env_kwargs(scenario.market)
     kwargs.update(overrides)
     return MarketEnv(**kwargs)
@@ -457,8 +451,6 @@ def evaluation_seed(root_seed: int, day: int) -> int:
 
 def agent_layout(env: Any) -> Any:
     """The ``agents.ObservationLayout`` of a ``MarketEnv``'s grid observations."""
-    from agents import ObservationLayout
-
     return ObservationLayout.of_env(env)
 
 
@@ -468,8 +460,6 @@ def build_agent(
     """The agent of ``platform`` as configured: restored from ``cfg.checkpoint`` if given
     (``load_checked``), otherwise ``agents.make(cfg.agent, ..., seed=seed, layout=...,
     **cfg.params)``."""
-    import agents
-
     if cfg.checkpoint is not None:
         try:
             return load_checked(cfg.checkpoint, cfg.agent, env, platform)
@@ -493,9 +483,6 @@ def load_checked(path: str | Path, kind: str, env: Any, platform: str) -> Any:
         agents.checkpoint.CheckpointError: one line naming the file: damaged, not a
             checkpoint, an old format not trusted, another kind, or other shapes.
     """
-    import agents
-    from agents.checkpoint import CheckpointError
-
     agent = agents.load(path)
     if agent.kind != kind:
         raise CheckpointError(f"{path}: holds a {agent.kind!r} agent, expected {kind!r}")
@@ -516,8 +503,6 @@ def load_checked(path: str | Path, kind: str, env: Any, platform: str) -> Any:
 
 def _resolve_profile(profile: str, base_dir: Path) -> str:
     """A built-in profile name as it is, or a profile file's absolute path (read once)."""
-    from marketsim.core import profiles
-
     builtin = tuple(profiles.BUILTIN)
     if profile in builtin:
         return profile
@@ -540,8 +525,6 @@ def _resolve_profile(profile: str, base_dir: Path) -> str:
 
 def _env_kwargs(market: MarketConfig) -> dict[str, Any]:
     """``MarketEnv`` keyword arguments of a market config."""
-    from marketsim.core import profiles
-
     profile = profiles.get(market.profile)  # built-ins are cached; files are read each time
     overrides = market.fares.overrides()
     return {
@@ -557,8 +540,6 @@ def build_env(market: MarketConfig) -> Any:
     """The market's env; every value it takes was checked by ``MarketConfig``, so what it
     still rejects (fares the profile's own make impossible, say) concerns the market as a
     whole."""
-    from marketsim.env import MarketEnv
-
     try:
         return MarketEnv(**_env_kwargs(market))
     except (ValueError, TypeError) as err:
@@ -593,8 +574,6 @@ def _lineup(
 
 def check_agent(cfg: PlatformConfig, path: str, platform: str, env: Any, seed: int) -> None:
     """Build the agent once, so what only the market's spaces can show fails at load."""
-    import agents
-
     try:
         if cfg.checkpoint is not None:  # restored, not built: integrity, kind and shapes
             load_checked(cfg.checkpoint, cfg.agent, env, platform)

@@ -8,6 +8,7 @@ when it runs), resolved to the project's modules, and the graph checked.
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from pathlib import Path
 
@@ -117,3 +118,63 @@ def test_the_core_imports_only_numpy_h3_the_standard_library_and_itself():
             if top == "__future__" or top in stdlib or top in CORE_ALLOWED:
                 continue
             assert dotted.startswith("marketsim.core"), f"{name} imports {dotted}"
+
+
+def function_level_imports() -> list[tuple[Path, int, list[str]]]:
+    """(file, line, the statement's line and the one above) of every import inside a
+    function of the project."""
+    found = []
+    for path in modules().values():
+        lines = path.read_text(encoding="utf-8").splitlines()
+        for fn in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, (ast.Import, ast.ImportFrom)):
+                    above = lines[node.lineno - 2] if node.lineno > 1 else ""
+                    found.append((path, node.lineno, [lines[node.lineno - 1], above]))
+    return found
+
+
+def test_every_import_inside_a_function_says_why_it_is_there():
+    """A function-level import keeps a heavy module (torch, matplotlib, ray) off a light
+    path; the reason is a comment on its line, or on the comment or import line above."""
+
+    def reasoned(line: str, above: str) -> bool:
+        above = above.strip()
+        return "#" in line or above.startswith("#") or (
+            above.startswith(("import ", "from ")) and "#" in above
+        )
+
+    unexplained = [
+        f"{path.relative_to(ROOT)}:{line}: {text.strip()}"
+        for path, line, (text, above) in function_level_imports()
+        if not reasoned(text, above)
+    ]
+    assert unexplained == []
+
+
+def _loaded_after(code: str) -> set[str]:
+    """Which of the heavy packages a fresh interpreter holds after running ``code``."""
+    probe = f"{code}\nimport sys\nprint(' '.join(sorted(m for m in {HEAVY!r} if m in sys.modules)))"
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, check=True
+    )
+    return set(out.stdout.split())
+
+
+HEAVY = ("torch", "matplotlib", "ray", "pandas", "yaml", "pydantic")
+
+
+def test_the_light_paths_stay_light():
+    """What keeps a function-level import worth its place: the world loads without the
+    harness, and the CLI's parser and a rule-only market without torch, matplotlib or ray."""
+    assert _loaded_after("import marketsim.core.market, marketsim.env") == set()
+    cli = "import marketsim.cli as c; c.build_parser()"
+    assert _loaded_after(cli) & {"torch", "matplotlib", "ray"} == set()
+    rules = (
+        "import marketsim, agents\n"
+        "env = marketsim.make_env('scenarios/threshold.yaml', horizon=2)\n"
+        "a = agents.make('fixed_ratio', env=env, platform=env.possible_agents[0])"
+    )
+    assert _loaded_after(rules) & {"torch", "matplotlib", "ray"} == set()

@@ -38,7 +38,9 @@ from typing import Any
 import h3
 import numpy as np
 
+from marketsim.calibration.cli import _zone_name
 from marketsim.calibration.logs import DRIVER_COLUMNS, ORDER_COLUMNS, CalibrationError, parse_zone
+from marketsim.cliargs import integer, run_verb
 from marketsim.core.demand import draw_day
 from marketsim.core.fleet import offline_probability
 from marketsim.core.profiles import Profile, ProfileError
@@ -371,9 +373,6 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     ``args.handler(args)``, which returns the exit code and raises ``CalibrationError`` (one
     line) on bad input.
     """
-    from marketsim.calibration.cli import _zone_name
-    from marketsim.cliargs import integer
-
     parser = subparsers.add_parser(
         "synth-logs",
         help="simulate order and driver logs from a known profile (to check calibrate)",
@@ -425,8 +424,6 @@ def run_cli(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m marketsim.calibration.synthlogs PROFILE --days N --out DIR``."""
-    from marketsim.cliargs import run_verb
-
     return run_verb("synth-logs", add_cli, (CalibrationError,), argv)
 
 

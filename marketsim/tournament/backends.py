@@ -24,8 +24,12 @@ running matches side by side, so ``workers x threads`` should not exceed the cor
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
+import traceback
 from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
 from marketsim.tournament.config import Match, Tournament, TournamentError
@@ -66,7 +70,7 @@ def init_worker(threads: int) -> None:
     """Set a worker's thread counts before it plays a match (pool initializer, Ray task)."""
     for name in THREAD_VARIABLES:
         os.environ[name] = str(threads)
-    import torch
+    import torch  # after the thread variables are set, so torch reads them
 
     if torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
@@ -75,8 +79,6 @@ def init_worker(threads: int) -> None:
 def _init_pool_worker(threads: int) -> None:
     """Initializer of a local pool's workers: Ctrl-C goes to the parent, which stops them
     (else every worker prints its own KeyboardInterrupt traceback)."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     init_worker(threads)
 
@@ -133,8 +135,6 @@ def run_matches(
 
 def _play(tournament: Tournament, match: Match) -> tuple[MatchRecord | None, str]:
     """A task: (record, "") or (None, traceback text), so one failure does not end the rest."""
-    import traceback
-
     try:
         return play_match(tournament, match), ""
     except Exception:  # noqa: BLE001 (reported to the caller with the match)
@@ -151,9 +151,6 @@ def _run_local(
     failed: Callable[[Match, str], None],
     workers: int,
 ) -> None:
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
     if "forkserver" in multiprocessing.get_all_start_methods():
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(list(PRELOAD))
@@ -207,7 +204,7 @@ def _terminate(processes: Sequence[Any]) -> None:
 def import_ray() -> Any:
     """The ``ray`` module, or a one-line ``TournamentError`` saying how to install it."""
     try:
-        import ray
+        import ray  # optional: only the ray backend needs it
     except ImportError:
         raise TournamentError(
             "", "--backend ray needs Ray: pip install 'marketsim[ray]' (or pip install ray)"

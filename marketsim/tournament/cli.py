@@ -35,7 +35,9 @@ from pathlib import Path
 from types import FrameType
 
 from marketsim.cliargs import EXIT_INTERRUPTED, EXIT_OK, add_trust_flag, positive, run_verb
-from marketsim.tournament.config import TournamentError
+from marketsim.tournament.backends import available_cores, import_ray
+from marketsim.tournament.config import TournamentError, load_tournament
+from marketsim.tournament.play import default_out_dir, read_records, run_tournament
 
 EXIT_FAILED_MATCHES = 1
 
@@ -94,10 +96,6 @@ def run_cli(args: argparse.Namespace) -> int:
         TournamentError: bad input (invalid file, an output folder holding another
             tournament, Ray asked for but not installed); print it as one line, exit 2.
     """
-    from marketsim.tournament.backends import available_cores, import_ray
-    from marketsim.tournament.config import load_tournament
-    from marketsim.tournament.play import default_out_dir, read_records, run_tournament
-
     if args.address is not None and args.backend != "ray":
         raise TournamentError("", "--address joins a Ray cluster: it needs --backend ray")
     if args.backend == "ray":

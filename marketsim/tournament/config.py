@@ -36,11 +36,12 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import yaml
-from pydantic import Field, ValidationInfo
+from pydantic import Field, PlainValidator, ValidationInfo
 
+import agents
 from marketsim.fields import read_yaml
 from marketsim.scenario import (
     EvaluationConfig,
@@ -310,9 +311,6 @@ def _backgrounds(value: Any) -> Any:
 
 
 def _rule_type(rule: Rule, python_type: Any) -> Any:
-    from typing import Annotated
-
-    from pydantic import PlainValidator
 
     return Annotated[
         python_type, PlainValidator(rule.check, json_schema_input_type=python_type), rule
@@ -335,8 +333,6 @@ class EntrantConfig(PlatformConfig):
 
     @classmethod
     def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
-        import agents
-
         data = super()._prepare(data)
         if "learn" not in data:  # train_episodes says a learner learns, unless told otherwise
             train = data.get("train_episodes", 0)

@@ -13,6 +13,7 @@ from matplotlib import colormaps
 from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
+from marketsim.stats import smooth, smoothing_window
 from marketsim.tournament.standings import Standing
 
 
@@ -119,8 +120,6 @@ def learning_figure(
     learners: Sequence[str],
     backgrounds: Sequence[str],
 ) -> None:
-    from marketsim.stats import smooth, smoothing_window
-
     fig = plots.new_figure(10.0, 3.2 * len(learners))
     axes = fig.subplots(len(learners), 2, squeeze=False)
     for row, e in enumerate(learners):

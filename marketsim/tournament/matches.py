@@ -36,7 +36,10 @@ from pathlib import Path
 from typing import Any
 
 from marketsim.files import parse_cell, write_atomic
-from marketsim.runfiles import AVERAGED, SUMMED
+from marketsim.rollout import play_greedy_day
+from marketsim.runfiles import AVERAGED, REFERENCE_COLUMN, SUMMED
+from marketsim.runner import Runner
+from marketsim.scenario import agent_seed, build_agent, evaluation_seed, make_env
 from marketsim.tournament.config import Match, Tournament
 
 TOURNAMENT_FILE = "tournament.yaml"  # the resolved tournament, written first
@@ -124,8 +127,6 @@ def play_match(tournament: Tournament, match: Match) -> MatchRecord:
     The caller sets torch's threads (``backends.init_worker``); the result depends on them for
     learners, so a tournament fixes them (``Tournament.threads``).
     """
-    from marketsim.scenario import agent_seed, build_agent, evaluation_seed, make_env
-
     start = time.perf_counter()
     scenario = tournament.scenario(match)
     entrant = tournament.entrants[match.entrant]
@@ -138,8 +139,6 @@ def play_match(tournament: Tournament, match: Match) -> MatchRecord:
             p: build_agent(env, p, scenario.platforms[p], agent_seed(match.seed, k))
             for k, p in enumerate(env.possible_agents)
         }
-
-    from marketsim.rollout import play_greedy_day
 
     env = make_env(scenario)
     platforms = list(env.possible_agents)
@@ -186,9 +185,6 @@ def _market_row(day_rows: list[dict[str, Any]], seat: int) -> dict[str, Any]:
 def _train(scenario: Any, seat: str, threads: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Train the seat's learner for ``scenario.training.episodes`` days; returns the trained
     lineup and one training row per day."""
-    from marketsim.runfiles import REFERENCE_COLUMN
-    from marketsim.runner import Runner
-
     training = []
     with tempfile.TemporaryDirectory(prefix="marketsim-match-") as scratch:
         runner = Runner(

@@ -25,6 +25,7 @@ from datetime import datetime
 from pathlib import Path
 
 import yaml
+from tqdm import tqdm
 
 from marketsim.fields import differences
 from marketsim.files import csv_cells, write_text_atomic
@@ -118,8 +119,6 @@ def run_tournament(
     pending = [m for m in tournament.matches() if m not in records]
     outcome = TournamentOutcome(out, len(tournament.matches()), before, 0)
 
-    from tqdm import tqdm
-
     bar = tqdm(
         total=outcome.matches,
         initial=before,
@@ -165,7 +164,7 @@ def run_tournament(
     bar.close()
     outcome.results = write_results(out, tournament, records)
     if report:
-        from marketsim.tournament.report import write_report
+        from marketsim.tournament.report import write_report  # matplotlib: only to report
 
         outcome.report = write_report(out)
     return outcome

@@ -39,6 +39,7 @@ from marketsim.core.profiles import interval_text
 from marketsim.document import Document
 from marketsim.files import write_text_atomic
 from marketsim.tournament.figures import heatmaps, learning_figure, ranking_figure, seat_figure
+from marketsim.tournament.matches import MATCHES_DIR, RESULTS_FILE, TOURNAMENT_FILE, read_results
 from marketsim.tournament.standings import (
     RESAMPLES,
     Standing,
@@ -69,8 +70,6 @@ def write_report(out_dir: str | Path) -> Path:
     Raises:
         FileNotFoundError: ``out_dir`` has no ``tournament.yaml`` or ``results.csv``.
     """
-    from marketsim.tournament.matches import RESULTS_FILE, TOURNAMENT_FILE, read_results
-
     out = Path(out_dir)
     config_path = out / TOURNAMENT_FILE
     if not config_path.is_file() or not (out / RESULTS_FILE).is_file():
@@ -356,8 +355,6 @@ def _label(spec: dict[str, Any]) -> str:
 
 def _read_training(out: Path) -> dict[str, dict[str, list[list[dict[str, Any]]]]]:
     """Per learning entrant, per background, the training curves of its matches."""
-    from marketsim.tournament.matches import MATCHES_DIR
-
     found: dict[str, dict[str, list[list[dict[str, Any]]]]] = {}
     for path in sorted((out / MATCHES_DIR).glob("*.json")):
         try:
@@ -373,8 +370,6 @@ def _read_training(out: Path) -> dict[str, dict[str, list[list[dict[str, Any]]]]
 
 
 def _match_seconds(out: Path) -> float:
-    from marketsim.tournament.matches import MATCHES_DIR
-
     total = 0.0
     for path in (out / MATCHES_DIR).glob("*.json"):
         try:
