@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 try:
     import fcntl
@@ -116,9 +119,25 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def read_table(path: str | Path, columns: Sequence[str] = ()) -> pd.DataFrame:
+    """A table this project wrote (``csv_cells``) as a DataFrame, or an empty one with
+    ``columns`` if the file does not exist.
+
+    Every table of a run or a tournament is read here, one rule for all: numbers read back
+    exactly as written (``float_precision="round_trip"``), a column of True / False as
+    booleans, an integer column as int64, an empty cell as NaN (its column then float or
+    object), anything else as text.
+    """
+    import pandas as pd  # only to read results back: a run that only writes does without
+
+    path = Path(path)
+    if not path.exists():
+        return pd.DataFrame(columns=list(columns))
+    return pd.read_csv(path, float_precision="round_trip", keep_default_na=False, na_values=[""])
+
+
 def parse_cell(text: str | None, empty: Any = None) -> Any:
-    """A CSV cell as written by ``csv_cells``: ``empty`` for a missing or empty cell, then
-    True / False, an int, a float, or the text itself."""
+    """A CSV cell as written by ``csv_cells`` (being replaced by ``read_table``)."""
     if text is None or text == "":
         return empty
     if text in ("True", "False"):
