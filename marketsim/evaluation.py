@@ -26,16 +26,15 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
 import agents
 from marketsim.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
-from marketsim.files import csv_cells, folder_lock, parse_cell, write_text_atomic
+from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomic
 from marketsim.rollout import play_greedy_day, set_torch_threads
 from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
 from marketsim.scenario import (
@@ -46,6 +45,9 @@ from marketsim.scenario import (
     make_env,
 )
 from marketsim.stats import PairedDifference, paired_difference
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 BASELINE = "always_accept"
 # (policy label, agent kind, parameters) of the rules every seat is compared with.
@@ -209,54 +211,52 @@ class PolicySummary:
     vs_baseline: PairedDifference | None
 
 
-def read_evaluation(run_dir: str | Path) -> list[dict[str, Any]]:
-    """The rows of ``evaluation.csv`` with numbers parsed, or [] if there is none."""
-    path = Path(run_dir) / EVALUATION_FILE
-    if not path.exists():
-        return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+def read_evaluation(run_dir: str | Path) -> pd.DataFrame:
+    """A run's ``evaluation.csv`` (``files.read_table``): one row per evaluation day, seat
+    and policy, the columns ``EVALUATION_COLUMNS`` (``docs/outputs.md``); an empty frame if
+    the run was not evaluated."""
+    return read_table(Path(run_dir) / EVALUATION_FILE, EVALUATION_COLUMNS)
 
 
-def summarize(rows: Sequence[dict[str, Any]]) -> list[PolicySummary]:
-    """Per seat and policy (in the order they appear), the mean revenue and the paired
-    difference to always_accept on the same days.
+def summarize(evaluation: pd.DataFrame) -> list[PolicySummary]:
+    """Per seat and policy (in the order they appear) of ``read_evaluation``, the mean
+    revenue and the paired difference to always_accept on the same days.
 
     Raises:
         ValueError: a policy's days are not the baseline's (they would not pair).
     """
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for row in rows:
-        groups.setdefault((row["seat"], row["policy"]), []).append(row)
+    groups = {
+        key: mine.sort_values("day", kind="stable")
+        for key, mine in evaluation.groupby(["seat", "policy"], sort=False)
+    }
     out = []
     for (seat, policy), mine in groups.items():
-        mine = sorted(mine, key=lambda r: r["day"])
-        revenue = [float(r["revenue"]) for r in mine]
-        baseline = sorted(groups.get((seat, BASELINE), []), key=lambda r: r["day"])
+        revenue = mine["revenue"].to_numpy(dtype=float)
+        baseline = groups.get((seat, BASELINE))
         vs = None
-        if policy != BASELINE and baseline:
-            if [r["env_seed"] for r in baseline] != [r["env_seed"] for r in mine]:
+        if policy != BASELINE and baseline is not None:
+            if list(baseline["env_seed"]) != list(mine["env_seed"]):
                 raise ValueError(f"{seat}: {policy} and {BASELINE} played on different days")
-            vs = paired_difference(revenue, [float(r["revenue"]) for r in baseline])
+            vs = paired_difference(revenue, baseline["revenue"].to_numpy(dtype=float))
         n = len(revenue)
         mean = sum(revenue) / n
-        std = math.sqrt(sum((v - mean) ** 2 for v in revenue) / (n - 1)) if n > 1 else float("nan")
+        std = math.sqrt(sum((v - mean) ** 2 for v in revenue) / (n - 1)) if n > 1 else math.nan
         out.append(
             PolicySummary(
                 seat=seat,
                 policy=policy,
-                agent=str(mine[0]["agent"]),
+                agent=str(mine["agent"].iloc[0]),
                 days=n,
-                mean_revenue=mean,
-                std_revenue=std,
-                match_rate=_mean([r["match_rate"] for r in mine]),
-                service_rate=_mean([r["service_rate"] for r in mine]),
+                mean_revenue=float(mean),
+                std_revenue=float(std),
+                match_rate=_mean(mine["match_rate"]),
+                service_rate=_mean(mine["service_rate"]),
                 vs_baseline=vs,
             )
         )
     return out
 
 
-def _mean(values: Sequence[Any]) -> float:
-    numbers = [float(v) for v in values if isinstance(v, int | float)]
-    return sum(numbers) / len(numbers) if numbers else float("nan")
+def _mean(values: pd.Series) -> float:
+    numbers = values.dropna().to_numpy(dtype=float)
+    return float(sum(numbers) / len(numbers)) if len(numbers) else math.nan

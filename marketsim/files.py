@@ -124,7 +124,7 @@ def read_table(path: str | Path, columns: Sequence[str] = ()) -> pd.DataFrame:
     ``columns`` if the file does not exist.
 
     Every table of a run or a tournament is read here, one rule for all: numbers read back
-    exactly as written (``float_precision="round_trip"``), a column of True / False as
+    exactly as written (pandas 3's parser rounds correctly), a column of True / False as
     booleans, an integer column as int64, an empty cell as NaN (its column then float or
     object), anything else as text.
     """
@@ -133,7 +133,7 @@ def read_table(path: str | Path, columns: Sequence[str] = ()) -> pd.DataFrame:
     path = Path(path)
     if not path.exists():
         return pd.DataFrame(columns=list(columns))
-    return pd.read_csv(path, float_precision="round_trip", keep_default_na=False, na_values=[""])
+    return pd.read_csv(path, keep_default_na=False, na_values=[""])
 
 
 def parse_cell(text: str | None, empty: Any = None) -> Any:

@@ -15,17 +15,16 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import yaml
-from matplotlib.ticker import MaxNLocator
 
 import agents
 from marketsim import formatting as fmt
-from marketsim import plots
+from marketsim import report_figures as figures
 from marketsim.core.grid import HexGrid
 from marketsim.core.profiles import interval_text
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
@@ -40,11 +39,12 @@ from marketsim.runfiles import (
     REFERENCE_COLUMN,
     REPORT_FILE,
     TRACES_FILE,
+    platform_metrics,
     read_actions,
     read_metrics,
     read_traces,
 )
-from marketsim.stats import smooth, smoothing_window
+from marketsim.stats import smoothing_window
 
 REVENUE_PNG = "revenue.png"
 MARKET_DAY_PNG = "market_day.png"
@@ -82,39 +82,40 @@ def write_report(run_dir: str | Path) -> Path:
     if not config_path.exists():
         raise FileNotFoundError(f"{run_dir} is not a run folder (no {CONFIG_FILE})")
     config = yaml.safe_load(config_path.read_text(encoding="utf-8"))
-    rows = read_metrics(run_dir)
+    metrics = read_metrics(run_dir)
     traces = read_traces(run_dir)
     platforms = list(config["platforms"])
     focal = config["focal"]
     order = [focal] + [p for p in platforms if p != focal]
-    episodes = sorted({int(r["episode"]) for r in rows})
+    episodes = sorted(metrics["episode"].astype(int).unique())
 
     learners = [p for p in platforms if config["platforms"][p].get("learn")]
 
     lines = [f"# Run report: {config['name']}", ""]
     lines += _scenario_summary(config, len(episodes))
     evaluation = read_evaluation(run_dir)
-    if learners or evaluation:
+    if learners or not evaluation.empty:
         lines += ["", "## Greedy evaluation", ""]
         lines += _evaluation_section(run_dir, evaluation, len(episodes))
-    if not rows:
+    if metrics.empty:
         lines += ["", "No episode finished, so there is nothing to report yet.", ""]
         return _write(run_dir, lines)
 
     lines += ["", "## Result" + (" over the training episodes" if learners else ""), ""]
-    lines += _headline(config, rows, order, len(episodes))
+    lines += _headline(config, metrics, order, len(episodes))
     if learners:
         lines += [
             "",
             "Training episodes explore (noisy actions) while they learn; the greedy evaluation",
             "above is the measure of the trained policy.",
         ]
-        lines += _learning_sections(run_dir, rows, learners, traces)
+        lines += _learning_sections(run_dir, metrics, learners, traces)
         if len(learners) >= 2:
             lines += ["", multi_learner_section(run_dir).rstrip()]
 
     lines += ["", "## Daily revenue over episodes", ""]
-    _revenue_figure(run_dir / REVENUE_PNG, config, rows, order)
+    labels = {p: _agent_label(config["platforms"][p]) for p in order}
+    figures.revenue_figure(run_dir / REVENUE_PNG, metrics, order, labels)
     lines += [
         f"![Daily revenue per platform and episode]({REVENUE_PNG})",
         "",
@@ -130,7 +131,7 @@ def write_report(run_dir: str | Path) -> Path:
         reorder = np.array([position[c] for c in grid.cells])
         n_ep = int(traces["episodes"])
         lines += ["", "## The market over the day", ""]
-        _market_day_figure(run_dir / MARKET_DAY_PNG, traces, order)
+        figures.market_day_figure(run_dir / MARKET_DAY_PNG, traces, order)
         lines += [
             f"![Supply, demand and match rate over the day]({MARKET_DAY_PNG})",
             "",
@@ -144,14 +145,14 @@ def write_report(run_dir: str | Path) -> Path:
         which = "in the last episode" if learns else f"mean over {n_ep} episode(s)"
         agent = _agent_label(config["platforms"][focal])
         lines += ["", f"## The focal platform's policy ({focal}: {agent})", ""]
-        _action_heatmap_figure(
+        figures.action_heatmap_figure(
             run_dir / ACTION_HEATMAP_PNG,
             grid,
             actions,
             float(traces["interval_minutes"]),
             f"{focal} ({agent}): discount ratio per interval and cell\n({which})",
         )
-        _action_map_figure(
+        figures.action_map_figure(
             run_dir / ACTION_MAP_PNG,
             grid,
             actions.mean(axis=0),
@@ -169,10 +170,10 @@ def write_report(run_dir: str | Path) -> Path:
             "The same action averaged over the day, per H3 cell.",
         ]
 
-    stats = _stat_columns(rows)
+    stats = _stat_columns(metrics)
     if stats:
         lines += ["", "## Learning statistics", ""]
-        _learning_figure(run_dir / LEARNING_PNG, rows, stats, order)
+        figures.learning_figure(run_dir / LEARNING_PNG, metrics, stats, order)
         lines += [
             f"![Learning statistics per episode]({LEARNING_PNG})",
             "",
@@ -195,7 +196,7 @@ def write_report(run_dir: str | Path) -> Path:
             "- `checkpoints/`: the last two checkpoints "
             "(`marketsim run --out DIR --resume` continues the run).",
         ]
-    if evaluation:
+    if not evaluation.empty:
         lines.append(f"- `{EVALUATION_FILE}`: one row per evaluation day, seat and policy.")
     lines.append("")
     return _write(run_dir, lines)
@@ -204,11 +205,9 @@ def write_report(run_dir: str | Path) -> Path:
 # --------------------------------------------------------------------------- learning
 
 
-def _evaluation_section(
-    run_dir: Path, evaluation: list[dict[str, Any]], n_episodes: int
-) -> list[str]:
+def _evaluation_section(run_dir: Path, evaluation: pd.DataFrame, n_episodes: int) -> list[str]:
     """First-screen text: the trained policy against always_accept in greedy evaluation."""
-    if not evaluation:
+    if evaluation.empty:
         return [
             "Not evaluated yet: `marketsim evaluate "
             f"{run_dir}` plays the trained policies greedily against always_accept, "
@@ -216,7 +215,7 @@ def _evaluation_section(
         ]
     summaries = summarize(evaluation)
     days = summaries[0].days
-    trained = int(evaluation[0]["checkpoint_episodes"])
+    trained = int(evaluation["checkpoint_episodes"].iloc[0])
     lines = []
     for seat in dict.fromkeys(s.seat for s in summaries):
         mine = [s for s in summaries if s.seat == seat]
@@ -279,22 +278,21 @@ def _evaluation_section(
 
 def _learning_sections(
     run_dir: Path,
-    rows: list[dict[str, Any]],
+    metrics: pd.DataFrame,
     learners: list[str],
     traces: dict[str, np.ndarray] | None,
 ) -> list[str]:
     lines: list[str] = []
-    n = len({int(r["episode"]) for r in rows})
+    n = metrics["episode"].nunique()
     window = smoothing_window(n)
     lines += ["", "## Learning curves", ""]
-    _learning_curve_figure(run_dir / LEARNING_CURVE_PNG, rows, learners, window)
+    figures.learning_curve_figure(run_dir / LEARNING_CURVE_PNG, metrics, learners, window)
     lines.append(f"![Episode revenue of the learning platforms]({LEARNING_CURVE_PNG})")
     lines.append("")
     for p in learners:
-        mine = sorted((r for r in rows if r["platform"] == p), key=lambda r: r["episode"])
-        last = mine[-window:]
-        own = _mean(_values(last, "revenue"))
-        ref = _mean(_values(last, REFERENCE_COLUMN))
+        last = platform_metrics(metrics, p).iloc[-window:]
+        own = _mean(last, "revenue")
+        ref = _mean(last, REFERENCE_COLUMN)
         lines.append(
             f"- {p}: over the last {len(last)} training episode(s) {fmt.num(own)} per day "
             f"(exploring), always_accept on the same seeds {fmt.num(ref)}."
@@ -307,25 +305,19 @@ def _learning_sections(
         f"`{REFERENCE_COLUMN}` of `{METRICS_FILE}`, one rule-based day per episode).",
     ]
 
-    refiners = [p for p in learners if any(r.get("q_refined") is not None for r in rows)]
+    gains = {p: _refiner_gains(metrics, p) for p in learners}
+    refiners = [p for p in learners if len(gains[p])]
     if refiners:
         lines += ["", "## The refiner's Q gain", ""]
-        _refiner_gain_figure(run_dir / REFINER_GAIN_PNG, rows, refiners, window)
+        figures.refiner_gain_figure(run_dir / REFINER_GAIN_PNG, metrics, refiners, window)
         lines.append(f"![Critic value gained by refining the actor's action]({REFINER_GAIN_PNG})")
         lines.append("")
         for p in refiners:
-            gains = [
-                float(r["q_refined"]) - float(r["q_actor"])
-                for r in rows
-                if r["platform"] == p
-                and isinstance(r.get("q_refined"), float | int)
-                and isinstance(r.get("q_actor"), float | int)
-            ]
-            if gains:
+            if len(gains[p]):
                 lines.append(
-                    f"- {p}: mean gain {fmt.num(_mean(gains))} fare units per interval "
-                    f"(last {min(window, len(gains))} episode(s): "
-                    f"{fmt.num(_mean(gains[-window:]))})."
+                    f"- {p}: mean gain {fmt.num(_mean_of(gains[p]))} fare units per interval "
+                    f"(last {min(window, len(gains[p]))} episode(s): "
+                    f"{fmt.num(_mean_of(gains[p][-window:]))})."
                 )
         lines += [
             "",
@@ -342,7 +334,7 @@ def _learning_sections(
             position = {c: k for k, c in enumerate(cells)}
             reorder = np.array([position[c] for c in grid.cells])
             lines += ["", "## Policy evolution", ""]
-            _policy_evolution_figure(
+            figures.policy_evolution_figure(
                 run_dir / POLICY_EVOLUTION_PNG,
                 grid,
                 {p: [(a, b, m[:, reorder]) for a, b, m in v] for p, v in blocks.items()},
@@ -378,99 +370,10 @@ def _policy_blocks(
     return out
 
 
-def _learning_curve_figure(
-    path: Path, rows: list[dict[str, Any]], learners: list[str], window: int
-) -> None:
-    fig = plots.new_figure(8.5, 3.4 * len(learners))
-    axes = np.atleast_1d(fig.subplots(len(learners), 1, sharex=True, squeeze=False)[:, 0])
-    for k, (ax, p) in enumerate(zip(axes, learners, strict=True)):
-        mine = sorted((r for r in rows if r["platform"] == p), key=lambda r: r["episode"])
-        x = np.array([int(r["episode"]) + 1 for r in mine])
-        own = np.array([_float(r.get("revenue")) for r in mine])
-        ref = np.array([_float(r.get(REFERENCE_COLUMN)) for r in mine])
-        colour = f"C{k}"
-        ax.plot(x, own, "o", markersize=2.5, color=colour, alpha=0.35)
-        ax.plot(x, smooth(own, window), color=colour, linewidth=2.2, label=f"{p} (learning)")
-        ax.plot(x, ref, "o", markersize=2, color="grey", alpha=0.3)
-        ax.plot(
-            x,
-            smooth(ref, window),
-            color="black",
-            linestyle="--",
-            linewidth=1.4,
-            label="always_accept in the seat, same seeds",
-        )
-        ax.set_ylabel("daily revenue (fare units)")
-        ax.set_title(f"{p}: revenue per training episode (moving average over {window})")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
-    axes[-1].set_xlabel("training episode (day)")
-    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
-    plots.save_figure(fig, path)
-
-
-def _refiner_gain_figure(
-    path: Path, rows: list[dict[str, Any]], learners: list[str], window: int
-) -> None:
-    fig = plots.new_figure(8.5, 3.6)
-    ax = fig.add_subplot()
-    for k, p in enumerate(learners):
-        mine = sorted((r for r in rows if r["platform"] == p), key=lambda r: r["episode"])
-        x = np.array([int(r["episode"]) + 1 for r in mine])
-        gain = np.array([_float(r.get("q_refined")) - _float(r.get("q_actor")) for r in mine])
-        ax.plot(x, gain, "o", markersize=2.5, color=f"C{k}", alpha=0.35)
-        ax.plot(x, smooth(gain, window), color=f"C{k}", linewidth=2.0, label=p)
-    ax.axhline(0.0, color="black", linewidth=0.8)
-    ax.set_xlabel("training episode (day)")
-    ax.set_ylabel("q_refined - q_actor (fare units)")
-    ax.set_title("Critic value gained by the refiner, per episode")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    plots.save_figure(fig, path)
-
-
-def _policy_evolution_figure(
-    path: Path,
-    grid: HexGrid,
-    blocks: dict[str, list[tuple[int, int, np.ndarray]]],
-    minutes: float,
-) -> None:
-    columns = max(len(v) for v in blocks.values())
-    fig = plots.new_figure(3.4 * columns + 1.2, 3.6 * len(blocks))
-    axes = fig.subplots(len(blocks), columns, squeeze=False, sharey=True)
-    image = None
-    for row, (p, parts) in enumerate(blocks.items()):
-        for col in range(columns):
-            ax = axes[row, col]
-            if col >= len(parts):
-                ax.set_visible(False)
-                continue
-            first, last, mean = parts[col]
-            image = plots.action_heatmap(
-                ax,
-                grid,
-                mean,
-                minutes,
-                title=f"{p}: episode{'s' if last > first else ''} {first + 1}"
-                + (f"-{last + 1}" if last > first else ""),
-                colorbar=False,
-            )
-            if col:
-                ax.set_ylabel("")
-    if image is not None:
-        fig.colorbar(image, ax=axes, label="discount ratio", shrink=0.9)
-    plots.save_figure(fig, path)
-
-
 def _interval(low: float, high: float) -> str:
     if math.isnan(low) or math.isnan(high):
         return "– (one day)"
     return f"[{fmt.signed(low)}, {fmt.signed(high)}]"
-
-
-def _float(value: Any) -> float:
-    return float(value) if isinstance(value, int | float) else math.nan
 
 
 # --------------------------------------------------------------------------- text
@@ -529,7 +432,7 @@ def _non_default_params(kind: str, params: dict[str, Any]) -> dict[str, Any]:
 
 
 def _headline(
-    config: dict[str, Any], rows: list[dict[str, Any]], order: list[str], n_episodes: int
+    config: dict[str, Any], metrics: pd.DataFrame, order: list[str], n_episodes: int
 ) -> list[str]:
     focal = config["focal"]
     table = [
@@ -538,13 +441,13 @@ def _headline(
     ]
     summary: dict[str, dict[str, float]] = {}
     for platform in order:
-        mine = [r for r in rows if r["platform"] == platform]
+        mine = platform_metrics(metrics, platform)
         revenue = _values(mine, "revenue")
         summary[platform] = {
-            "mean": _mean(revenue),
+            "mean": _mean_of(revenue),
             "std": float(np.std(revenue, ddof=1)) if len(revenue) > 1 else math.nan,
-            "match_rate": _mean(_values(mine, "match_rate")),
-            "share": _mean(_values(mine, "share")),
+            "match_rate": _mean(mine, "match_rate"),
+            "share": _mean(mine, "share"),
         }
         s = summary[platform]
         name = f"**{platform}** (focal)" if platform == focal else platform
@@ -580,23 +483,40 @@ def _write(run_dir: Path, lines: list[str]) -> Path:
     return path
 
 
-def _values(rows: list[dict[str, Any]], key: str) -> list[float]:
-    return [float(r[key]) for r in rows if isinstance(r.get(key), int | float)]
+def _values(metrics: pd.DataFrame, key: str) -> np.ndarray:
+    """A column's numbers as floats, empty cells left out (none if the column is absent)."""
+    if key not in metrics:
+        return np.empty(0)
+    return pd.to_numeric(metrics[key], errors="coerce").dropna().to_numpy(dtype=float)
 
 
-def _mean(values: Sequence[float]) -> float:
+def _mean(metrics: pd.DataFrame, key: str) -> float:
+    return _mean_of(_values(metrics, key))
+
+
+def _mean_of(values: np.ndarray) -> float:
     return float(np.mean(values)) if len(values) else math.nan
 
 
-def _stat_columns(rows: list[dict[str, Any]]) -> list[str]:
-    """Numeric columns agents added beyond the documented ones."""
-    seen: dict[str, None] = {}
-    for row in rows:
-        for key, value in row.items():
-            runner_column = key in METRIC_COLUMNS or key == REFERENCE_COLUMN
-            if not runner_column and isinstance(value, int | float):
-                seen[key] = None
-    return list(seen)
+def _refiner_gains(metrics: pd.DataFrame, platform: str) -> np.ndarray:
+    """``q_refined - q_actor`` per episode a learner refined (none for a plain DDPG)."""
+    mine = platform_metrics(metrics, platform)
+    if "q_refined" not in mine or "q_actor" not in mine:
+        return np.empty(0)
+    mine = mine[mine["q_refined"].notna() & mine["q_actor"].notna()]
+    return (mine["q_refined"] - mine["q_actor"]).to_numpy(dtype=float)
+
+
+def _stat_columns(metrics: pd.DataFrame) -> list[str]:
+    """Numeric columns agents added beyond the documented ones (not all empty)."""
+    runner_columns = {*METRIC_COLUMNS, REFERENCE_COLUMN}
+    return [
+        key
+        for key in metrics.columns
+        if key not in runner_columns
+        and pd.api.types.is_numeric_dtype(metrics[key])
+        and metrics[key].notna().any()
+    ]
 
 
 def _centre(traces: dict[str, np.ndarray]) -> str | None:
@@ -605,122 +525,3 @@ def _centre(traces: dict[str, np.ndarray]) -> str | None:
         return None
     zero = np.flatnonzero(np.asarray(rings) == 0)
     return str(traces["cells"][zero[0]]) if zero.size else None
-
-
-# --------------------------------------------------------------------------- figures
-
-
-def _platform_styles(order: list[str]) -> dict[str, dict[str, Any]]:
-    """One colour per platform; the focal one (first in ``order``) drawn thicker."""
-    colours = [f"C{k}" for k in range(10)]
-    styles = {}
-    for k, platform in enumerate(sorted(order)):
-        styles[platform] = {"color": colours[k % 10], "linewidth": 1.4, "label": platform}
-    focal = order[0]
-    styles[focal] = {**styles[focal], "linewidth": 2.8, "label": f"{focal} (focal)", "zorder": 3}
-    return styles
-
-
-def _revenue_figure(
-    path: Path, config: dict[str, Any], rows: list[dict[str, Any]], order: list[str]
-) -> None:
-    fig = plots.new_figure(8.5, 4.8)
-    ax = fig.add_subplot()
-    styles = _platform_styles(order)
-    for platform in order:
-        mine = sorted((r for r in rows if r["platform"] == platform), key=lambda r: r["episode"])
-        x = [int(r["episode"]) + 1 for r in mine]
-        y = [float(r["revenue"]) for r in mine]
-        style = dict(styles[platform])
-        style["label"] = f"{style['label']}: {_agent_label(config['platforms'][platform])}"
-        ax.plot(x, y, marker="o", markersize=4 if len(x) <= 60 else 0, **style)
-    ax.set_xlabel("episode (day)")
-    ax.set_ylabel("daily revenue (fare units)")
-    ax.set_title("Daily revenue per platform")
-    ax.grid(alpha=0.3)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.legend(fontsize=8, loc="best")
-    plots.save_figure(fig, path)
-
-
-def _market_day_figure(path: Path, traces: dict[str, np.ndarray], order: list[str]) -> None:
-    platforms = [str(p) for p in traces["platforms"]]
-    index = {p: k for k, p in enumerate(platforms)}
-    minutes = float(traces["interval_minutes"])
-    steps = traces["online_drivers"].shape[0]
-    hours = steps * minutes / 60.0
-    x = (np.arange(steps) + 0.5) * minutes / 60.0  # interval midpoints
-    styles = _platform_styles(order)
-
-    fig = plots.new_figure(10.5, 9.0)
-    supply, demand, rate = fig.subplots(3, 1, sharex=True)
-    for p in order:
-        supply.plot(x, traces["online_drivers"][:, index[p]], **styles[p])
-    supply.set_ylabel("online drivers")
-    supply.set_title("Supply: online drivers per platform")
-    supply.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-
-    for j, label in enumerate(plots.ORDER_TYPE_LABELS):
-        demand.plot(x, traces["orders"][:, j], label=label, color=f"C{j}", linewidth=1.8)
-    demand.plot(
-        x,
-        traces["served"].sum(axis=1),
-        label="served (all types)",
-        color="black",
-        linestyle="--",
-        linewidth=1.2,
-    )
-    demand.set_ylabel(f"orders per {minutes:g}-min interval")
-    demand.set_title("Demand: orders per type (all cells)")
-    demand.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-
-    for p in order:
-        rate.plot(x, traces["match_rate"][:, index[p]], **styles[p])
-    rate.set_ylim(0, 1.02)
-    rate.set_ylabel("idle-driver match rate")
-    rate.set_title("Match rate: matched idle drivers / idle drivers")
-    rate.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    for ax in (supply, demand, rate):
-        ax.grid(alpha=0.3)
-    plots.hour_ticks(rate, hours)
-    plots.save_figure(fig, path)
-
-
-def _action_heatmap_figure(
-    path: Path, grid: HexGrid, actions: np.ndarray, minutes: float, title: str
-) -> None:
-    fig = plots.new_figure(9.0, 5.5)
-    ax = fig.add_subplot()
-    plots.action_heatmap(ax, grid, actions, minutes, title=title)
-    plots.save_figure(fig, path)
-
-
-def _action_map_figure(path: Path, grid: HexGrid, values: np.ndarray, title: str) -> None:
-    fig = plots.new_figure(7.0, 6.0)
-    ax = fig.add_subplot()
-    plots.hex_map(ax, grid, values, vmin=0.0, vmax=1.0, label=plots.ACTION_LABEL, title=title)
-    plots.save_figure(fig, path)
-
-
-def _learning_figure(
-    path: Path, rows: list[dict[str, Any]], stats: list[str], order: list[str]
-) -> None:
-    styles = _platform_styles(order)
-    fig = plots.new_figure(8.5, 2.6 * len(stats))
-    axes = np.atleast_1d(fig.subplots(len(stats), 1, sharex=True, squeeze=False)[:, 0])
-    for ax, stat in zip(axes, stats, strict=True):
-        for p in order:
-            mine = sorted(
-                (r for r in rows if r["platform"] == p and isinstance(r.get(stat), int | float)),
-                key=lambda r: r["episode"],
-            )
-            if mine:
-                x = [int(r["episode"]) + 1 for r in mine]
-                ax.plot(x, [float(r[stat]) for r in mine], marker="o", markersize=3, **styles[p])
-        ax.set_ylabel(stat)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
-    axes[0].set_title("Agent statistics per episode")
-    axes[-1].set_xlabel("episode (day)")
-    plots.save_figure(fig, path)

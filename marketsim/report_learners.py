@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 import agents
 from marketsim import formatting as fmt
@@ -67,28 +68,25 @@ def multi_learner_section(run_dir: str | Path) -> str:
     """
     run_dir = Path(run_dir)
     config = read_config(run_dir)
-    rows = read_metrics(run_dir)
+    metrics = read_metrics(run_dir)
     platforms = list(config["platforms"])
     learners = [p for p in platforms if config["platforms"][p].get("learn")]
     lines = ["## Several learners at once", ""]
-    episodes = sorted({int(r["episode"]) for r in rows})
+    episodes = sorted(int(e) for e in metrics["episode"].unique())
     if not episodes:
         return "\n".join([*lines, "No training episode finished yet."]) + "\n"
 
     base = baseline_days(run_dir, episodes)
     index = {p: k for k, p in enumerate(platforms)}
-    revenue = {p: _series(rows, p, "revenue", episodes) for p in platforms}
+    revenue = {p: _series(metrics, p, "revenue", episodes) for p in platforms}
     baseline = {p: np.array([base[e][index[p]]["revenue"] for e in episodes]) for p in platforms}
-    service = _series(rows, platforms[0], "service_rate", episodes)
+    service = _series(metrics, platforms[0], "service_rate", episodes)
     base_service = np.array([base[e][0]["service_rate"] for e in episodes])
     action = {
         p: _mean_action(run_dir, config["platforms"][p], p, len(episodes), read_actions)
         for p in platforms
     }
-    on_share = {
-        p: _series(rows, p, "option_on", episodes) / _series(rows, p, "online_drivers", episodes)
-        for p in platforms
-    }
+    on_share = {p: _on_share(metrics, p, episodes) for p in platforms}
 
     n = len(episodes)
     window = max(1, min(n // 4, 20)) if n >= 4 else n  # "first" and "last" blocks
@@ -177,14 +175,13 @@ def multi_learner_section(run_dir: str | Path) -> str:
 # --------------------------------------------------------------------------- helpers
 
 
-def _series(rows: list[dict[str, Any]], platform: str, key: str, episodes: list[int]) -> np.ndarray:
-    by_episode = {int(r["episode"]): r.get(key) for r in rows if r["platform"] == platform}
-    return np.array(
-        [
-            float(v) if isinstance(v, int | float) else math.nan
-            for v in (by_episode.get(e) for e in episodes)
-        ]
-    )
+def _series(metrics: pd.DataFrame, platform: str, key: str, episodes: list[int]) -> np.ndarray:
+    """A platform's column over ``episodes`` as floats (NaN where missing or empty)."""
+    mine = metrics[metrics["platform"] == platform]
+    if key not in mine:
+        return np.full(len(episodes), np.nan)
+    values = pd.to_numeric(mine[key], errors="coerce").set_axis(mine["episode"].astype(int))
+    return values.reindex(episodes).to_numpy(dtype=float)
 
 
 def _mean_action(
@@ -203,11 +200,15 @@ def _mean_action(
     if cfg["agent"] == "fixed_ratio":
         return np.full(n, float((cfg.get("params") or {}).get("ratio", BASELINE_RATIO)))
 
-    rows = read_metrics(run_dir)
-    episodes = sorted({int(r["episode"]) for r in rows})[:n]
-    return _series(rows, platform, "option_on", episodes) / _series(
-        rows, platform, "online_drivers", episodes
-    )
+    metrics = read_metrics(run_dir)
+    episodes = sorted(int(e) for e in metrics["episode"].unique())[:n]
+    return _on_share(metrics, platform, episodes)
+
+
+def _on_share(metrics: pd.DataFrame, platform: str, episodes: list[int]) -> np.ndarray:
+    """Per episode, the platform's mean share of online drivers with the option on."""
+    on = _series(metrics, platform, "option_on", episodes)
+    return on / _series(metrics, platform, "online_drivers", episodes)
 
 
 def _revenue_figure(

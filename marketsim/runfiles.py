@@ -15,14 +15,17 @@ import os
 from collections.abc import Iterable, Mapping
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
 from marketsim.checkpoints import CHECKPOINTS_DIR
-from marketsim.files import csv_cells, parse_cell, write_atomic, write_text_atomic
+from marketsim.files import csv_cells, read_table, write_atomic, write_text_atomic
 from marketsim.scenario import Scenario
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 class ResumeError(ValueError):
@@ -452,13 +455,16 @@ def read_seeds(out: str | Path) -> list[int]:
 # --- readers ---------------------------------------------------------------------------
 
 
-def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
-    """The rows of a run's ``metrics.csv``, numbers parsed; empty cells become None."""
-    path = Path(run_dir) / METRICS_FILE
-    if not path.exists():
-        return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+def read_metrics(run_dir: str | Path) -> pd.DataFrame:
+    """A run's ``metrics.csv`` (``files.read_table``): one row per episode and platform, the
+    columns ``METRIC_COLUMNS``, ``REFERENCE_COLUMN`` for runs with learners, then the agents'
+    statistics (``docs/outputs.md``); an empty frame if no episode has finished."""
+    return read_table(Path(run_dir) / METRICS_FILE, METRIC_COLUMNS)
+
+
+def platform_metrics(metrics: pd.DataFrame, platform: str) -> pd.DataFrame:
+    """One platform's rows of ``read_metrics``, in episode order."""
+    return metrics[metrics["platform"] == platform].sort_values("episode", kind="stable")
 
 
 def read_traces(run_dir: str | Path) -> dict[str, np.ndarray] | None:

@@ -9,7 +9,6 @@ its results equal an uninterrupted run's.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import sys
 from datetime import datetime
@@ -17,10 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from marketsim.checkpoints import CHECKPOINTS_DIR, list_checkpoints, newest_intact_checkpoint
-from marketsim.evaluation import evaluate_run
+from marketsim.evaluation import evaluate_run, read_evaluation
 from marketsim.fields import differences
 from marketsim.files import folder_lock
-from marketsim.runfiles import CONFIG_FILE, EVALUATION_FILE, REPORT_FILE, ResumeError, write_config
+from marketsim.runfiles import CONFIG_FILE, REPORT_FILE, ResumeError, write_config
 from marketsim.runner import RunInterrupted, Runner
 from marketsim.scenario import Scenario, load_scenario
 
@@ -281,15 +280,12 @@ def scenario_differences(a: Scenario, b: Scenario) -> list[tuple[str, Any, Any]]
 
 
 def evaluated_checkpoint(run_dir: str | Path) -> int | None:
-    """Episodes of the checkpoint ``evaluation.csv`` evaluated, or None if there is none."""
-    path = Path(run_dir) / EVALUATION_FILE
-    if not path.exists():
-        return None
-    with open(path, newline="", encoding="utf-8") as fh:
-        first = next(csv.DictReader(fh), None)
+    """Episodes of the checkpoint ``evaluation.csv`` evaluated, or None if there is none
+    (or it cannot be read: the run is then evaluated again)."""
     try:
-        return int(first["checkpoint_episodes"]) if first else None
-    except (KeyError, TypeError, ValueError):
+        evaluation = read_evaluation(run_dir)
+        return None if evaluation.empty else int(evaluation["checkpoint_episodes"].iloc[0])
+    except (KeyError, TypeError, ValueError):  # pandas' parser errors are ValueErrors
         return None
 
 

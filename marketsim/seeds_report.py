@@ -6,7 +6,6 @@ over seeds (mean with a 25-75% band). ``tools/seed_table.py`` tabulates its runs
 
 from __future__ import annotations
 
-import csv
 import math
 import statistics
 from collections.abc import Sequence
@@ -17,7 +16,14 @@ import numpy as np
 
 from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
-from marketsim.runfiles import CONFIG_FILE, METRICS_FILE, REFERENCE_COLUMN, read_seeds, seed_dir
+from marketsim.runfiles import (
+    CONFIG_FILE,
+    REFERENCE_COLUMN,
+    platform_metrics,
+    read_metrics,
+    read_seeds,
+    seed_dir,
+)
 from marketsim.scenario import load_scenario
 from marketsim.stats import t_quantile
 
@@ -37,20 +43,19 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
 def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
     """A seed's greedy evaluation: the trained policy and threshold against always-accept in
     the first learning seat (``evaluation.csv``)."""
-    rows = read_evaluation(run_dir)
-    seat = rows[0]["seat"]
-    by_policy = {s.policy: s for s in summarize(rows) if s.seat == seat}
+    evaluation = read_evaluation(run_dir)
+    seat = evaluation["seat"].iloc[0]
+    by_policy = {s.policy: s for s in summarize(evaluation) if s.seat == seat}
     base = by_policy[BASELINE]
-    base_days = sorted(
-        (r for r in rows if r["seat"] == seat and r["policy"] == BASELINE), key=lambda r: r["day"]
-    )
+    mine = evaluation[(evaluation["seat"] == seat) & (evaluation["policy"] == BASELINE)]
+    base_days = mine.sort_values("day", kind="stable")
     row: dict[str, Any] = {
         "seed": seed,
         "seat": seat,
         "days": base.days,
         "always_accept": base.mean_revenue,
-        "env_seeds": [int(r["env_seed"]) for r in base_days],
-        "always_accept_days": [float(r["revenue"]) for r in base_days],
+        "env_seeds": [int(v) for v in base_days["env_seed"]],
+        "always_accept_days": [float(v) for v in base_days["revenue"]],
         "refiner_positive": refiner_positive(run_dir, seat),
     }
     for label in ("trained", "threshold"):
@@ -69,11 +74,13 @@ def seed_row(run_dir: Path, seed: int) -> dict[str, Any]:
 def refiner_positive(run_dir: Path, seat: str) -> float | None:
     """Share of training episodes whose mean refined Q beat the actor's (pi-DDPG's
     ``q_refined > q_actor`` in ``metrics.csv``); None for a learner without a refiner."""
-    pairs = [(r.get("q_actor"), r.get("q_refined")) for r in _metrics(run_dir, seat)]
-    pairs = [(float(a), float(b)) for a, b in pairs if a and b]
-    if not pairs:
+    mine = platform_metrics(read_metrics(run_dir), seat)
+    if "q_refined" not in mine or "q_actor" not in mine:
         return None
-    return sum(b > a for a, b in pairs) / len(pairs)
+    mine = mine[mine["q_refined"].notna() & mine["q_actor"].notna()]
+    if mine.empty:
+        return None
+    return int((mine["q_refined"] > mine["q_actor"]).sum()) / len(mine)
 
 
 def seeds_table(rows: list[dict[str, Any]], title: str) -> tuple[str, dict[str, Any]]:
@@ -150,8 +157,9 @@ def learning_curves(out_dir: str | Path) -> dict[str, np.ndarray] | None:
         config = load_scenario(run / CONFIG_FILE)
         if not config.platforms[config.focal].learn:
             return None
-        rows = _metrics(run, config.focal)
-        curves.append([100 * (float(r["revenue"]) / float(r[REFERENCE_COLUMN]) - 1) for r in rows])
+        mine = platform_metrics(read_metrics(run), config.focal)
+        revenue = mine["revenue"].to_numpy(dtype=float)
+        curves.append(100 * (revenue / mine[REFERENCE_COLUMN].to_numpy(dtype=float) - 1))
     length = min(len(c) for c in curves)
     if length == 0:
         return None
@@ -177,7 +185,7 @@ def write_seeds_report(out_dir: str | Path) -> Path:
         "learning platform.",
         "",
     ]
-    evaluated = [s for s in seeds if read_evaluation(seed_dir(out, s))]
+    evaluated = [s for s in seeds if not read_evaluation(seed_dir(out, s)).empty]
     if evaluated:
         rows = [seed_row(seed_dir(out, s), s) for s in evaluated]
         title = f"Greedy evaluation of {rows[0]['seat']} against always-accept"
@@ -223,8 +231,3 @@ def _plot_curves(curves: dict[str, np.ndarray], path: Path, focal: str) -> None:
     ax.set_ylabel(f"{focal}: revenue vs always-accept (%)")
     ax.legend()
     save_figure(fig, path)
-
-
-def _metrics(run_dir: Path, platform: str) -> list[dict[str, str]]:
-    with open(run_dir / METRICS_FILE, newline="", encoding="utf-8") as fh:
-        return [r for r in csv.DictReader(fh) if r["platform"] == platform]

@@ -96,7 +96,7 @@ def test_evaluation_csv_has_the_documented_columns_one_row_per_day_seat_policy(
 
 def test_every_policy_faces_the_same_days_which_are_not_training_days(run_dir: Path) -> None:
     rows = evaluation_rows(run_dir)
-    training_seeds = {r["env_seed"] for r in read_metrics(run_dir)}
+    training_seeds = set(read_metrics(run_dir)["env_seed"])
     for day in range(DAYS):
         today = [r for r in rows if int(r["day"]) == day]
         assert {int(r["env_seed"]) for r in today} == {evaluation_seed(5, day)}

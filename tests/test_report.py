@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import re
 from pathlib import Path
 
@@ -12,8 +13,15 @@ from matplotlib.collections import PolyCollection
 
 from marketsim import plots
 from marketsim.core.grid import HexGrid
+from marketsim.files import csv_cells, read_table
 from marketsim.report import write_report
-from marketsim.runfiles import METRIC_COLUMNS, MetricsWriter, read_metrics, read_traces
+from marketsim.runfiles import (
+    METRIC_COLUMNS,
+    MetricsWriter,
+    platform_metrics,
+    read_metrics,
+    read_traces,
+)
 from marketsim.runner import RunDirError, check_run_dir
 from marketsim.runs import run_scenario
 from marketsim.scenario import Scenario, make_env
@@ -62,8 +70,8 @@ def test_headline_table_puts_the_focal_platform_first(run_dir: Path) -> None:
     assert [row.split("|")[1].strip() for row in table[2:]] == [
         f"platform_{k}" for k in range(2, 6)
     ]
-    rows = [r for r in read_metrics(run_dir) if r["platform"] == "platform_1"]
-    mean = np.mean([r["revenue"] for r in rows])
+    metrics = read_metrics(run_dir)
+    mean = metrics.loc[metrics["platform"] == "platform_1", "revenue"].mean()
     assert f"**{mean:,.1f}**" in table[1]
     # The report's first section after the title is the summary and the headline.
     assert report.index("## Result") < report.index("![")
@@ -83,8 +91,8 @@ def test_traces_hold_the_documented_arrays(run_dir: Path) -> None:
     assert list(traces["platforms"]) == [f"platform_{k}" for k in range(1, 6)]
     assert (traces["focal_action"] >= 0).all() and (traces["focal_action"] <= 1).all()
     # The mean over episodes agrees with the per-episode day totals of metrics.csv.
-    rows = read_metrics(run_dir)
-    day_orders_1 = np.mean([r["orders_1"] for r in rows if r["platform"] == "platform_1"])
+    metrics = read_metrics(run_dir)
+    day_orders_1 = metrics.loc[metrics["platform"] == "platform_1", "orders_1"].mean()
     assert traces["orders"][:, 0].sum() == pytest.approx(day_orders_1, rel=1e-5)
 
 
@@ -96,13 +104,10 @@ def test_same_seed_same_orders_whatever_the_policy(run_dir: Path, tmp_path: Path
         progress=False,
         report=False,
     )
-    a = [r for r in read_metrics(run_dir) if r["platform"] == "platform_1"]
-    b = [r for r in read_metrics(other) if r["platform"] == "platform_1"]
-    for row_a, row_b in zip(a, b, strict=True):
-        assert row_a["env_seed"] == row_b["env_seed"]
-        assert [row_a[f"orders_{j}"] for j in (1, 2, 3)] == [
-            row_b[f"orders_{j}"] for j in (1, 2, 3)
-        ]
+    a, b = (platform_metrics(read_metrics(d), "platform_1") for d in (run_dir, other))
+    days = ["env_seed", "orders_1", "orders_2", "orders_3"]
+    assert len(a) == 2
+    assert a[days].to_numpy().tolist() == b[days].to_numpy().tolist()
     # And a rerun reproduces the run exactly.
     again = run_scenario(
         scenario({"agent": "threshold"}),
@@ -189,3 +194,25 @@ def test_the_report_says_the_profiles_own_interval_length(tmp_path: Path) -> Non
     text = report.read_text()
     assert "4 intervals of 30 minutes" in text and "per 30-minute interval" in text
     assert "15 minutes" not in text and "15-minute" not in text
+
+
+def test_tables_read_back_exactly_with_one_rule_for_an_empty_cell(tmp_path: Path) -> None:
+    """``files.read_table``: the floats ``csv_cells`` wrote come back bit for bit, an empty
+    cell is NaN, True / False are booleans, a missing file is an empty frame."""
+    rng = np.random.default_rng(3)
+    values = rng.standard_normal(2_000) * 10.0 ** rng.integers(-6, 7, 2_000)
+    rows = [
+        {"k": k, "x": float(v), "flag": k % 2 == 0, "gap": math.nan if k % 3 else 0.5, "s": "a"}
+        for k, v in enumerate(values)
+    ]
+    path = tmp_path / "t.csv"
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(csv_cells(r) for r in rows)
+    table = read_table(path)
+    written = [float(format(v, ".12g")) for v in values]  # csv_cells keeps 12 digits
+    assert table["x"].tolist() == written
+    assert table["k"].dtype == np.int64 and table["flag"].dtype == bool
+    assert table["gap"].isna().sum() == sum(1 for k in range(len(rows)) if k % 3)
+    assert list(read_table(tmp_path / "none.csv", ("a", "b")).columns) == ["a", "b"]

@@ -19,7 +19,6 @@ the seeds on which A is ahead, and the share of training episodes A is ahead on 
 from __future__ import annotations
 
 import argparse
-import csv
 import statistics
 import sys
 from collections.abc import Sequence
@@ -29,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from marketsim.evaluation import BASELINE, read_evaluation  # noqa: E402
-from marketsim.runfiles import METRICS_FILE, REFERENCE_COLUMN  # noqa: E402
+from marketsim.runfiles import REFERENCE_COLUMN, platform_metrics, read_metrics  # noqa: E402
 from marketsim.seeds_report import mean_interval  # noqa: E402
 
 
@@ -39,21 +38,22 @@ def seeds_in(folder: Path) -> dict[int, Path]:
 
 def evaluation_days(run: Path) -> tuple[str, dict[int, float], dict[int, float]]:
     """(seat, trained revenue by env seed, always-accept revenue by env seed)."""
-    rows = read_evaluation(run)
-    seat = rows[0]["seat"]
-    mine = {int(r["env_seed"]): float(r["revenue"]) for r in rows
-            if r["seat"] == seat and r["policy"] == "trained"}  # fmt: skip
-    base = {int(r["env_seed"]): float(r["revenue"]) for r in rows
-            if r["seat"] == seat and r["policy"] == BASELINE}  # fmt: skip
-    return seat, mine, base
+    evaluation = read_evaluation(run)
+    seat = evaluation["seat"].iloc[0]
+    mine = evaluation[evaluation["seat"] == seat]
+
+    def by_day(policy: str) -> dict[int, float]:
+        days = mine[mine["policy"] == policy]
+        return dict(zip(days["env_seed"].astype(int), days["revenue"].astype(float), strict=True))
+
+    return seat, by_day("trained"), by_day(BASELINE)
 
 
 def training_gains(run: Path, seat: str, episodes: int) -> list[float]:
     """Per training episode, the seat's revenue over always-accept's on the same day, %."""
-    with open(run / METRICS_FILE, newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["platform"] == seat]
-    rows.sort(key=lambda r: int(r["episode"]))
-    return [100 * (float(r["revenue"]) / float(r[REFERENCE_COLUMN]) - 1) for r in rows][:episodes]
+    mine = platform_metrics(read_metrics(run), seat)
+    gains = 100 * (mine["revenue"] / mine[REFERENCE_COLUMN] - 1)
+    return [float(g) for g in gains][:episodes]
 
 
 def summary(values: Sequence[float]) -> str:

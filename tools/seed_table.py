@@ -55,11 +55,11 @@ MARKETSIM = [sys.executable, "-m", "marketsim"]
 
 def finished(run_dir: Path, episodes: int, eval_days: int) -> bool:
     """Whether ``run_dir`` holds an evaluation of ``eval_days`` days after ``episodes``."""
-    rows = read_evaluation(run_dir)
+    evaluation = read_evaluation(run_dir)
     return (
-        bool(rows)
-        and all(r["checkpoint_episodes"] == episodes for r in rows)
-        and (len({r["day"] for r in rows}) == eval_days)
+        not evaluation.empty
+        and bool((evaluation["checkpoint_episodes"] == episodes).all())
+        and evaluation["day"].nunique() == eval_days
     )
 
 
