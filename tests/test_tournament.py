@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
@@ -242,8 +243,9 @@ def test_ranking_pairs_days_and_counts_wins() -> None:
                         "focal_revenue": base + edge,
                     }
                 )
-    table = {s.entrant: s for s in standings(rows, config)}
-    assert [s.entrant for s in standings(rows, config)] == ["a", "ref", "b"]
+    results = pd.DataFrame(rows)
+    table = {s.entrant: s for s in standings(results, config)}
+    assert [s.entrant for s in standings(results, config)] == ["a", "ref", "b"]
     # A constant paired difference: the interval has zero width around it.
     a = table["a"].vs_reference
     assert (a.mean, a.low, a.high, a.n) == (5.0, 5.0, 5.0, 6)

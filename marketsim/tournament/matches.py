@@ -25,22 +25,23 @@ fsynced; ``read_records`` reads back the finished matches.
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import tempfile
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from marketsim.files import parse_cell, write_atomic
+from marketsim.files import read_table, write_atomic
 from marketsim.rollout import play_greedy_day
 from marketsim.runfiles import AVERAGED, REFERENCE_COLUMN, SUMMED
 from marketsim.runner import Runner
 from marketsim.scenario import agent_seed, build_agent, evaluation_seed, make_env
 from marketsim.tournament.config import Match, Tournament
+
+if TYPE_CHECKING:  # the play path does without pandas; only the report reads results back
+    import pandas as pd
 
 TOURNAMENT_FILE = "tournament.yaml"  # the resolved tournament, written first
 RESULTS_FILE = "results.csv"  # one row per evaluation day of every recorded match
@@ -263,10 +264,10 @@ def sorted_rows(tournament: Tournament, records: Mapping[Match, MatchRecord]) ->
     return rows
 
 
-def read_results(out: str | Path) -> list[dict]:
-    """The rows of ``results.csv``, numbers parsed (empty cells: NaN)."""
-    path = Path(out) / RESULTS_FILE
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [
-            {k: parse_cell(v, empty=math.nan) for k, v in row.items()} for row in csv.DictReader(fh)
-        ]
+def read_results(out: str | Path) -> pd.DataFrame:
+    """``results.csv`` of a tournament folder as a DataFrame (``files.read_table``): one row
+    per evaluation day of every recorded match, the ``RESULT_COLUMNS`` documented in
+    ``docs/tournaments.md`` ("results.csv columns"); empty cells NaN. No file: an empty
+    frame with those columns.
+    """
+    return read_table(Path(out) / RESULTS_FILE, RESULT_COLUMNS)

@@ -42,6 +42,7 @@ from marketsim.tournament.figures import heatmaps, learning_figure, ranking_figu
 from marketsim.tournament.matches import MATCHES_DIR, RESULTS_FILE, TOURNAMENT_FILE, read_results
 from marketsim.tournament.standings import (
     RESAMPLES,
+    SLOT,
     Standing,
     difference_grid,
     grid,
@@ -75,25 +76,24 @@ def write_report(out_dir: str | Path) -> Path:
     if not config_path.is_file() or not (out / RESULTS_FILE).is_file():
         raise FileNotFoundError(f"{out} is not a tournament folder (no {TOURNAMENT_FILE})")
     config = yaml.safe_load(config_path.read_text(encoding="utf-8"))
-    rows = read_results(out)
+    results = read_results(out)
     training = _read_training(out)
     doc = Document(out)
     title = f"Tournament report: {config['name']}"
     doc.h(title, 1)
 
-    entrants = [e for e in config["entrants"] if any(r["entrant"] == e for r in rows)]
     total = (
         len(config["entrants"])
         * len(config["seats"])
         * len(config["backgrounds"])
         * len(config["seeds"])
     )
-    played = len({(r["entrant"], r["seat"], r["background"], r["seed"]) for r in rows})
-    if not rows:
+    played = len(results[["entrant", *SLOT]].drop_duplicates())
+    if results.empty:
         doc.p("No match has finished yet, so there is nothing to report.")
         return _write(out, doc, title)
 
-    table = standings(rows, config)
+    table = standings(results, config)
     entrants = [s.entrant for s in table]  # the ranking's order, the winner first
     reference = config["reference"]
     _headline(doc, table, reference, config, played, total)
@@ -117,8 +117,8 @@ def write_report(out_dir: str | Path) -> Path:
     backgrounds = list(config["backgrounds"])
     seats = list(config["seats"])
     doc.h("Cross-play: entrant x background")
-    revenue = grid(rows, "entrant", "background", "focal_revenue", entrants, backgrounds)
-    diff = difference_grid(rows, "background", entrants, backgrounds, reference)
+    revenue = grid(results, "entrant", "background", "focal_revenue", entrants, backgrounds)
+    diff = difference_grid(results, "background", entrants, backgrounds, reference)
     heatmaps(
         out / CROSSPLAY_PNG,
         [
@@ -138,8 +138,8 @@ def write_report(out_dir: str | Path) -> Path:
     )
 
     doc.h("By seat")
-    by_seat = grid(rows, "entrant", "seat", "focal_revenue", entrants, seats)
-    seat_diff = difference_grid(rows, "seat", entrants, seats, reference)
+    by_seat = grid(results, "entrant", "seat", "focal_revenue", entrants, seats)
+    seat_diff = difference_grid(results, "seat", entrants, seats, reference)
     seat_figure(out / SEATS_PNG, by_seat, entrants, seats)
     doc.img(SEATS_PNG, "Mean focal revenue per entrant and seat")
     _grid_table(doc, entrants, seats, by_seat, seat_diff, reference, "in")
@@ -150,9 +150,9 @@ def write_report(out_dir: str | Path) -> Path:
     )
 
     doc.h("Market welfare per lineup")
-    service = grid(rows, "entrant", "background", "market_service_rate", entrants, backgrounds)
-    market = grid(rows, "entrant", "background", "market_revenue", entrants, backgrounds)
-    gini = grid(rows, "entrant", "background", "market_gini", entrants, backgrounds)
+    service = grid(results, "entrant", "background", "market_service_rate", entrants, backgrounds)
+    market = grid(results, "entrant", "background", "market_revenue", entrants, backgrounds)
+    gini = grid(results, "entrant", "background", "market_gini", entrants, backgrounds)
     heatmaps(
         out / WELFARE_PNG,
         [

@@ -10,11 +10,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from marketsim.stats import BootstrapDifference, bootstrap_difference
 
 CONFIDENCE = 0.95
 RESAMPLES = 10_000  # bootstrap resamples of the paired differences
+SLOT = ["seat", "background", "seed"]  # a match slot: what an entrant plays a match in
+DAY = [*SLOT, "episode"]  # one evaluation day of a slot, the same for every entrant
 
 
 @dataclass(frozen=True)
@@ -46,116 +49,97 @@ class Standing:
     slots: int
 
 
-def standings(rows: Sequence[dict[str, Any]], config: dict[str, Any]) -> list[Standing]:
-    """The ranking, best mean focal revenue first."""
-    entrants = list(config["entrants"])
+def standings(results: pd.DataFrame, config: dict[str, Any]) -> list[Standing]:
+    """The ranking of the entrants of ``config`` in ``results`` (``read_results``), best mean
+    focal revenue first."""
     reference = config["reference"]
-    by_entrant: dict[str, dict[tuple, float]] = {e: {} for e in entrants}
-    for r in rows:
-        key = (r["seat"], r["background"], r["seed"], r["episode"])
-        by_entrant.setdefault(r["entrant"], {})[key] = float(r["focal_revenue"])
-    slots = _slot_means(rows)
-    best = {}
-    for slot in {s for means in slots.values() for s in means}:
-        values = [slots[e][slot] for e in entrants if slot in slots.get(e, {})]
-        best[slot] = max(values)
-
+    played = results[results["entrant"].isin(list(config["entrants"]))]
+    slots = _slot_means(played)
+    won = slots >= slots.groupby(level=SLOT).transform("max")
+    ref_slots = slots[slots.index.get_level_values("entrant") == reference].droplevel("entrant")
+    beats = slots > ref_slots.reindex(slots.index.droplevel("entrant")).to_numpy()
+    paired = _paired(played, reference)
     out = []
-    ref = by_entrant.get(reference, {})
-    for e in entrants:
-        mine = by_entrant.get(e, {})
-        if not mine:
+    for e, spec in config["entrants"].items():
+        mine = played[played["entrant"] == e]
+        if mine.empty:
             continue
-        vs = None
-        if e != reference:
-            vs = _paired_by_day(mine, ref)
-        own_slots = slots.get(e, {})
-        ref_slots = slots.get(reference, {})
-        spec = config["entrants"][e]
         out.append(
             Standing(
                 entrant=e,
                 agent=spec["agent"],
                 learns=bool(spec.get("learn")),
                 days=len(mine),
-                mean_revenue=float(np.mean(list(mine.values()))),
-                vs_reference=vs,
-                matches_won=sum(v >= best[s] for s, v in own_slots.items()),
-                beats_reference=sum(
-                    v > ref_slots[s] for s, v in own_slots.items() if s in ref_slots
-                ),
-                slots=len(own_slots),
+                mean_revenue=_mean(mine["focal_revenue"]),
+                vs_reference=None if e == reference else _by_day(paired[paired["entrant"] == e]),
+                matches_won=int(won[e].sum()),
+                beats_reference=int(beats[e].sum()),
+                slots=len(slots[e]),
             )
         )
     return sorted(out, key=lambda s: -s.mean_revenue)
 
 
-def _paired_by_day(mine: dict[tuple, float], ref: dict[tuple, float]) -> BootstrapDifference | None:
-    """Bootstrap of the difference over market days (seed, day), each day's value the mean
-    difference over the (seat, background) cells both played."""
-    per_day: dict[tuple, list[float]] = {}
-    for key, value in mine.items():
-        if key in ref:
-            seat, background, seed, day = key
-            per_day.setdefault((seed, day), []).append(value - ref[key])
-    if not per_day:
+def _mean(values: pd.Series) -> float:
+    """``np.mean`` of the values as floats. A groupby's own ``mean`` sums with compensation,
+    which can move the last bit of a figure; this keeps the report's arithmetic as it was."""
+    return float(np.mean(values.to_numpy(dtype=float)))
+
+
+def _nanmean(values: pd.Series) -> float:
+    """``_mean`` of the values that are not NaN (NaN if none is)."""
+    return float(np.nanmean(values.to_numpy(dtype=float)))
+
+
+def _paired(results: pd.DataFrame, reference: str) -> pd.DataFrame:
+    """The rows of the days the reference played too, with ``difference``: the row's focal
+    revenue minus the reference's on the same (seat, background, seed, day)."""
+    ref = results.loc[results["entrant"] == reference, [*DAY, "focal_revenue"]]
+    paired = results.merge(ref, on=DAY, how="inner", suffixes=("", "_reference"))
+    return paired.assign(difference=paired["focal_revenue"] - paired["focal_revenue_reference"])
+
+
+def _by_day(paired: pd.DataFrame) -> BootstrapDifference | None:
+    """Bootstrap of one entrant's difference over market days (seed, day), each day's value
+    the mean difference over the (seat, background) cells both played (``_paired`` rows)."""
+    if paired.empty:
         return None
-    days = sorted(per_day)
-    d = np.array([np.mean(per_day[k]) for k in days])
+    d = paired.groupby(["seed", "episode"])["difference"].agg(_mean).to_numpy()
     return bootstrap_difference(d, np.zeros_like(d), CONFIDENCE, RESAMPLES, seed=0)
 
 
-def _slot_means(rows: Sequence[dict[str, Any]]) -> dict[str, dict[tuple, float]]:
-    """Per entrant, per (seat, background, seed), the mean focal revenue over the days."""
-    sums: dict[str, dict[tuple, list[float]]] = {}
-    for r in rows:
-        slot = (r["seat"], r["background"], r["seed"])
-        sums.setdefault(r["entrant"], {}).setdefault(slot, []).append(float(r["focal_revenue"]))
-    return {e: {s: float(np.mean(v)) for s, v in m.items()} for e, m in sums.items()}
+def _slot_means(results: pd.DataFrame) -> pd.Series:
+    """Per (entrant, seat, background, seed), the mean focal revenue over the days."""
+    return results.groupby(["entrant", *SLOT])["focal_revenue"].agg(_mean)
+
+
+def _cells(means: pd.Series, row_names: Sequence[str], col_names: Sequence[str]) -> np.ndarray:
+    """A Series by (row, column) as a row_names x col_names array, NaN where it has none."""
+    table = means.unstack() if len(means) else pd.DataFrame()
+    return table.reindex(index=list(row_names), columns=list(col_names)).to_numpy(dtype=float)
 
 
 def grid(
-    rows: Sequence[dict[str, Any]],
+    results: pd.DataFrame,
     rows_key: str,
     cols_key: str,
     value: str,
     row_names: Sequence[str],
     col_names: Sequence[str],
 ) -> np.ndarray:
-    """Mean of ``value`` per (rows_key, cols_key) cell; NaN where nothing was played."""
-    cells: dict[tuple, list[float]] = {}
-    for r in rows:
-        cells.setdefault((r[rows_key], r[cols_key]), []).append(float(r[value]))
-    out = np.full((len(row_names), len(col_names)), np.nan)
-    for i, a in enumerate(row_names):
-        for j, b in enumerate(col_names):
-            if (a, b) in cells:
-                out[i, j] = float(np.nanmean(cells[(a, b)]))
-    return out
+    """Mean of ``value`` per (rows_key, cols_key) cell, NaN cells left out; NaN where nothing
+    was played."""
+    return _cells(results.groupby([rows_key, cols_key])[value].agg(_nanmean), row_names, col_names)
 
 
 def difference_grid(
-    rows: Sequence[dict[str, Any]],
+    results: pd.DataFrame,
     cols_key: str,
     entrants: Sequence[str],
     col_names: Sequence[str],
     reference: str,
 ) -> np.ndarray:
     """Mean paired difference of focal revenue to the reference, per entrant x column."""
-    ref = {
-        (r["seat"], r["background"], r["seed"], r["episode"]): float(r["focal_revenue"])
-        for r in rows
-        if r["entrant"] == reference
-    }
-    cells: dict[tuple, list[float]] = {}
-    for r in rows:
-        key = (r["seat"], r["background"], r["seed"], r["episode"])
-        if key in ref:
-            diff = float(r["focal_revenue"]) - ref[key]
-            cells.setdefault((r["entrant"], r[cols_key]), []).append(diff)
-    out = np.full((len(entrants), len(col_names)), np.nan)
-    for i, e in enumerate(entrants):
-        for j, c in enumerate(col_names):
-            if (e, c) in cells:
-                out[i, j] = float(np.mean(cells[(e, c)]))
-    return out
+    paired = _paired(results, reference)
+    means = paired.groupby(["entrant", cols_key])["difference"].agg(_mean)
+    return _cells(means, entrants, col_names)
