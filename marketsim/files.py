@@ -134,17 +134,3 @@ def read_table(path: str | Path, columns: Sequence[str] = ()) -> pd.DataFrame:
     if not path.exists():
         return pd.DataFrame(columns=list(columns))
     return pd.read_csv(path, keep_default_na=False, na_values=[""])
-
-
-def parse_cell(text: str | None, empty: Any = None) -> Any:
-    """A CSV cell as written by ``csv_cells`` (being replaced by ``read_table``)."""
-    if text is None or text == "":
-        return empty
-    if text in ("True", "False"):
-        return text == "True"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text

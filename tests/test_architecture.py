@@ -142,8 +142,10 @@ def test_every_import_inside_a_function_says_why_it_is_there():
 
     def reasoned(line: str, above: str) -> bool:
         above = above.strip()
-        return "#" in line or above.startswith("#") or (
-            above.startswith(("import ", "from ")) and "#" in above
+        return (
+            "#" in line
+            or above.startswith("#")
+            or (above.startswith(("import ", "from ")) and "#" in above)
         )
 
     unexplained = [
