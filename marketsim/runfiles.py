@@ -62,24 +62,21 @@ SUMMED = (
 )
 # Per-platform infos averaged over the intervals (they are levels, not flows).
 AVERAGED = ("option_on", "online_drivers")
-# A platform's figures for one day (``DayLog.day_rows``): metrics.csv's and evaluation.csv's.
+ORDER_TYPES = (1, 2, 3)
+# A platform's figures for one day (``DayLog.day_rows``): metrics.csv's and evaluation.csv's
+# (and, prefixed, a tournament's results.csv).
 DAY_COLUMNS = (
     *SUMMED,
     *AVERAGED,
     "match_rate",
     "share",
-    "orders_1",
-    "orders_2",
-    "orders_3",
-    "served_1",
-    "served_2",
-    "served_3",
+    *(f"orders_{j}" for j in ORDER_TYPES),
+    *(f"served_{j}" for j in ORDER_TYPES),
     "service_rate",
     "gini",
 )
 # Columns every row has, in order; agents' statistics follow, in the order they first appear.
 METRIC_COLUMNS = ("episode", "platform", "agent", "learn", "env_seed", "reward", *DAY_COLUMNS)
-ORDER_TYPES = (1, 2, 3)
 
 
 class MetricsWriter:

@@ -13,10 +13,13 @@ from matplotlib.collections import PolyCollection
 
 from marketsim import plots
 from marketsim.core.grid import HexGrid
+from marketsim.evaluation import EVALUATION_COLUMNS
 from marketsim.files import csv_cells, read_table
 from marketsim.report import write_report
 from marketsim.runfiles import (
+    DAY_COLUMNS,
     METRIC_COLUMNS,
+    DayLog,
     MetricsWriter,
     platform_metrics,
     read_metrics,
@@ -25,6 +28,7 @@ from marketsim.runfiles import (
 from marketsim.runner import RunDirError, check_run_dir
 from marketsim.runs import run_scenario
 from marketsim.scenario import Scenario, make_env
+from marketsim.tournament.matches import RESULT_COLUMNS
 
 ROOT = Path(__file__).parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -216,3 +220,20 @@ def test_tables_read_back_exactly_with_one_rule_for_an_empty_cell(tmp_path: Path
     assert table["k"].dtype == np.int64 and table["flag"].dtype == bool
     assert table["gap"].isna().sum() == sum(1 for k in range(len(rows)) if k % 3)
     assert list(read_table(tmp_path / "none.csv", ("a", "b")).columns) == ["a", "b"]
+
+
+def test_the_day_figures_are_named_once(run_dir: Path) -> None:
+    """``DAY_COLUMNS`` is the one list of a day's figures: ``DayLog.day_rows`` makes exactly
+    those, metrics.csv and evaluation.csv carry them, and results.csv prefixes them."""
+    env = make_env(scenario({"agent": "threshold"}, horizon=3))
+    log = DayLog(list(env.possible_agents), 3, len(env.grid.cells), "platform_1")
+    env.reset(seed=1)
+    for _ in range(3):
+        actions = {p: np.ones(len(env.grid.cells), dtype=np.float32) for p in env.agents}
+        _, rewards, _, _, infos = env.step(actions)
+        log.add_step(actions, rewards, infos)
+    assert all(list(row) == ["reward", *DAY_COLUMNS] for row in log.day_rows())
+    assert set(DAY_COLUMNS) <= set(read_metrics(run_dir).columns)
+    assert set(DAY_COLUMNS) <= set(EVALUATION_COLUMNS)
+    focal = {c.removeprefix("focal_") for c in RESULT_COLUMNS if c.startswith("focal_")}
+    assert focal <= set(DAY_COLUMNS)

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 from marketsim.files import read_table, write_atomic
 from marketsim.rollout import play_greedy_day
-from marketsim.runfiles import AVERAGED, REFERENCE_COLUMN, SUMMED
+from marketsim.runfiles import AVERAGED, ORDER_TYPES, REFERENCE_COLUMN, SUMMED
 from marketsim.runner import Runner
 from marketsim.scenario import agent_seed, build_agent, evaluation_seed, make_env
 from marketsim.tournament.config import Match, Tournament
@@ -49,7 +49,6 @@ MATCHES_DIR = "matches"
 RECORD_VERSION = 1
 # Day figures of the focal platform (metrics.csv columns of the same name, prefixed focal_).
 FOCAL_COLUMNS = (*SUMMED, "match_rate", "share", *AVERAGED)
-MARKET_TYPES = (1, 2, 3)
 RESULT_COLUMNS = (
     "entrant",
     "seat",
@@ -63,8 +62,8 @@ RESULT_COLUMNS = (
     *(f"focal_{c}" for c in FOCAL_COLUMNS),
     "background_revenue",
     "market_revenue",
-    *(f"market_orders_{j}" for j in MARKET_TYPES),
-    *(f"market_served_{j}" for j in MARKET_TYPES),
+    *(f"market_orders_{j}" for j in ORDER_TYPES),
+    *(f"market_served_{j}" for j in ORDER_TYPES),
     "market_service_rate",
     "market_gini",
 )
@@ -174,9 +173,9 @@ def _market_row(day_rows: list[dict[str, Any]], seat: int) -> dict[str, Any]:
     row: dict[str, Any] = {f"focal_{c}": mine[c] for c in FOCAL_COLUMNS}
     row["background_revenue"] = float(sum(r["revenue"] for r in others) / max(len(others), 1))
     row["market_revenue"] = float(sum(r["revenue"] for r in day_rows))
-    for j in MARKET_TYPES:
+    for j in ORDER_TYPES:
         row[f"market_orders_{j}"] = first[f"orders_{j}"]
-    for j in MARKET_TYPES:
+    for j in ORDER_TYPES:
         row[f"market_served_{j}"] = first[f"served_{j}"]
     row["market_service_rate"] = first["service_rate"]
     row["market_gini"] = first["gini"]
