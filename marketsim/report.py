@@ -9,6 +9,9 @@ For learners the first screen says how the trained policy compares with always_a
 greedy evaluation (mean daily revenue, paired difference with its 95% t interval, days won);
 further down come the learning curves against the always-accept level on the same seeds, the
 refiner's Q gain (pi-DDPG) and the policy's evolution over blocks of episodes.
+
+Length (about 530 lines): the text of one document, section by section, with the words that
+explain each figure; the figures are drawn in ``marketsim.report_figures``.
 """
 
 from __future__ import annotations

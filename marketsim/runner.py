@@ -37,6 +37,10 @@ uninterrupted run byte for byte.
 The run is a ``Runner`` with one method per step of an episode (``play_episode``, ``record``,
 ``checkpoint``), and ``prepare`` / ``restore`` to start fresh or from a checkpoint. The run
 folder's file names, columns and writers are in ``marketsim.runfiles``.
+
+Length (about 600 lines, 40 of them this docstring): one class whose steps share its state
+(the env, the agents, the writers, the reference day, the stop requests); the verbs that start
+and resume a run are in ``marketsim.runs``, the folder's files in ``marketsim.runfiles``.
 """
 
 from __future__ import annotations

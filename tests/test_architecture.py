@@ -180,3 +180,13 @@ def test_the_light_paths_stay_light():
         "a = agents.make('fixed_ratio', env=env, platform=env.possible_agents[0])"
     )
     assert _loaded_after(rules) & {"torch", "matplotlib", "ray"} == set()
+
+
+def test_a_module_over_500_lines_says_why_in_its_docstring():
+    long = []
+    for name, path in modules().items():
+        text = path.read_text(encoding="utf-8")
+        docstring = ast.get_docstring(ast.parse(text)) or ""
+        if len(text.splitlines()) > 500 and "Length (" not in docstring:
+            long.append(name)
+    assert long == []
