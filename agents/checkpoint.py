@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from marketsim.files import write_folder_atomic
 from marketsim.manifest import MANIFEST_FILE, DamagedFile, verify, write_manifest
 
 FORMAT = 3
@@ -111,11 +111,6 @@ def write(
         state: the agent's state: JSON-ready values, numpy arrays and generator states.
         tensors: a learner's state dicts of tensors, for ``networks.pt``.
     """
-    path = Path(path)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
     arrays: dict[str, np.ndarray] = {}
     body = {
         "format": FORMAT,
@@ -123,21 +118,17 @@ def write(
         "config": _encode(_config_tree(config), arrays, "config"),
         "state": _encode(state, arrays, "state"),
     }
-    (tmp / AGENT_FILE).write_text(json.dumps(body, indent=1, sort_keys=True) + "\n")
-    np.savez(tmp / ARRAYS_FILE, **arrays)
-    if tensors is not None:
-        import torch  # only learners have tensors
 
-        torch.save(tensors, tmp / TENSORS_FILE)
-    write_manifest(tmp, format=FORMAT, kind=kind)
-    if path.exists():
-        # os.replace cannot overwrite a non-empty folder (or a file by a folder): move it aside.
-        old = path.with_name(f"{path.name}.old-{os.getpid()}")
-        os.replace(path, old)
-        os.replace(tmp, path)
-        shutil.rmtree(old) if old.is_dir() else old.unlink()
-    else:
-        os.replace(tmp, path)
+    def fill(tmp: Path) -> None:
+        (tmp / AGENT_FILE).write_text(json.dumps(body, indent=1, sort_keys=True) + "\n")
+        np.savez(tmp / ARRAYS_FILE, **arrays)
+        if tensors is not None:
+            import torch  # only learners have tensors
+
+            torch.save(tensors, tmp / TENSORS_FILE)
+        write_manifest(tmp, format=FORMAT, kind=kind)
+
+    write_folder_atomic(Path(path), fill)
 
 
 def _config_tree(config: dict[str, Any]) -> dict[str, Any]:

@@ -29,7 +29,6 @@ function that fills the folder, and the runner's state as a JSON-ready mapping.
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 from collections.abc import Callable, Mapping
@@ -37,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from marketsim.files import fsync_dir
+from marketsim.files import write_folder_atomic
 from marketsim.manifest import DamagedFile, check_files, describe
 
 CHECKPOINTS_DIR = "checkpoints"
@@ -141,25 +140,16 @@ def write_checkpoint(
     Returns:
         The new checkpoint.
     """
-    folder = checkpoint_dir(run_dir)
-    folder.mkdir(parents=True, exist_ok=True)
-    final = folder / checkpoint_name(episodes)
-    tmp = folder / f"{final.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    fill(tmp)
-    full_state = {**state, "episodes_done": episodes, "files": describe(tmp, skip=(STATE_FILE,))}
-    (tmp / STATE_FILE).write_text(json.dumps(full_state, indent=1, sort_keys=True) + "\n")
-    _fsync_tree(tmp)
-    if final.exists():  # a checkpoint of the same episode (a rerun after resume): replace it
-        old = folder / f"{final.name}.old-{os.getpid()}"
-        os.replace(final, old)
-        os.replace(tmp, final)
-        shutil.rmtree(old)
-    else:
-        os.replace(tmp, final)
-    fsync_dir(folder)
+    final = checkpoint_dir(run_dir) / checkpoint_name(episodes)
+    full_state: dict[str, Any] = {**state, "episodes_done": episodes}
+
+    def fill_all(tmp: Path) -> None:
+        fill(tmp)
+        full_state["files"] = describe(tmp, skip=(STATE_FILE,))
+        (tmp / STATE_FILE).write_text(json.dumps(full_state, indent=1, sort_keys=True) + "\n")
+
+    # A checkpoint of the same episode (a rerun after resume) is replaced.
+    write_folder_atomic(final, fill_all, durable=True)
     prune(run_dir)
     return Checkpoint(final, episodes, full_state)
 
@@ -197,16 +187,3 @@ def _read_state(path: Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     return state if isinstance(state, dict) else None
-
-
-def _fsync_tree(root: Path) -> None:
-    """fsync every file and folder under ``root`` (the data must be on disk before the rename
-    that makes the checkpoint visible, or a power cut could expose empty files)."""
-    for folder, _, files in os.walk(root):
-        for name in files:
-            fd = os.open(os.path.join(folder, name), os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        fsync_dir(Path(folder))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -86,6 +87,47 @@ def write_atomic(path: Path, write: Callable[[BinaryIO], object], *, durable: bo
     if durable:
         fsync_dir(path.parent)
     return path
+
+
+def write_folder_atomic(
+    path: Path, fill: Callable[[Path], object], *, durable: bool = False
+) -> Path:
+    """Write the folder ``path`` through ``fill(tmp)`` on a temporary folder beside it, then
+    renamed into place: a reader (or a crash) sees the old folder or the new one, whole. An
+    existing ``path`` is moved aside first and removed after. ``durable``: every file and
+    folder is fsynced before the rename and the parent after, so it survives a power cut."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    fill(tmp)
+    if durable:
+        _fsync_tree(tmp)
+    if path.exists():
+        # os.replace cannot overwrite a non-empty folder (or a file by a folder): move it aside.
+        old = path.with_name(f"{path.name}.old-{os.getpid()}")
+        os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old) if old.is_dir() else old.unlink()
+    else:
+        os.replace(tmp, path)
+    if durable:
+        fsync_dir(path.parent)
+    return path
+
+
+def _fsync_tree(root: Path) -> None:
+    """fsync every file and folder under ``root`` (the data must be on disk before the rename
+    that makes it visible, or a power cut could expose empty files)."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            fd = os.open(os.path.join(folder, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        fsync_dir(Path(folder))
 
 
 def write_text_atomic(path: Path, text: str) -> None:
