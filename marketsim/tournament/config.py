@@ -34,6 +34,7 @@ order (entrants, then seats, backgrounds, seeds).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -261,48 +262,35 @@ def load_tournament(path: str | Path) -> Tournament:
 # --------------------------------------------------------------------------- the file
 
 
-def _names_rule(what: str) -> Any:
-    """A non-empty list of distinct non-empty strings (seats; backgrounds' shorthand)."""
+def _distinct(what: str, item: Callable[[Any], Any], listed_twice: str) -> Callable[[Any], list]:
+    """The check of a non-empty list of distinct items, each checked by ``item``; a problem
+    names the item's index (``seeds[2]: duplicate seed 0``)."""
 
-    def check(value: Any) -> list[str]:
+    def check(value: Any) -> list:
         if not isinstance(value, list):
             raise ConfigError("", f"must be a list, got {type_name(value)}")
         if not value:
             raise ConfigError("", f"must list at least one {what}")
-        names: list[str] = []
-        for k, item in enumerate(value):
+        out: list = []
+        for k, raw in enumerate(value):
             try:
-                item = check_text(item)
+                checked = item(raw)
             except ConfigError as err:
                 raise ConfigError(f"[{k}]", err.problem) from None
-            if item in names:
-                raise ConfigError(f"[{k}]", f"{item!r} is listed twice")
-            names.append(item)
-        return names
+            if checked in out:
+                raise ConfigError(f"[{k}]", listed_twice.format(checked))
+            out.append(checked)
+        return out
 
-    return Rule("list of strings", "", check)
+    return check
 
 
-def _seeds(value: Any) -> list[int]:
-    if not isinstance(value, list):
-        raise ConfigError("", f"must be a list of integers, got {type_name(value)}")
-    if not value:
-        raise ConfigError("", "must list at least one seed")
-    seeds: list[int] = []
-    for k, item in enumerate(value):
-        try:
-            seed = check_integer(item, minimum=0)
-        except ConfigError as err:
-            raise ConfigError(f"[{k}]", err.problem) from None
-        if seed in seeds:
-            raise ConfigError(f"[{k}]", f"duplicate seed {seed}")
-        seeds.append(seed)
-    return seeds
+_background_names = _distinct("background", check_text, "{!r} is listed twice")
 
 
 def _backgrounds(value: Any) -> Any:
     if isinstance(value, list):  # shorthand: a list of entrant names
-        return _names_rule("background").check(value)
+        return _background_names(value)
     if not isinstance(value, dict):
         raise ConfigError("", f"must be a mapping, got {type_name(value)}")
     if not value:
@@ -317,8 +305,18 @@ def _rule_type(rule: Rule, python_type: Any) -> Any:
     ]
 
 
-Seats = _rule_type(_names_rule("platform"), list[str])
-Seeds = _rule_type(Rule("list of integers", "each >= 0, distinct", _seeds), list[int])
+Seats = _rule_type(
+    Rule("list of strings", "", _distinct("platform", check_text, "{!r} is listed twice")),
+    list[str],
+)
+Seeds = _rule_type(
+    Rule(
+        "list of integers",
+        "each >= 0, distinct",
+        _distinct("seed", lambda v: check_integer(v, minimum=0), "duplicate seed {}"),
+    ),
+    list[int],
+)
 Backgrounds = _rule_type(Rule("mapping or list", "", _backgrounds), Any)
 
 
