@@ -42,12 +42,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
-from marketsim import fields  # noqa: E402
-from marketsim.evaluation import BASELINE  # noqa: E402
-from marketsim.rollout import play_greedy_day  # noqa: E402
-from marketsim.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
-from marketsim.single import SingleAgentMarketEnv  # noqa: E402
-from marketsim.stats import paired_difference, t_quantile  # noqa: E402
+from marketsim.lab import configfile  # noqa: E402
+from marketsim.lab.evaluation import BASELINE  # noqa: E402
+from marketsim.lab.rollout import play_greedy_day  # noqa: E402
+from marketsim.lab.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
+from marketsim.lab.single import SingleAgentMarketEnv  # noqa: E402
+from marketsim.lab.stats import paired_difference, t_quantile  # noqa: E402
 
 ALGOS = ("sac", "td3")
 
@@ -70,7 +70,7 @@ class _SB3Seat:
 
 def parse_seeds(text: str) -> list[int]:
     try:
-        return fields.parse_seeds(text)
+        return configfile.parse_seeds(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 

@@ -26,11 +26,11 @@ def __getattr__(name: str):
     # The harness (yaml, pydantic, agents) loads on first use (PEP 562), so that importing
     # the world (`marketsim.core`) or the env does not pull it in.
     if name in ("load_scenario", "make_env"):
-        from marketsim import scenario  # the harness, on first use
+        from marketsim.lab import scenario  # the harness, on first use
 
         return getattr(scenario, name)
     if name == "SingleAgentMarketEnv":
-        from marketsim.single import SingleAgentMarketEnv  # as above: it reads scenarios
+        from marketsim.lab.single import SingleAgentMarketEnv  # as above: it reads scenarios
 
         return SingleAgentMarketEnv
     raise AttributeError(f"module 'marketsim' has no attribute {name!r}")

@@ -2,6 +2,6 @@
 
 import sys
 
-from marketsim.cli import main
+from marketsim.lab.cli import main
 
 sys.exit(main())

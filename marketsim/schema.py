@@ -2,8 +2,8 @@
 are validated.
 
 Every configurable thing declares a ``Config`` model (pydantic v2) next to its code: the
-scenario's sections in ``marketsim.scenario``, the tournament's in
-``marketsim.tournament.config``, each agent's parameters as its class's ``Params``
+scenario's sections in ``marketsim.lab.scenario``, the tournament's in
+``marketsim.lab.tournament.config``, each agent's parameters as its class's ``Params``
 (``agents.rules``, ``agents.ddpg``, ``agents.pi_ddpg``). A model is strict and closed:
 
 - unknown keys are an error naming the closest known key (``unknown key 'rato'; did you mean

@@ -2,7 +2,7 @@
 # buffer and generators, from the same start. Nobody plays a fixed rule any more, so what one
 # learns changes the market the other four learn in. Compare the market's service rate and each
 # platform's revenue with the all-0.3 market on the same days (the multi-learner section of the
-# report, marketsim/tournament/multi.py).
+# report, marketsim/lab/tournament/multi.py).
 #
 #   marketsim run scenarios/all_learn.yaml --episodes 10 --out runs/all_learn
 #

@@ -103,6 +103,47 @@ def test_no_import_cycle_among_the_projects_modules():
     assert cycles(project_graph()) == []
 
 
+# The rooms, lowest first: a module may import its own room's modules and lower ones only
+# (the longest matching prefix names a module's room; ``docs/architecture.md`` draws them).
+ROOMS = {
+    "marketsim.core": 0,  # the world
+    "marketsim.schema": 0,  # utilities the agents build on: config rules, manifests, files
+    "marketsim.manifest": 0,
+    "marketsim.files": 0,
+    "marketsim.profiles": 1,  # the env and what it draws with
+    "marketsim.env": 1,
+    "marketsim.plots": 1,
+    "marketsim.calibration": 1,  # a city's logs -> a profile of the world
+    "agents": 2,
+    "marketsim.lab": 3,  # the harness
+    "marketsim.lab.cli": 4,  # the command line: every verb's parser and handler
+    "marketsim.lab.cliargs": 4,
+    "marketsim.lab.tournament.cli": 4,
+    "marketsim.lab.tournament.__main__": 4,
+    "marketsim.calibration.cli": 4,
+    "marketsim.calibration.synthlogs": 4,
+    "marketsim.__main__": 4,
+}
+
+
+def room(name: str) -> int | None:
+    """The room of a module (None for the ``marketsim`` package's facade, which lazily
+    re-exports the public names of every room)."""
+    matches = [p for p in ROOMS if name == p or name.startswith(p + ".")]
+    return ROOMS[max(matches, key=len)] if matches else None
+
+
+def test_imports_run_one_way_from_the_cli_down_to_the_world():
+    upward = [
+        f"{name} (room {room(name)}) imports {dep} (room {room(dep)})"
+        for name, deps in project_graph().items()
+        for dep in deps
+        if room(name) is not None and room(dep) is not None and room(dep) > room(name)
+    ]
+    assert upward == []
+    assert {name for name in modules() if room(name) is None} == {"marketsim"}
+
+
 def test_the_cycle_finder_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
@@ -172,7 +213,7 @@ def test_the_light_paths_stay_light():
     """What keeps a function-level import worth its place: the world loads without the
     harness, and the CLI's parser and a rule-only market without torch, matplotlib or ray."""
     assert _loaded_after("import marketsim.core.market, marketsim.env") == set()
-    cli = "import marketsim.cli as c; c.build_parser()"
+    cli = "import marketsim.lab.cli as c; c.build_parser()"
     assert _loaded_after(cli) & {"torch", "matplotlib", "ray"} == set()
     rules = (
         "import marketsim, agents\n"

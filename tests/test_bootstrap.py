@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marketsim.stats import bootstrap_difference, paired_difference
+from marketsim.lab.stats import bootstrap_difference, paired_difference
 
 
 def test_covers_the_true_shift_at_about_the_nominal_rate() -> None:

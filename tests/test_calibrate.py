@@ -632,8 +632,8 @@ def test_shipped_city_passes_pettingzoo_conformance() -> None:
 
 
 def test_city_scenario_runs_through_the_runner(tmp_path: Path) -> None:
-    from marketsim.runs import run_scenario
-    from marketsim.scenario import load_scenario
+    from marketsim.lab.runs import run_scenario
+    from marketsim.lab.scenario import load_scenario
 
     scenario = load_scenario(ROOT / "scenarios" / "shenzhen.yaml")
     assert list(scenario.platforms) == ["platform_1", "platform_2", "platform_3"]

@@ -21,8 +21,8 @@ import yaml
 import agents
 from agents.checkpoint import CheckpointError, UntrustedCheckpointWarning
 from marketsim import MarketEnv
+from marketsim.lab.scenario import Scenario, ScenarioError
 from marketsim.manifest import write_manifest
-from marketsim.scenario import Scenario, ScenarioError
 
 SMALL = {"hidden_channels": 4, "buffer_size": 200, "batch_size": 4, "learning_starts": 4}
 
@@ -216,7 +216,7 @@ def test_scenario_checkpoints_are_checked_at_load(tmp_path: Path) -> None:
 def test_a_tournament_entrant_from_a_damaged_checkpoint_is_a_one_line_error(
     tmp_path: Path,
 ) -> None:
-    from marketsim.tournament.config import Tournament, TournamentError
+    from marketsim.lab.tournament.config import Tournament, TournamentError
 
     agent, _ = _trained("ddpg")
     agent.save(tmp_path / "mine")

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from marketsim.runfiles import METRIC_COLUMNS
+from marketsim.lab.rundir import METRIC_COLUMNS
 
 ROOT = Path(__file__).parents[1]
 HORIZON = 8  # two hours of 15-minute intervals: enough to exercise every output

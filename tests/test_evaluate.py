@@ -13,17 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from marketsim.evaluation import (
+from marketsim.lab.evaluation import (
     BASELINE,
     COMPARATORS,
     EVALUATION_COLUMNS,
     read_evaluation,
     summarize,
 )
-from marketsim.runfiles import read_metrics
-from marketsim.runs import run_scenario
-from marketsim.scenario import Scenario, evaluation_seed
-from marketsim.stats import paired_difference, t_cdf, t_quantile
+from marketsim.lab.rundir import read_metrics
+from marketsim.lab.runs import run_scenario
+from marketsim.lab.scenario import Scenario, evaluation_seed
+from marketsim.lab.stats import paired_difference, t_cdf, t_quantile
 
 ROOT = Path(__file__).parents[1]
 DAYS = 3
@@ -145,7 +145,7 @@ def test_evaluation_is_greedy_and_repeatable(run_dir: Path, tmp_path: Path) -> N
 
 
 def test_report_opens_with_the_comparison_to_always_accept(run_dir: Path) -> None:
-    from marketsim.report import write_report
+    from marketsim.lab.reports.run import write_report
 
     report = write_report(run_dir).read_text()
     first_screen = report[: report.index("## Result")]

@@ -1,6 +1,6 @@
 """The built-in synthetic ``beijing`` profile shows the stylised facts of SPEC section 6.
 
-Each fact is measured over at least 10 seeds with ``marketsim.facts``: platform_1 is the focal
+Each fact is measured over at least 10 seeds with ``marketsim.lab.facts``: platform_1 is the focal
 platform, the other four keep a constant ratio of 0.3, and policies compared with each other run
 on the same seeds (common random numbers). ``docs/model.md`` shows the same measurements over
 more seeds (``tools/make_model_figures.py``). The many-seed version of fact 3 is marked slow:
@@ -14,8 +14,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marketsim import facts, profiles
+from marketsim import profiles
 from marketsim.core.profiles import beijing
+from marketsim.lab import facts
 
 SEEDS = range(10)
 SWEEP_SEEDS = range(10)  # fact 3: every constant ratio (all but 0.9 are far below 1.0)

@@ -13,10 +13,10 @@ from matplotlib.collections import PolyCollection
 
 from marketsim import plots
 from marketsim.core.grid import HexGrid
-from marketsim.evaluation import EVALUATION_COLUMNS
 from marketsim.files import csv_cells, read_table
-from marketsim.report import write_report
-from marketsim.runfiles import (
+from marketsim.lab.evaluation import EVALUATION_COLUMNS
+from marketsim.lab.reports.run import write_report
+from marketsim.lab.rundir import (
     DAY_COLUMNS,
     METRIC_COLUMNS,
     DayLog,
@@ -25,10 +25,10 @@ from marketsim.runfiles import (
     read_metrics,
     read_traces,
 )
-from marketsim.runner import RunDirError, check_run_dir
-from marketsim.runs import run_scenario
-from marketsim.scenario import Scenario, make_env
-from marketsim.tournament.matches import RESULT_COLUMNS
+from marketsim.lab.runner import RunDirError, check_run_dir
+from marketsim.lab.runs import run_scenario
+from marketsim.lab.scenario import Scenario, make_env
+from marketsim.lab.tournament.matches import RESULT_COLUMNS
 
 ROOT = Path(__file__).parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

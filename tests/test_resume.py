@@ -20,11 +20,11 @@ import yaml
 
 import agents
 from agents.checkpoint import kind_of
-from marketsim.checkpoints import list_checkpoints, newest_checkpoint
-from marketsim.runfiles import REFERENCE_COLUMN
-from marketsim.runner import StopRequests
-from marketsim.runs import run_scenario
-from marketsim.scenario import load_scenario
+from marketsim.lab.checkpoints import list_checkpoints, newest_checkpoint
+from marketsim.lab.rundir import REFERENCE_COLUMN
+from marketsim.lab.runner import StopRequests
+from marketsim.lab.runs import run_scenario
+from marketsim.lab.scenario import load_scenario
 
 ROOT = Path(__file__).parents[1]
 EPISODES = 8  # the full run

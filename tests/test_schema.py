@@ -8,9 +8,9 @@ import pytest
 from gymnasium import spaces
 
 import agents
-from marketsim import docs_tables
 from marketsim.core.fares import Fares
-from marketsim.scenario import FaresConfig
+from marketsim.lab import docs_tables
+from marketsim.lab.scenario import FaresConfig
 from marketsim.schema import Config, ConfigError, Integer, Number, validate
 
 
@@ -84,7 +84,7 @@ def test_agents_make_validates_through_the_kinds_model() -> None:
 
 
 def test_the_docs_tables_are_generated_from_the_models() -> None:
-    assert docs_tables.stale() == [], "run: python -m marketsim.docs_tables"
+    assert docs_tables.stale() == [], "run: python -m marketsim.lab.docs_tables"
     text = (docs_tables.DOCS / "scenarios.md").read_text()
     for name in agents.param_names("ddpg"):
         assert f"| `ddpg` | `{name}` |" in text

@@ -1,4 +1,4 @@
-"""Runs over several seeds (``marketsim run SCENARIO --seeds``, ``marketsim.seeds``): one run
+"""Runs over several seeds (``marketsim run SCENARIO --seeds``, ``marketsim.lab.seeds``): one run
 folder per seed, learners trained as populations, a report over seeds; SIGKILL and resume
 give the uninterrupted result byte for byte."""
 
@@ -20,7 +20,7 @@ from test_resume import (
     wait_for,
 )
 
-from marketsim.checkpoints import list_checkpoints
+from marketsim.lab.checkpoints import list_checkpoints
 
 EPISODES = 6
 SEEDS = "0-1"

@@ -18,17 +18,16 @@ import pandas as pd
 import pytest
 import yaml
 
-from marketsim.tournament import (
+from marketsim.lab.tournament import (
     Match,
     Tournament,
     TournamentError,
-    add_cli,
     load_tournament,
     play_match,
-    run_cli,
     run_tournament,
 )
-from marketsim.tournament.matches import MATCHES_DIR, RESULT_COLUMNS, RESULTS_FILE
+from marketsim.lab.tournament.cli import add_cli, run_cli
+from marketsim.lab.tournament.matches import MATCHES_DIR, RESULT_COLUMNS, RESULTS_FILE
 
 ROOT = Path(__file__).parents[1]
 HAS_RAY = importlib.util.find_spec("ray") is not None
@@ -222,7 +221,7 @@ def test_report_shows_the_winner_first_with_every_figure(reference_run: Path) ->
 
 
 def test_ranking_pairs_days_and_counts_wins() -> None:
-    from marketsim.tournament.standings import standings
+    from marketsim.lab.tournament.standings import standings
 
     config = {
         "entrants": {"a": {"agent": "x"}, "b": {"agent": "y"}, "ref": {"agent": "z"}},
@@ -347,7 +346,7 @@ def test_add_cli_wires_the_verb_and_errors_are_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(tiny(seats=[])))
     result = subprocess.run(
-        [sys.executable, "-m", "marketsim.tournament", str(bad), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "marketsim.lab.tournament", str(bad), "--out", str(tmp_path / "o")],
         capture_output=True,
         text=True,
         timeout=120,
@@ -375,10 +374,10 @@ def test_ray_backend_without_ray_is_a_clear_error(
 
 
 def test_multi_learner_section_against_the_all_03_market(tmp_path: Path) -> None:
-    from marketsim.report_learners import ACTION_PNG, REVENUE_PNG, multi_learner_section
-    from marketsim.runfiles import read_metrics
-    from marketsim.runs import run_scenario
-    from marketsim.scenario import Scenario, load_scenario
+    from marketsim.lab.reports.learners import ACTION_PNG, REVENUE_PNG, multi_learner_section
+    from marketsim.lab.rundir import platform_metrics, read_metrics
+    from marketsim.lab.runs import run_scenario
+    from marketsim.lab.scenario import Scenario, load_scenario
 
     for name, learners in (("two_learn", 2), ("all_learn", 5)):
         assert len(load_scenario(ROOT / "scenarios" / f"{name}.yaml").learners) == learners
@@ -414,16 +413,16 @@ def test_multi_learner_section_against_the_all_03_market(tmp_path: Path) -> None
         report=False,
         evaluate=False,
     )
-    rows = read_metrics(base)
+    mine = platform_metrics(read_metrics(base), "platform_1")
     # 3 episodes: the "first" and "last" blocks are all of them.
-    p1 = np.mean([r["revenue"] for r in rows if r["platform"] == "platform_1"])
+    p1 = np.mean(mine["revenue"])
     table = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
     assert f"| {_fmt(p1)} | " in table["| **platform_1**"]
-    service = np.mean([r["service_rate"] for r in rows if r["platform"] == "platform_1"])
+    service = np.mean(mine["service_rate"])
     assert f"against {100 * service:.1f}% in the all-0.3 market" in text
 
     # The run report carries the section for two learners, and not for one.
-    from marketsim.report import write_report
+    from marketsim.lab.reports.run import write_report
 
     report = write_report(run).read_text(encoding="utf-8")
     assert report.count("## Several learners at once") == 1
@@ -451,7 +450,7 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     path = tmp_path / "cup.yaml"
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "marketsim.tournament", str(path), "--out", str(out)]
+    command = [sys.executable, "-m", "marketsim.lab.tournament", str(path), "--out", str(out)]
     process = subprocess.Popen(
         [*command, "--workers", "1", "--no-progress"],
         stderr=subprocess.PIPE,

@@ -27,9 +27,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from marketsim.evaluation import BASELINE, read_evaluation  # noqa: E402
-from marketsim.runfiles import REFERENCE_COLUMN, platform_metrics, read_metrics  # noqa: E402
-from marketsim.seeds_report import mean_interval  # noqa: E402
+from marketsim.lab.evaluation import BASELINE, read_evaluation  # noqa: E402
+from marketsim.lab.reports.over_seeds import mean_interval  # noqa: E402
+from marketsim.lab.rundir import REFERENCE_COLUMN, platform_metrics, read_metrics  # noqa: E402
 
 
 def seeds_in(folder: Path) -> dict[int, Path]:

@@ -31,11 +31,11 @@ from matplotlib.figure import Figure
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from marketsim import facts  # noqa: E402
 from marketsim.core import profiles as mp  # noqa: E402
 from marketsim.core.fares import trip_intervals  # noqa: E402
 from marketsim.core.market import Market  # noqa: E402
 from marketsim.env import OBSERVATION_CHANNELS  # noqa: E402
+from marketsim.lab import facts  # noqa: E402
 
 DOCS = ROOT / "docs"
 FIGURES = DOCS / "figures"

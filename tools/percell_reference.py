@@ -39,10 +39,10 @@ sys.path.insert(0, str(ROOT / "tools"))  # tune_threshold's seed parsing and fig
 
 from tune_threshold import gain_text, parse_seeds, seed_span  # noqa: E402
 
-from marketsim import facts  # noqa: E402
 from marketsim.core.market import Market  # noqa: E402
 from marketsim.core.profiles import Profile  # noqa: E402
 from marketsim.core.profiles import get as get_profile  # noqa: E402
+from marketsim.lab import facts  # noqa: E402
 
 FOCAL = facts.FOCAL
 GRID = np.round(np.linspace(0.0, 1.0, 11), 1)  # the ratios the greedy policy chooses from

@@ -136,8 +136,8 @@ def probe_run(run_dir: str | Path, days: Sequence[int], states: int, delta: floa
     """(episodes, platform, Probe) for every learning platform at every checkpoint of a run."""
     import agents
     from marketsim import load_scenario, make_env
-    from marketsim.checkpoints import list_checkpoints
-    from marketsim.runfiles import CONFIG_FILE
+    from marketsim.lab.checkpoints import list_checkpoints
+    from marketsim.lab.rundir import CONFIG_FILE
 
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG_FILE).is_file():

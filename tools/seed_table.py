@@ -13,7 +13,7 @@ of its last checkpoint is not run again; a cut run resumes from its newest check
 (``marketsim run --resume``). ``marketsim run SCENARIO --seeds 0-4`` does the same in one
 process, its learners trained as one batched population, with a report over seeds; on a
 2-core machine two solo runs side by side, as here, are faster (``docs/performance.md``).
-The seed table and its rows are ``marketsim.seeds_report``'s.
+The seed table and its rows are ``marketsim.lab.reports.over_seeds``'s.
 
 The table (printed, and written to ``OUT/table.md`` and ``OUT/table.json``): per seed the
 trained policy's gain over always-accept on its evaluation days with the 95% interval and the
@@ -42,13 +42,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from marketsim import fields  # noqa: E402
-from marketsim.evaluation import read_evaluation  # noqa: E402
-from marketsim.runfiles import CONFIG_FILE, seed_dir  # noqa: E402
-from marketsim.scenario import load_scenario  # noqa: E402
-from marketsim.seeds_report import seed_row  # noqa: E402
-from marketsim.seeds_report import seeds_table as table  # noqa: E402
-from marketsim.stats import paired_difference  # noqa: E402
+from marketsim.lab import configfile  # noqa: E402
+from marketsim.lab.evaluation import read_evaluation  # noqa: E402
+from marketsim.lab.reports.over_seeds import seed_row  # noqa: E402
+from marketsim.lab.reports.over_seeds import seeds_table as table  # noqa: E402
+from marketsim.lab.rundir import CONFIG_FILE, seed_dir  # noqa: E402
+from marketsim.lab.scenario import load_scenario  # noqa: E402
+from marketsim.lab.stats import paired_difference  # noqa: E402
 
 MARKETSIM = [sys.executable, "-m", "marketsim"]
 
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--table-only", action="store_true", help="run nothing, tabulate")
     args = parser.parse_args(argv)
     try:
-        seeds = fields.parse_seeds(args.seeds)
+        seeds = configfile.parse_seeds(args.seeds)
     except ValueError as err:
         parser.error(str(err))
     if args.jobs < 1 or args.eval_days < 1:

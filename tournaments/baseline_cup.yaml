@@ -2,7 +2,7 @@
 # focal platform, in which seat, against which rivals? No learning, so it runs in minutes:
 #
 #   marketsim tournament tournaments/baseline_cup.yaml                 # ~1-2 min on 2 cores
-#   python -m marketsim.tournament tournaments/baseline_cup.yaml       # the same verb
+#   python -m marketsim.lab.tournament tournaments/baseline_cup.yaml       # the same verb
 #
 # 5 entrants x 3 seats x 3 backgrounds x 3 seeds = 135 matches of 5 greedy days each. The
 # results and the report go to runs/tournaments/baseline_cup/ (docs/tournaments.md).

@@ -23,7 +23,7 @@ from marketsim.calibration.options import (
 )
 from marketsim.calibration.run import calibrate
 from marketsim.calibration.summary import check_out, summary_paths, summary_text, write_outputs
-from marketsim.cliargs import integer, run_verb
+from marketsim.lab.cliargs import integer, run_verb
 
 
 def _interval(text: str) -> int:

@@ -40,11 +40,11 @@ import numpy as np
 
 from marketsim.calibration.cli import _zone_name
 from marketsim.calibration.logs import DRIVER_COLUMNS, ORDER_COLUMNS, CalibrationError, parse_zone
-from marketsim.cliargs import integer, run_verb
 from marketsim.core.demand import draw_day
 from marketsim.core.fleet import offline_probability
 from marketsim.core.profiles import Profile, ProfileError
 from marketsim.core.profiles import get as get_profile
+from marketsim.lab.cliargs import integer, run_verb
 
 __all__ = ["CellSampler", "SynthLogs", "add_cli", "synth_logs"]
 

@@ -15,7 +15,7 @@ The other platforms play their checkpointed agents greedily (rules as configured
 learners as trained). Day d is reset with ``evaluation_seed(seed, d)`` (spawn key 2: never a
 training day), the same for every policy and seat, so the market's orders are identical across
 policies and a policy's daily revenue minus always_accept's on the same day is a paired
-difference (common random numbers; ``marketsim.stats``).
+difference (common random numbers; ``marketsim.lab.stats``).
 
 ``evaluation.csv`` has one row per day, seat and policy; the columns are documented in
 ``docs/outputs.md`` (``EVALUATION_COLUMNS``).
@@ -33,18 +33,18 @@ from typing import TYPE_CHECKING, Any
 from tqdm import tqdm
 
 import agents
-from marketsim.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
 from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomic
-from marketsim.rollout import play_greedy_day, set_torch_threads
-from marketsim.runfiles import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
-from marketsim.scenario import (
+from marketsim.lab.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
+from marketsim.lab.rollout import play_greedy_day, set_torch_threads
+from marketsim.lab.rundir import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
+from marketsim.lab.scenario import (
     agent_layout,
     evaluation_seed,
     load_checked,
     load_scenario,
     make_env,
 )
-from marketsim.stats import PairedDifference, paired_difference
+from marketsim.lab.stats import PairedDifference, paired_difference
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
-from marketsim.runfiles import (
+from marketsim.lab.evaluation import BASELINE, read_evaluation, summarize
+from marketsim.lab.rundir import (
     CONFIG_FILE,
     REFERENCE_COLUMN,
     platform_metrics,
@@ -24,8 +24,8 @@ from marketsim.runfiles import (
     read_seeds,
     seed_dir,
 )
-from marketsim.scenario import load_scenario
-from marketsim.stats import t_quantile
+from marketsim.lab.scenario import load_scenario
+from marketsim.lab.stats import t_quantile
 
 REPORT_FILE = "report.md"
 CURVES_FILE = "curves.png"

@@ -33,7 +33,7 @@ from pathlib import Path
 from marketsim.calibration import cli as calibration_cli
 from marketsim.calibration import synthlogs
 from marketsim.calibration.logs import CalibrationError
-from marketsim.cliargs import (
+from marketsim.lab.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     OneLineParser,
@@ -43,15 +43,15 @@ from marketsim.cliargs import (
     fail,
     positive,
 )
-from marketsim.evaluation import EvaluationError, evaluate_run
-from marketsim.fields import parse_seeds
-from marketsim.runfiles import ResumeError, is_seeds_dir
-from marketsim.runner import RunDirError, RunInterrupted, check_run_dir
-from marketsim.runs import resume_run, run_scenario
-from marketsim.scenario import ScenarioError, load_scenario
-from marketsim.seeds import check_seeds_dir, evaluate_seeds, resume_seeds, run_seeds
-from marketsim.tournament.cli import add_cli as add_tournament_cli
-from marketsim.tournament.config import TournamentError
+from marketsim.lab.configfile import parse_seeds
+from marketsim.lab.evaluation import EvaluationError, evaluate_run
+from marketsim.lab.rundir import ResumeError, is_seeds_dir
+from marketsim.lab.runner import RunDirError, RunInterrupted, check_run_dir
+from marketsim.lab.runs import resume_run, run_scenario
+from marketsim.lab.scenario import ScenarioError, load_scenario
+from marketsim.lab.seeds import check_seeds_dir, evaluate_seeds, resume_seeds, run_seeds
+from marketsim.lab.tournament.cli import add_cli as add_tournament_cli
+from marketsim.lab.tournament.config import TournamentError
 
 
 def _seeds(text: str) -> list[int]:
@@ -331,7 +331,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("marketsim: evaluation interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
-    from marketsim.report import write_report  # matplotlib: only when a report is written
+    from marketsim.lab.reports.run import write_report  # matplotlib: only when a report is written
 
     report = write_report(args.run_dir)
     print(f"evaluation: {path}")

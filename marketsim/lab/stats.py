@@ -134,7 +134,7 @@ def t_quantile(p: float, df: int) -> float:
 
 # --------------------------------------------------------------------------- bootstrap
 # Percentile bootstrap of a paired mean difference (tournament rankings,
-# ``marketsim.tournament.report``). Where the t interval above assumes the mean of the
+# ``marketsim.lab.tournament.report``). Where the t interval above assumes the mean of the
 # differences is close to normal, the bootstrap only assumes the pairs are independent draws:
 # it resamples the pairs with replacement and reads the interval off the resampled means.
 

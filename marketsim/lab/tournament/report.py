@@ -34,13 +34,18 @@ from typing import Any
 import numpy as np
 import yaml
 
-from marketsim import formatting as fmt
 from marketsim.core.profiles import interval_text
-from marketsim.document import Document
 from marketsim.files import write_text_atomic
-from marketsim.tournament.figures import heatmaps, learning_figure, ranking_figure, seat_figure
-from marketsim.tournament.matches import MATCHES_DIR, RESULTS_FILE, TOURNAMENT_FILE, read_results
-from marketsim.tournament.standings import (
+from marketsim.lab.reports import formatting as fmt
+from marketsim.lab.reports.document import Document
+from marketsim.lab.tournament.figures import heatmaps, learning_figure, ranking_figure, seat_figure
+from marketsim.lab.tournament.matches import (
+    MATCHES_DIR,
+    RESULTS_FILE,
+    TOURNAMENT_FILE,
+    read_results,
+)
+from marketsim.lab.tournament.standings import (
     RESAMPLES,
     SLOT,
     Standing,

@@ -11,21 +11,21 @@ learning curves. See ``docs/tournaments.md``.
 - ``load_tournament(path)`` / ``Tournament.from_dict``: validation (``config``);
 - ``play_match(tournament, match)``: one match (``matches``);
 - ``run_tournament(tournament, out_dir, backend=..., workers=...)``: all of them (``play``);
-- ``add_cli(subparsers)`` / ``run_cli(args)``: the ``marketsim tournament`` verb (``cli``);
-- ``multi_learner_section(run_dir)``: the run report's section for several learners
-  (``multi``).
+- the standings and the report's tables (``standings``), its figures (``figures``) and the
+  report itself (``report``);
+- the ``marketsim tournament`` verb: ``marketsim.lab.tournament.cli`` (the command line's
+  room, so not re-exported here).
 """
 
-from marketsim.tournament.cli import add_cli, main, run_cli
-from marketsim.tournament.config import (
+from marketsim.lab.tournament.config import (
     Entrant,
     Match,
     Tournament,
     TournamentError,
     load_tournament,
 )
-from marketsim.tournament.matches import MatchRecord, play_match
-from marketsim.tournament.play import TournamentOutcome, run_tournament
+from marketsim.lab.tournament.matches import MatchRecord, play_match
+from marketsim.lab.tournament.play import TournamentOutcome, run_tournament
 
 __all__ = [
     "Entrant",
@@ -34,10 +34,7 @@ __all__ = [
     "Tournament",
     "TournamentError",
     "TournamentOutcome",
-    "add_cli",
     "load_tournament",
-    "main",
     "play_match",
-    "run_cli",
     "run_tournament",
 ]

@@ -2,7 +2,7 @@
 models that validate those files, so what the docs say is what is checked.
 
 A table sits between ``<!-- BEGIN generated: NAME -->`` and ``<!-- END generated: NAME -->``;
-everything else in the docs is written by hand. ``python -m marketsim.docs_tables`` rewrites
+everything else in the docs is written by hand. ``python -m marketsim.lab.docs_tables`` rewrites
 the tables in place; ``--check`` only says whether they are current (``tests/test_docs.py``
 runs it).
 """
@@ -16,11 +16,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import agents
-from marketsim import scenario
+from marketsim.lab import scenario
+from marketsim.lab.tournament import config as tournament
 from marketsim.schema import Config, field_default, field_meaning, field_type, markdown_table
-from marketsim.tournament import config as tournament
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 BLOCK = re.compile(
     r"(<!-- BEGIN generated: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)"
     r"(<!-- END generated: (?P=name) -->)",
@@ -98,13 +98,15 @@ def stale(docs: Path = DOCS) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m marketsim.docs_tables", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m marketsim.lab.docs_tables", description=__doc__
+    )
     parser.add_argument("--check", action="store_true", help="only report stale tables")
     args = parser.parse_args(argv)
     old = stale()
     if args.check:
         for path in old:
-            print(f"{path}: generated tables are stale; run python -m marketsim.docs_tables")
+            print(f"{path}: generated tables are stale; run python -m marketsim.lab.docs_tables")
         return 1 if old else 0
     for path in old:
         path.write_text(render(path.read_text()))

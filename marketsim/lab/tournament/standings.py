@@ -1,6 +1,6 @@
 """The tournament's numbers: each entrant's standing against the reference, per day paired
 (``standings``), and the entrant x background / seat grids of means and paired differences.
-The statistics are explained in ``marketsim.tournament.report``'s docstring.
+The statistics are explained in ``marketsim.lab.tournament.report``'s docstring.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from marketsim.stats import BootstrapDifference, bootstrap_difference
+from marketsim.lab.stats import BootstrapDifference, bootstrap_difference
 
 CONFIDENCE = 0.95
 RESAMPLES = 10_000  # bootstrap resamples of the paired differences

@@ -12,8 +12,8 @@ answering what the learners did to each other and to the market over training:
 
 The all-0.3 days are played here, one rule-based day per training episode with the run's
 market and ``episode_seed(seed, e)`` (about 0.1 s a day on the full day), so nothing has to
-be added to the run folder. ``marketsim.report.write_report`` includes the section for every
-run with two or more learning platforms.
+be added to the run folder. ``marketsim.lab.reports.run.write_report`` includes the section
+for every run with two or more learning platforms.
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ import numpy as np
 import pandas as pd
 
 import agents
-from marketsim import formatting as fmt
 from marketsim import plots
-from marketsim.rollout import play_greedy_day
-from marketsim.runfiles import CONFIG_FILE, read_actions, read_config, read_metrics
-from marketsim.scenario import agent_layout, episode_seed, load_scenario, make_env
-from marketsim.stats import smooth, smoothing_window
+from marketsim.lab.reports import formatting as fmt
+from marketsim.lab.rollout import play_greedy_day
+from marketsim.lab.rundir import CONFIG_FILE, read_actions, read_config, read_metrics
+from marketsim.lab.scenario import agent_layout, episode_seed, load_scenario, make_env
+from marketsim.lab.stats import smooth, smoothing_window
 
 BASELINE_RATIO = 0.3
 REVENUE_PNG = "multi_learner_revenue.png"

@@ -43,8 +43,8 @@ import yaml
 from pydantic import Field, PlainValidator, ValidationInfo
 
 import agents
-from marketsim.fields import read_yaml
-from marketsim.scenario import (
+from marketsim.lab.configfile import read_yaml
+from marketsim.lab.scenario import (
     EvaluationConfig,
     MarketConfig,
     PlatformConfig,

@@ -32,17 +32,17 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
-from marketsim.tournament.config import Match, Tournament, TournamentError
-from marketsim.tournament.matches import MatchRecord, play_match
+from marketsim.lab.tournament.config import Match, Tournament, TournamentError
+from marketsim.lab.tournament.matches import MatchRecord, play_match
 
 BACKENDS = ("local", "ray")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 # Imported once by the fork server, so each worker forked from it starts in ~0.1 s instead
 # of importing torch and the model itself (several seconds each, per pool).
 PRELOAD = (
-    "marketsim.tournament.matches",
-    "marketsim.evaluation",
-    "marketsim.runner",
+    "marketsim.lab.tournament.matches",
+    "marketsim.lab.evaluation",
+    "marketsim.lab.runner",
     "marketsim.env",
     "agents.ddpg",
     "agents.pi_ddpg",

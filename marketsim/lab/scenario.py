@@ -20,7 +20,7 @@ Relative paths in a scenario (``market.profile`` when it names a ``.npz`` file, 
 absolute, so a run's ``config.yaml`` loads from anywhere. ``output.dir`` is relative to the
 working directory of the run. The schema, with every default and range, is in
 ``docs/scenarios.md``, whose tables are generated from these models
-(``python -m marketsim.docs_tables``).
+(``python -m marketsim.lab.docs_tables``).
 
 Length (about 600 lines): the scenario's models with the documentation of every key (the
 docs' tables are generated from it), the checks that need the market, and the seeds of a
@@ -43,7 +43,7 @@ from marketsim.core import profiles
 from marketsim.core.fares import BILLING_CHOICES
 from marketsim.core.integrator import MATCHERS
 from marketsim.env import MarketEnv
-from marketsim.fields import ScenarioError, read_yaml
+from marketsim.lab.configfile import ScenarioError, read_yaml
 from marketsim.schema import (
     Choice,
     Config,

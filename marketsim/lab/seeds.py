@@ -3,7 +3,7 @@
 ``marketsim run SCENARIO --seeds 0-4 --out DIR`` writes::
 
     DIR/seeds.json      the seeds and the scenario's name (written first; marks the folder)
-    DIR/seed-0/ ...     one ordinary run folder per seed (``marketsim.runner``), the
+    DIR/seed-0/ ...     one ordinary run folder per seed (``marketsim.lab.runner``), the
                         scenario with ``seed: k``: resumable, evaluable and reported on its own
     DIR/report.md       per-seed results, the mean over seeds with its 95% interval, the count
     DIR/curves.png      of seeds above always-accept, and the learning curves over seeds
@@ -35,10 +35,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from marketsim.checkpoints import intact, list_checkpoints
-from marketsim.evaluation import evaluate_run
 from marketsim.files import folder_lock, write_text_atomic
-from marketsim.runfiles import (
+from marketsim.lab.checkpoints import intact, list_checkpoints
+from marketsim.lab.evaluation import evaluate_run
+from marketsim.lab.reports.over_seeds import write_seeds_report
+from marketsim.lab.rundir import (
     CONFIG_FILE,
     SEEDS_FILE,
     SEEDS_VERSION,
@@ -47,18 +48,17 @@ from marketsim.runfiles import (
     seed_dir,
     write_config,
 )
-from marketsim.runner import (
+from marketsim.lab.runner import (
     RunDirError,
     RunInterrupted,
     Runner,
     StopRequests,
     check_run_dir,
 )
-from marketsim.runs import default_run_dir, evaluated_checkpoint, warn, with_overrides
-from marketsim.scenario import Scenario, load_scenario
-from marketsim.seeds_report import write_seeds_report
+from marketsim.lab.runs import default_run_dir, evaluated_checkpoint, warn, with_overrides
+from marketsim.lab.scenario import Scenario, load_scenario
 
-REPORT_FILE = "report.md"  # the report over seeds (marketsim.seeds_report)
+REPORT_FILE = "report.md"  # the report over seeds (marketsim.lab.reports.over_seeds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -418,7 +418,7 @@ def _conclude(runs: SeedRuns, *, report: bool, evaluate: bool) -> None:
 
 
 def _reports(runs: SeedRuns) -> None:
-    from marketsim.report import write_report  # matplotlib: only when a report is written
+    from marketsim.lab.reports.run import write_report  # matplotlib: only when a report is written
 
     for runner in runs.runners:
         if runner.episodes_done:
@@ -438,7 +438,7 @@ def evaluate_seeds(
     Returns:
         The path of the seeds' ``report.md``.
     """
-    from marketsim.report import write_report  # matplotlib: only when a report is written
+    from marketsim.lab.reports.run import write_report  # matplotlib: only when a report is written
 
     out = Path(out_dir)
     for seed in read_seeds(out):

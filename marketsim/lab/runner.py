@@ -9,9 +9,9 @@ A run folder holds (``docs/outputs.md`` documents every column and array):
 - ``traces.npz``: per-interval curves (supply, orders, match rates, the focal platform's
   action), averaged over the episodes so far, and the focal action of the last episode;
   rewritten after each episode.
-- ``report.md`` and its PNG figures (``marketsim.report``), written at the end.
+- ``report.md`` and its PNG figures (``marketsim.lab.reports.run``), written at the end.
 
-Seeds (``marketsim.scenario.episode_seed`` and ``agent_seed``): the env of episode e is reset
+Seeds (``marketsim.lab.scenario.episode_seed`` and ``agent_seed``): the env of episode e is reset
 with a seed drawn from ``SeedSequence(seed, spawn_key=(0, e))``; the agent of the k-th platform
 gets ``SeedSequence(seed, spawn_key=(1, k))``. Episode e therefore shows the same order
 arrivals to every scenario with the same root seed, whatever its policies (common random
@@ -25,9 +25,9 @@ Learning platforms (``learn: true``) explore and learn: ``act(obs, explore=True)
 - the column ``always_accept_revenue`` of ``metrics.csv``: what the platform earns on the same
   episode seed when every learning platform plays ``always_accept`` instead (one rule-based day
   per episode, ~0.1 s), the level the learning curve is compared with;
-- ``evaluation.csv``: the greedy evaluation at the end (``marketsim.evaluation``).
+- ``evaluation.csv``: the greedy evaluation at the end (``marketsim.lab.evaluation``).
 
-Checkpoints (``marketsim.checkpoints``, ``docs/training.md``): every ``checkpoint_every``
+Checkpoints (``marketsim.lab.checkpoints``, ``docs/training.md``): every ``checkpoint_every``
 episodes, at the end, and on SIGINT or SIGTERM (after the episode in flight), every platform's
 agent (its own ``save``) and the runner's state go to ``checkpoints/ep-<E>/``. ``resume_run``
 restores the newest complete one, cuts ``metrics.csv``, ``traces.npz`` and the action logs
@@ -36,11 +36,11 @@ uninterrupted run byte for byte.
 
 The run is a ``Runner`` with one method per step of an episode (``play_episode``, ``record``,
 ``checkpoint``), and ``prepare`` / ``restore`` to start fresh or from a checkpoint. The run
-folder's file names, columns and writers are in ``marketsim.runfiles``.
+folder's file names, columns and writers are in ``marketsim.lab.rundir``.
 
 Length (about 600 lines, 40 of them this docstring): one class whose steps share its state
 (the env, the agents, the writers, the reference day, the stop requests); the verbs that start
-and resume a run are in ``marketsim.runs``, the folder's files in ``marketsim.runfiles``.
+and resume a run are in ``marketsim.lab.runs``, the folder's files in ``marketsim.lab.rundir``.
 """
 
 from __future__ import annotations
@@ -59,13 +59,13 @@ import numpy as np
 from tqdm import tqdm
 
 import agents
-from marketsim.checkpoints import (
+from marketsim.lab.checkpoints import (
     Checkpoint,
     prune,
     write_checkpoint,
 )
-from marketsim.rollout import set_torch_threads
-from marketsim.runfiles import (
+from marketsim.lab.rollout import set_torch_threads
+from marketsim.lab.rundir import (
     ACTIONS_DIR,
     METRIC_COLUMNS,
     METRICS_FILE,
@@ -79,7 +79,7 @@ from marketsim.runfiles import (
     TraceAccumulator,
     write_config,
 )
-from marketsim.scenario import (
+from marketsim.lab.scenario import (
     Scenario,
     agent_seed,
     build_agent,
@@ -337,7 +337,7 @@ class Runner:
                 day.log.add_stats(p, self.agents[p].observe(**move))
         return self.end_day(day)
 
-    # The steps of ``play_episode``, which ``marketsim.seeds`` interleaves across seeds.
+    # The steps of ``play_episode``, which ``marketsim.lab.seeds`` interleaves across seeds.
 
     def begin_day(self, episode: int) -> Day:
         """Reset the env with episode ``episode``'s seed and start every agent's day."""

@@ -1,6 +1,6 @@
 """The figures of a run's ``report.md``: each one PNG drawn from the run's tables.
 
-``marketsim.report`` writes the text and calls these; the metrics come as the DataFrame of
+``marketsim.lab.reports.run`` writes the text and calls these; the metrics come as the DataFrame of
 ``runfiles.read_metrics``, the curves of the day as the arrays of ``traces.npz``. The drawing
 primitives the reports share (hex maps, action heatmaps, hour ticks) are in
 ``marketsim.plots``.
@@ -17,8 +17,8 @@ from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
 from marketsim.core.grid import HexGrid
-from marketsim.runfiles import REFERENCE_COLUMN, platform_metrics
-from marketsim.stats import smooth
+from marketsim.lab.rundir import REFERENCE_COLUMN, platform_metrics
+from marketsim.lab.stats import smooth
 
 
 def platform_styles(order: list[str]) -> dict[str, dict[str, Any]]:

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from marketsim.env import MarketEnv
-from marketsim.scenario import Scenario, agent_seed, build_agent, load_scenario, make_env
+from marketsim.lab.scenario import Scenario, agent_seed, build_agent, load_scenario, make_env
 
 
 class SingleAgentMarketEnv(gym.Env):

@@ -11,7 +11,7 @@ The folder (``docs/tournaments.md``):
 - ``failures/<key>.txt``: the traceback of a match that raised (it is retried next time).
 - ``results.csv``: one row per evaluation day, every recorded match, sorted by the file's
   order (entrant, seat, background, seed, day); rebuilt from the records at the end.
-- ``report.md``, ``report.html`` and the PNG figures (``marketsim.tournament.report``).
+- ``report.md``, ``report.html`` and the PNG figures (``marketsim.lab.tournament.report``).
 """
 
 from __future__ import annotations
@@ -27,16 +27,16 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from marketsim.fields import differences
 from marketsim.files import csv_cells, write_text_atomic
-from marketsim.tournament.backends import run_matches
-from marketsim.tournament.config import (
+from marketsim.lab.configfile import differences
+from marketsim.lab.tournament.backends import run_matches
+from marketsim.lab.tournament.config import (
     Match,
     Tournament,
     TournamentError,
     load_tournament,
 )
-from marketsim.tournament.matches import (
+from marketsim.lab.tournament.matches import (
     MATCHES_DIR,
     RESULT_COLUMNS,
     RESULTS_FILE,
@@ -164,7 +164,7 @@ def run_tournament(
     bar.close()
     outcome.results = write_results(out, tournament, records)
     if report:
-        from marketsim.tournament.report import write_report  # matplotlib: only to report
+        from marketsim.lab.tournament.report import write_report  # matplotlib: only to report
 
         outcome.report = write_report(out)
     return outcome

@@ -1,7 +1,7 @@
 """``report.md`` of a run folder: a headline table and the figures that explain it.
 
 ``write_report(run_dir)`` reads ``config.yaml``, ``metrics.csv`` and ``traces.npz`` (written by
-``marketsim.runner``), and for a run with learners ``evaluation.csv`` and ``actions/*.npy``, and
+``marketsim.lab.runner``), and for a run with learners ``evaluation.csv`` and ``actions/*.npy``, and
 writes ``report.md`` with PNG figures beside it. It can be re-run at any time, also on a run
 that was interrupted (it reports the episodes that finished).
 
@@ -11,7 +11,7 @@ further down come the learning curves against the always-accept level on the sam
 refiner's Q gain (pi-DDPG) and the policy's evolution over blocks of episodes.
 
 Length (about 530 lines): the text of one document, section by section, with the words that
-explain each figure; the figures are drawn in ``marketsim.report_figures``.
+explain each figure; the figures are drawn in ``marketsim.lab.reports.run_figures``.
 """
 
 from __future__ import annotations
@@ -26,14 +26,14 @@ import pandas as pd
 import yaml
 
 import agents
-from marketsim import formatting as fmt
-from marketsim import report_figures as figures
 from marketsim.core.grid import HexGrid
 from marketsim.core.profiles import interval_text
-from marketsim.evaluation import BASELINE, read_evaluation, summarize
 from marketsim.files import write_text_atomic
-from marketsim.report_learners import multi_learner_section
-from marketsim.runfiles import (
+from marketsim.lab.evaluation import BASELINE, read_evaluation, summarize
+from marketsim.lab.reports import formatting as fmt
+from marketsim.lab.reports import run_figures as figures
+from marketsim.lab.reports.learners import multi_learner_section
+from marketsim.lab.rundir import (
     ACTIONS_DIR,
     CONFIG_FILE,
     EVALUATION_FILE,
@@ -47,7 +47,7 @@ from marketsim.runfiles import (
     read_metrics,
     read_traces,
 )
-from marketsim.stats import smoothing_window
+from marketsim.lab.stats import smoothing_window
 
 REVENUE_PNG = "revenue.png"
 MARKET_DAY_PNG = "market_day.png"

@@ -13,8 +13,8 @@ from matplotlib import colormaps
 from matplotlib.ticker import MaxNLocator
 
 from marketsim import plots
-from marketsim.stats import smooth, smoothing_window
-from marketsim.tournament.standings import Standing
+from marketsim.lab.stats import smooth, smoothing_window
+from marketsim.lab.tournament.standings import Standing
 
 
 def ranking_figure(path: Path, table: list[Standing], reference: str) -> None:

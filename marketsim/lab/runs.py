@@ -1,5 +1,5 @@
 """Start a run, or resume one: the verbs behind ``marketsim run`` and ``marketsim run
---resume``, each a ``marketsim.runner.Runner`` driven through its episodes, then the greedy
+--resume``, each a ``marketsim.lab.runner.Runner`` driven through its episodes, then the greedy
 evaluation and the report.
 
 ``run_scenario`` plays a scenario into a new run folder; ``resume_run`` continues one from its
@@ -15,13 +15,13 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from marketsim.checkpoints import CHECKPOINTS_DIR, list_checkpoints, newest_intact_checkpoint
-from marketsim.evaluation import evaluate_run, read_evaluation
-from marketsim.fields import differences
 from marketsim.files import folder_lock
-from marketsim.runfiles import CONFIG_FILE, REPORT_FILE, ResumeError, write_config
-from marketsim.runner import RunInterrupted, Runner
-from marketsim.scenario import Scenario, load_scenario
+from marketsim.lab.checkpoints import CHECKPOINTS_DIR, list_checkpoints, newest_intact_checkpoint
+from marketsim.lab.configfile import differences
+from marketsim.lab.evaluation import evaluate_run, read_evaluation
+from marketsim.lab.rundir import CONFIG_FILE, REPORT_FILE, ResumeError, write_config
+from marketsim.lab.runner import RunInterrupted, Runner
+from marketsim.lab.scenario import Scenario, load_scenario
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,6 +301,6 @@ def default_run_dir(scenario: Scenario, now: datetime | None = None) -> Path:
 
 
 def _report(run_dir: Path) -> None:
-    from marketsim.report import write_report  # matplotlib: only when a report is written
+    from marketsim.lab.reports.run import write_report  # matplotlib: only when a report is written
 
     write_report(run_dir)

@@ -2,7 +2,7 @@
 
 ``play_match(tournament, match)`` is a pure function of the tournament and the match's
 (entrant, seat, background, seed): a worker process, a Ray task or the main process all return
-the same record, in any order. Seeds (``marketsim.scenario``), all from the match seed s:
+the same record, in any order. Seeds (``marketsim.lab.scenario``), all from the match seed s:
 
 - training day e: ``episode_seed(s, e)``; the agent of the k-th platform:
   ``agent_seed(s, k)``;
@@ -12,9 +12,9 @@ None depends on the entrant, so every entrant of a seed is evaluated on the same
 the same order arrivals (common random numbers): the difference of two entrants' revenue on
 one (seat, background, seed, day) is a paired difference.
 
-Training reuses ``marketsim.runner.Runner.play_episode`` (explore, one update per interval,
+Training reuses ``marketsim.lab.runner.Runner.play_episode`` (explore, one update per interval,
 and the always-accept reference day), in a scratch folder that is deleted afterwards: a
-match's lasting output is its record. Evaluation is ``marketsim.evaluation.play_greedy_day``
+match's lasting output is its record. Evaluation is ``marketsim.lab.evaluation.play_greedy_day``
 with every agent greedy, the trained entrant as training left it.
 
 A record (``MatchRecord``) holds one row per evaluation day (``RESULT_COLUMNS``, documented in
@@ -34,11 +34,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from marketsim.files import read_table, write_atomic
-from marketsim.rollout import play_greedy_day
-from marketsim.runfiles import AVERAGED, ORDER_TYPES, REFERENCE_COLUMN, SUMMED
-from marketsim.runner import Runner
-from marketsim.scenario import agent_seed, build_agent, evaluation_seed, make_env
-from marketsim.tournament.config import Match, Tournament
+from marketsim.lab.rollout import play_greedy_day
+from marketsim.lab.rundir import AVERAGED, ORDER_TYPES, REFERENCE_COLUMN, SUMMED
+from marketsim.lab.runner import Runner
+from marketsim.lab.scenario import agent_seed, build_agent, evaluation_seed, make_env
+from marketsim.lab.tournament.config import Match, Tournament
 
 if TYPE_CHECKING:  # the play path does without pandas; only the report reads results back
     import pandas as pd

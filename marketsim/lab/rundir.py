@@ -1,8 +1,9 @@
 """What a run folder holds: its files' names, the columns of ``metrics.csv`` and
 ``evaluation.csv``, and the writers that fill them as episodes finish.
 
-``marketsim.runner`` drives these writers; ``marketsim.report`` and ``marketsim.evaluation``
-read what they wrote. ``docs/outputs.md`` documents every column and array.
+``marketsim.lab.runner`` drives these writers; ``marketsim.lab.reports.run`` and
+``marketsim.lab.evaluation`` read what they wrote, through the readers at the end of this
+module. ``docs/outputs.md`` documents every column and array.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from marketsim.checkpoints import CHECKPOINTS_DIR
 from marketsim.files import csv_cells, read_table, write_atomic, write_text_atomic
-from marketsim.scenario import Scenario
+from marketsim.lab.checkpoints import CHECKPOINTS_DIR
+from marketsim.lab.scenario import Scenario
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -416,7 +417,7 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
         return yaml.safe_load(fh)
 
 
-# --- a run over seeds (marketsim.seeds) ---------------------------------------------
+# --- a run over seeds (marketsim.lab.seeds) ---------------------------------------------
 
 SEEDS_FILE = "seeds.json"
 SEEDS_VERSION = 1

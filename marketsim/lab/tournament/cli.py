@@ -5,18 +5,18 @@
 (default ``runs/tournaments/<name>``), then writes ``DIR/results.csv`` and the report. Running
 the same command again after an interruption plays only the missing matches.
 
-Wiring into ``marketsim/cli.py``::
+Wiring into ``marketsim/lab/cli.py``::
 
-    from marketsim.tournament.cli import add_cli, run_cli    # in build_parser():
+    from marketsim.lab.tournament.cli import add_cli, run_cli    # in build_parser():
     add_cli(verbs)
     ...
     if args.command == "tournament":                         # in main():
         try:
             return run_cli(args)
-        except TournamentError as err:                       # from marketsim.tournament
+        except TournamentError as err:                       # from marketsim.lab.tournament
             fail(str(err))
 
-Until then, ``python -m marketsim.tournament FILE ...`` runs the same verb (``main``).
+Until then, ``python -m marketsim.lab.tournament FILE ...`` runs the same verb (``main``).
 
 Exit codes: 0 done; 1 some matches raised (their tracebacks are in ``DIR/failures/``; the
 rest are recorded and reported; rerunning retries them); 2 bad input (``TournamentError``,
@@ -34,10 +34,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from marketsim.cliargs import EXIT_INTERRUPTED, EXIT_OK, add_trust_flag, positive, run_verb
-from marketsim.tournament.backends import available_cores, import_ray
-from marketsim.tournament.config import TournamentError, load_tournament
-from marketsim.tournament.play import default_out_dir, read_records, run_tournament
+from marketsim.lab.cliargs import EXIT_INTERRUPTED, EXIT_OK, add_trust_flag, positive, run_verb
+from marketsim.lab.tournament.backends import available_cores, import_ray
+from marketsim.lab.tournament.config import TournamentError, load_tournament
+from marketsim.lab.tournament.play import default_out_dir, read_records, run_tournament
 
 EXIT_FAILED_MATCHES = 1
 
@@ -167,7 +167,7 @@ class _SigtermAsInterrupt:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m marketsim.tournament FILE ...``: the verb on its own."""
+    """``python -m marketsim.lab.tournament FILE ...``: the verb on its own."""
     return run_verb("tournament", add_cli, (TournamentError,), argv)
 
 

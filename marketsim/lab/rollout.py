@@ -10,8 +10,8 @@ import sys
 from typing import Any
 
 import agents
-from marketsim.runfiles import DayLog
-from marketsim.scenario import Scenario
+from marketsim.lab.rundir import DayLog
+from marketsim.lab.scenario import Scenario
 
 # torch threads unless --threads says otherwise. One, not the core count: a training interval
 # is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: 3.3 against

@@ -1,5 +1,5 @@
 """Reading configuration files: the strict YAML loader that scenario files
-(``marketsim.scenario``) and tournament files (``marketsim.tournament.config``) share, the
+(``marketsim.lab.scenario``) and tournament files (``marketsim.lab.tournament.config``) share, the
 seed lists of the CLI, and the difference of two resolved configs. Their validation is the
 models' (``marketsim.schema``), which word every bad field ``<dotted path>: <problem>``.
 """
@@ -15,7 +15,7 @@ from marketsim.schema import ConfigError
 
 
 class ScenarioError(ConfigError):
-    """An invalid scenario (``marketsim.scenario``)."""
+    """An invalid scenario (``marketsim.lab.scenario``)."""
 
 
 class StrictLoader(yaml.SafeLoader):
