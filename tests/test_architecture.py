@@ -174,7 +174,8 @@ def function_level_imports() -> list[tuple[Path, int, list[str]]]:
                 if isinstance(node, (ast.Import, ast.ImportFrom)):
                     above = lines[node.lineno - 2] if node.lineno > 1 else ""
                     found.append((path, node.lineno, [lines[node.lineno - 1], above]))
-    return found
+    # A nested function's imports are inside its outer function's too: once each.
+    return sorted({(p, n): (p, n, t) for p, n, t in found}.values())
 
 
 def test_every_import_inside_a_function_says_why_it_is_there():
