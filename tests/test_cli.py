@@ -154,3 +154,40 @@ def test_ctrl_c_keeps_finished_episodes_and_exits_130(tmp_path: Path) -> None:
     assert episodes == set(range(len(episodes)))
     report = (out / "report.md").read_text()
     assert f"{len(episodes)} episode(s) recorded" in report
+
+
+def test_set_changes_a_key_for_one_run_validated_as_the_file(tmp_path: Path) -> None:
+    scenario = tiny_scenario(tmp_path)
+    out = tmp_path / "set"
+    result = marketsim(
+        "run", scenario, "--out", out, "--no-progress",
+        "--set", "training.episodes=1",
+        "--set", "platforms.default.params.ratio=0.55",
+        "--set", "market.fares.per_distance=2.5e-1",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    config = yaml.safe_load((out / "config.yaml").read_text())
+    assert config["training"]["episodes"] == 1
+    assert config["platforms"]["platform_2"]["params"]["ratio"] == 0.55
+    assert config["market"]["fares"]["per_distance"] == 0.25  # 2.5e-1: a YAML 1.2 float
+    with open(out / "metrics.csv", newline="", encoding="utf-8") as fh:
+        assert {r["episode"] for r in csv.DictReader(fh)} == {"0"}
+    # The file is untouched: the setting lives in the run's config.yaml only.
+    assert yaml.safe_load(scenario.read_text())["training"] != config["training"]
+
+    bad = [
+        ("platforms.default.params.ratoi=0.5", "platforms.default.params.ratoi", "ratio"),
+        ("platforms.default.params.ratio=2", "platforms.default.params.ratio", "[0, 1]"),
+        ("platforms.platform_2.params.ratio=0.5", "platforms.platform_2.agent: missing"),
+        ("training.episodes", "--set wants KEY=VALUE", "training.episodes"),
+        ("name.x=1", "name: is not a section", "--set name.x"),
+        ("training.episodes=[1", "training.episodes: --set value is not YAML", "[1"),
+    ]
+    for setting, *words in bad:
+        result = marketsim("run", scenario, "--set", setting, cwd=tmp_path)
+        assert_one_line_error(result, *words)
+    result = marketsim(
+        "run", "--out", out, "--resume", "--set", "training.episodes=2", cwd=tmp_path
+    )
+    assert_one_line_error(result, "--set", "config.yaml")

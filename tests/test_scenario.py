@@ -375,3 +375,24 @@ def test_bad_seed_lists_are_value_errors(text: str) -> None:
 
     with pytest.raises(ValueError, match="seed"):
         parse_seeds(text)
+
+
+def test_a_float_in_exponent_form_is_a_number_and_settings_apply_before_validation(
+    tmp_path: Path,
+) -> None:
+    """``1e-4`` is a float (YAML 1.2; PyYAML alone reads it as text), and ``load_scenario``'s
+    settings change the data before the models check it."""
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "market: {horizon: 4}\n"
+        "platforms:\n"
+        "  platform_1: {agent: ddpg, learn: true, params: {actor_lr: 1e-4, critic_lr: 2E-3}}\n"
+        "  default: {agent: fixed_ratio}\n"
+    )
+    params = load_scenario(path).platforms["platform_1"].params
+    assert params["actor_lr"] == 1e-4 and params["critic_lr"] == 2e-3
+    changed_lr = load_scenario(path, ["platforms.platform_1.params.actor_lr=3e-5"])
+    assert changed_lr.platforms["platform_1"].params["actor_lr"] == 3e-5
+    with pytest.raises(ScenarioError) as caught:
+        load_scenario(path, ["platforms.platform_1.params.actor_lr=fast"])
+    assert caught.value.field == "platforms.platform_1.params.actor_lr"

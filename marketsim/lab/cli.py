@@ -112,6 +112,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="continue the run in --out DIR from its newest checkpoint",
     )
     run.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change one scenario key for this run, without editing the file: a dotted path "
+        "and a YAML value (--set training.episodes=20 --set "
+        "platforms.platform_1.params.actor_lr=1e-4); validated as the file is, recorded in "
+        "the run's config.yaml; repeatable",
+    )
+    run.add_argument(
         "--checkpoint-every",
         type=count,
         metavar="N",
@@ -197,7 +208,7 @@ def _run(args: argparse.Namespace) -> int:
         except RunDirError as err:
             fail(f"{err} (to continue it: marketsim run --out {_quote(args.out)} --resume)")
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario, args.settings)
     except ScenarioError as err:
         fail(f"{args.scenario}: {err}" if err.field else str(err))
     common = dict(
@@ -258,6 +269,8 @@ def _resume_seeds(args: argparse.Namespace) -> int:
 def _resume(args: argparse.Namespace) -> int:
     if args.out is None:
         fail("--resume needs --out DIR, the run folder to continue")
+    if args.settings:
+        fail("--set changes a new run's scenario; a resumed run keeps its config.yaml")
     if is_seeds_dir(args.out):
         return _resume_seeds(args)
     if args.seeds is not None:

@@ -6,6 +6,9 @@ models' (``marketsim.schema``), which word every bad field ``<dotted path>: <pro
 
 from __future__ import annotations
 
+import copy
+import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +43,54 @@ def _construct_mapping(loader: StrictLoader, node: yaml.MappingNode, deep: bool 
 
 
 StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# YAML 1.2 floats: PyYAML (YAML 1.1) reads ``1e-4`` as a string, wanting ``1.0e-4``.
+StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def apply_settings(
+    data: Any, settings: Sequence[str], error: type[ConfigError] = ScenarioError
+) -> Any:
+    """Parsed config data with ``KEY=VALUE`` settings applied, as ``marketsim run --set``
+    gives them: KEY a dotted path (``platforms.platform_1.params.actor_lr``), VALUE read as
+    YAML (``1e-4``, ``true``, ``[0, 1]``, ``null``). Sections missing on the way are created;
+    the model then validates the result as it validates a file, so a misspelt key or a bad
+    value is reported under its dotted path. ``data`` itself is left as it is.
+
+    Raises:
+        error: a setting not of the form KEY=VALUE, a VALUE that is not YAML, or a KEY that
+            runs through a value that is not a section.
+    """
+    out = copy.deepcopy(data) if isinstance(data, dict) else {}
+    for setting in settings:
+        key, equals, text = setting.partition("=")
+        parts = key.strip().split(".")
+        if not equals or not all(parts):
+            raise error("", f"--set wants KEY=VALUE with a dotted KEY, got {setting!r}")
+        try:
+            value = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+        except yaml.YAMLError:
+            raise error(key, f"--set value is not YAML: {text!r}") from None
+        node = out
+        for depth, part in enumerate(parts[:-1]):
+            if node.get(part) is None:
+                node[part] = {}
+            elif not isinstance(node[part], dict):
+                where = ".".join(parts[: depth + 1])
+                raise error(where, f"is not a section, so --set {key} cannot go into it")
+            node = node[part]
+        node[parts[-1]] = value
+    return out
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -29,6 +29,7 @@ run; one job, validating what a run is given.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,7 @@ from marketsim.core import profiles
 from marketsim.core.fares import BILLING_CHOICES
 from marketsim.core.integrator import MATCHERS
 from marketsim.env import MarketEnv
-from marketsim.lab.configfile import ScenarioError, read_yaml
+from marketsim.lab.configfile import ScenarioError, apply_settings, read_yaml
 from marketsim.schema import (
     Choice,
     Config,
@@ -392,15 +393,23 @@ class Scenario(Config):
         return scenario
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, settings: Sequence[str] = ()) -> Scenario:
     """Read and validate a scenario YAML file.
+
+    Args:
+        path: the file.
+        settings: ``KEY=VALUE`` changes applied to the file's data before it is validated
+            (``marketsim run --set``; ``configfile.apply_settings``).
 
     Raises:
         ScenarioError: the file is missing or unreadable, is not valid YAML (the message gives
-            the line), or a field is invalid (the message gives its dotted path).
+            the line), a setting is malformed, or a field is invalid (the message gives its
+            dotted path).
     """
     path = Path(path)
     data = read_yaml(path, "scenario", ScenarioError)
+    if settings:
+        data = apply_settings(data, settings, ScenarioError)
     return Scenario.from_dict(data, base_dir=path.parent, name=path.stem, source=path)
 
 
