@@ -289,8 +289,8 @@ class Recorder:
         self.records: list[dict] = []
         inner_match, inner_advance = market.matcher.match, market._advance
 
-        def match(origin, otype, driver_cell, driver_on, rng):
-            o_idx, d_local = inner_match(origin, otype, driver_cell, driver_on, rng)
+        def match(origin, otype, driver_cell, driver_on, rng, **counts):
+            o_idx, d_local = inner_match(origin, otype, driver_cell, driver_on, rng, **counts)
             m = market
             idle = m.fleet.idle(m.t)
             self.records.append(

@@ -53,6 +53,7 @@ class Matcher(Protocol):
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
+        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pair orders with idle drivers.
 
@@ -63,6 +64,8 @@ class Matcher(Protocol):
             driver_cell: (n_drivers,) cell of each idle driver.
             driver_on: (n_drivers,) bool, the driver's discount option.
             rng: the matching generator.
+            order_counts: (n_cells, 3) the orders per origin cell and type, if the caller has
+                counted them already (the market has, for the observation); else counted here.
 
         Returns:
             (order_index, driver_index): matched pairs, each order and driver at most once.
@@ -279,11 +282,13 @@ class PriorityMatcher:
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
+        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         n = self.n
         directions = self.round_order(rng)
-        ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
-        order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
+        if order_counts is None:
+            ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
+            order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
         dgroup = driver_cell * 2 + driver_on
         driver_counts = np.bincount(dgroup, minlength=n * 2).reshape(n, 2)
 

@@ -171,31 +171,40 @@ class Market:
         orders = self.waiting_orders()
 
         o_idx, d_local = self.matcher.match(
-            self.w_origin, self.w_type, fleet.cell[idle], fleet.option_on[idle], self.rng_match
+            self.w_origin,
+            self.w_type,
+            fleet.cell[idle],
+            fleet.option_on[idle],
+            self.rng_match,
+            order_counts=orders,
         )
         drv = idle[d_local]
         dest = self.w_dest[o_idx]
         dist = self._distance[self.w_origin[o_idx], dest]
-        otype = self.w_type[o_idx].astype(np.int64)
+        type_index = self.w_type[o_idx].astype(np.int64) - 1  # 0, 1, 2 for types 1, 2, 3
         on = fleet.option_on[drv]
-        discounted = (otype == 1) | ((otype == 3) & on & self._type3_discount)
+        discounted = (type_index == 0) | ((type_index == 2) & on & self._type3_discount)
         fare = np.where(discounted, self._discount[dist], self._standard[dist])
         plat = fleet.platform[drv]
         revenue = np.bincount(plat, weights=fare, minlength=P)
         revenue_discount = np.bincount(plat, weights=fare * discounted, minlength=P)
         plat_cell = plat * n + fleet.cell[drv]
         revenue_by_cell = np.bincount(plat_cell, weights=fare, minlength=P * n).reshape(P, n)
-        key = plat_cell * N_TYPES + (otype - 1)
+        key = plat_cell * N_TYPES + type_index
         matched = np.bincount(key, minlength=P * n * N_TYPES).reshape(P, n, N_TYPES)
-        served = np.bincount(otype - 1, minlength=N_TYPES)
+        served = np.bincount(type_index, minlength=N_TYPES)
 
         fleet.earnings[drv] += fare
         fleet.cell[drv] = dest
         fleet.busy_until[drv] = t + self._trip[dist]
 
-        # Orders left unmatched wait until their patience runs out.
-        keep = self.w_arrived + self.patience > t + 1
-        keep[o_idx] = False
+        # Orders left unmatched wait until their patience runs out (with a patience of one
+        # interval every order expires now: no test needed).
+        if self.patience > 1:
+            keep = self.w_arrived + self.patience > t + 1
+            keep[o_idx] = False
+        else:
+            keep = None
         self._advance(keep)
 
         return Interval(
@@ -210,8 +219,9 @@ class Market:
             revenue_by_cell=revenue_by_cell,
         )
 
-    def _advance(self, keep: np.ndarray) -> None:
-        """Move to the next interval: supply changes, new orders arrive."""
+    def _advance(self, keep: np.ndarray | None) -> None:
+        """Move to the next interval: supply changes, new orders arrive. ``keep`` marks the
+        waiting orders that wait on (None: none)."""
         t_next = self.t + 1
         self.t = t_next
         if t_next >= self.horizon:
@@ -220,7 +230,7 @@ class Market:
         self.fleet.join(self.plan, t_next)
         s = self.day.interval(t_next)
         new = s.stop - s.start
-        if keep.any():
+        if keep is not None and keep.any():
             origin = np.concatenate([self.w_origin[keep], self.day.origin[s]])
             otype = np.concatenate([self.w_type[keep], self.day.otype[s]])
             dest = np.concatenate([self.w_dest[keep], self.day.dest[s]])
