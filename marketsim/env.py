@@ -235,7 +235,8 @@ class MarketEnv(ParallelEnv):
                 if a.shape != (n,):
                     raise ValueError(f"{agent}: action must have shape ({n},), got {a.shape}")
                 ratios[k] = a
-        if not np.isfinite(ratios).all():
+        # A sum is finite when every term is (it may overflow for finite terms: then look).
+        if not np.isfinite(np.add.reduce(ratios, axis=None)) and not np.isfinite(ratios).all():
             bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(ratios).all(axis=1))[0])]
             raise ValueError(f"{bad}: action holds NaN or inf")
         ratios.clip(0.0, 1.0, out=ratios)  # np.clip's own path, without its wrapper
@@ -268,49 +269,58 @@ class MarketEnv(ParallelEnv):
         ones = self._ones
         per_type = (ones @ iv.matched).tolist()  # (P, 3)
         idle_by_option = (ones @ iv.idle).tolist()  # (P, 2): off, on
-        orders_t = (ones @ iv.orders).tolist()
-        served = iv.served.tolist()
-        matched_all = [sum(x) for x in per_type]
+        o1, o2, o3 = (ones @ iv.orders).tolist()
+        s1, s2, s3 = iv.served.tolist()
+        matched_all = [a + b + c for a, b, c in per_type]
         total_matched = sum(matched_all)
         earnings_on, earnings_off = m.earnings_by_option()
-        market: dict[str, Any] = {}
-        for j in range(3):
-            market[f"orders_{j + 1}"] = orders_t[j]
-        for j in range(3):
-            market[f"served_{j + 1}"] = served[j]
-        for j in range(3):
-            market[f"service_rate_{j + 1}"] = _ratio(served[j], orders_t[j])
-        market["service_rate"] = _ratio(sum(served), sum(orders_t))
-        market["share"] = dict(
-            zip(
-                self.possible_agents,
-                (_ratio(x, total_matched) for x in matched_all),
-                strict=True,
-            )
-        )
-        market["gini"] = m.earnings_gini()
-        market["earnings_on"] = earnings_on
-        market["earnings_off"] = earnings_off
-        revenue = iv.revenue.tolist()
-        discount = iv.revenue_discount.tolist()
-        by_cell = iv.revenue_by_cell
-        idle = [off + on for off, on in idle_by_option]
-        online = iv.online.tolist()
+        if total_matched:
+            share = [float(x) / float(total_matched) for x in matched_all]
+        else:
+            share = [0.0] * len(matched_all)
+        market: dict[str, Any] = {
+            "orders_1": o1,
+            "orders_2": o2,
+            "orders_3": o3,
+            "served_1": s1,
+            "served_2": s2,
+            "served_3": s3,
+            "service_rate_1": _ratio(s1, o1),
+            "service_rate_2": _ratio(s2, o2),
+            "service_rate_3": _ratio(s3, o3),
+            "service_rate": _ratio(s1 + s2 + s3, o1 + o2 + o3),
+            "share": dict(zip(self.possible_agents, share, strict=True)),
+            "gini": m.earnings_gini(),
+            "earnings_on": earnings_on,
+            "earnings_off": earnings_off,
+        }
+        t = iv.t
         infos = {}
-        for k, a in enumerate(self.possible_agents):
+        for a, revenue, discount, (m1, m2, m3), matched, (off, on), online, by_cell in zip(
+            self.possible_agents,
+            iv.revenue.tolist(),
+            iv.revenue_discount.tolist(),
+            per_type,
+            matched_all,
+            idle_by_option,
+            iv.online.tolist(),
+            iv.revenue_by_cell,
+            strict=True,
+        ):
+            idle = off + on
             infos[a] = {
-                "revenue": revenue[k],
-                "revenue_standard": revenue[k] - discount[k],
-                "revenue_discount": discount[k],
-                "matched_1": per_type[k][0],
-                "matched_2": per_type[k][1],
-                "matched_3": per_type[k][2],
-                "idle_drivers": idle[k],
-                "match_rate": _ratio(matched_all[k], idle[k]),
-                "option_on": idle_by_option[k][1],
-                "online_drivers": online[k],
-                "interval": iv.t,
-                "revenue_by_cell": by_cell[k],
+                "revenue": revenue,
+                "revenue_standard": revenue - discount,
+                "revenue_discount": discount,
+                "matched_1": m1,
+                "matched_2": m2,
+                "matched_3": m3,
+                "idle_drivers": idle,
+                "match_rate": float(matched) / float(idle) if idle else 0.0,
+                "option_on": on,
+                "online_drivers": online,
+                "interval": t,
+                "revenue_by_cell": by_cell,
                 "market": market,
             }
         return infos

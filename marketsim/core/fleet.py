@@ -140,7 +140,11 @@ class Fleet:
         return n_leave
 
     def set_options(
-        self, idle: np.ndarray, ratios: np.ndarray, rng: np.random.Generator
+        self,
+        idle: np.ndarray,
+        ratios: np.ndarray,
+        rng: np.random.Generator,
+        group: np.ndarray | None = None,
     ) -> np.ndarray:
         """Apply the platforms' actions to the idle drivers (SPEC section 3).
 
@@ -151,6 +155,7 @@ class Fleet:
         Args:
             idle: indices of the idle drivers.
             ratios: (n_platforms, n_cells) proportions in [0, 1].
+            group: platform * n_cells + cell of each idle driver, if the caller has it.
 
         Returns:
             (n_platforms, n_cells, 2) the idle drivers per cell with the option (off, on)
@@ -159,15 +164,17 @@ class Fleet:
         if idle.size == 0:
             return np.zeros((self.n_platforms, self.n_cells, 2), dtype=np.int64)
         n_groups = self.n_platforms * self.n_cells
-        group = self.platform[idle] * self.n_cells + self.cell[idle]
+        if group is None:
+            group = self.platform[idle] * self.n_cells + self.cell[idle]
         # Key in (group - 1, group]: sorting it orders by group, then by preference descending.
         order = np.argsort(group - self.preference[idle])
         g_sorted = group[order]
         size = np.bincount(group, minlength=n_groups)
-        first = np.add.accumulate(size) - size  # (np.cumsum, without its wrapper's overhead)
-        rank = np.arange(idle.size) - first[g_sorted]
         n_on = np.floor(ratios.reshape(-1) * size + rng.random(n_groups))
-        on = rank < n_on[g_sorted]
+        # The driver at sorted position i has rank i - first[g] in its group g, which starts at
+        # position first[g]; it goes on if that rank is below n_on[g], i.e. i < first[g] + n_on[g].
+        first = np.add.accumulate(size) - size  # (np.cumsum, without its wrapper's overhead)
+        on = np.arange(idle.size) < (first + n_on)[g_sorted]
         self.option_on[idle[order]] = on
         counts = np.bincount(g_sorted * 2 + on, minlength=n_groups * 2)
         return counts.reshape(self.n_platforms, self.n_cells, 2)

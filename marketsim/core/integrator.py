@@ -306,8 +306,7 @@ class PriorityMatcher:
         # Rank starts of the segments in their order group and driver group, from the
         # exclusive sums of ``_make_rank_tables``.
         source = self._source
-        source[1:] = directions
-        source[1:] += 1
+        np.add(directions, 1, out=source[1:])
         np.add.accumulate(buf[self._o_gather], out=self._o_cum[1:])
         o_first = self._o_cum[self._o_seg[seg]]
         d_gather = self._d_gather - self._offset[source[self._d_gather_round]]

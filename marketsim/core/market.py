@@ -102,6 +102,13 @@ class Market:
         self._standard = self.fares.standard(distances)
         self._discount = self._standard * self.fares.discount_factor
         self._trip = trip_intervals(distances, profile.trip_per_distance)
+        # A trip's billing, by type index (0..2) * 2 + the driver's option: Discount for a
+        # type 1 order, and for a type 3 order taken with the option on if the fares say so.
+        self._discounted = np.array(
+            [True, True, False, False, False, self._type3_discount], dtype=bool
+        )
+        # Fares by billing (Standard, Discount) * the distances' count + distance.
+        self._fare = np.concatenate([self._standard, self._discount])
         self.t = 0
         self.fleet = Fleet(self.n_platforms, self.n_cells)
         self._now = _NowCache()
@@ -151,9 +158,24 @@ class Market:
             now.idle_t = self.t
         return now.idle
 
+    def idle_groups(self) -> tuple[np.ndarray, np.ndarray]:
+        """(group, cell) of the drivers idle now, in ``idle_drivers`` order: group is
+        platform * n_cells + cell (read-only). The observation and the step both need them."""
+        now = self._now
+        if now.group_t != self.t:
+            idle = self.idle_drivers()
+            now.cell = self.fleet.cell[idle]
+            now.group = self.fleet.platform[idle] * self.n_cells + now.cell
+            now.cell.flags.writeable = now.group.flags.writeable = False
+            now.group_t = self.t
+        return now.group, now.cell
+
     def idle_counts(self) -> np.ndarray:
         """(P, n, 2) idle drivers per platform, cell and option (off, on)."""
-        return self.fleet.counts(self.idle_drivers())
+        group, _ = self.idle_groups()
+        key = group * 2 + self.fleet.option_on[self.idle_drivers()]
+        counts = np.bincount(key, minlength=self.n_platforms * self.n_cells * 2)
+        return counts.reshape(self.n_platforms, self.n_cells, 2)
 
     # -- one interval --------------------------------------------------------------------------
 
@@ -166,14 +188,15 @@ class Market:
         P, n = self.n_platforms, self.n_cells
 
         idle = self.idle_drivers()
-        idle_counts = fleet.set_options(idle, ratios, self.rng_match)
+        group, cell = self.idle_groups()
+        idle_counts = fleet.set_options(idle, ratios, self.rng_match, group=group)
         online = np.bincount(fleet.platform, minlength=P)
         orders = self.waiting_orders()
 
         o_idx, d_local = self.matcher.match(
             self.w_origin,
             self.w_type,
-            fleet.cell[idle],
+            cell,
             fleet.option_on[idle],
             self.rng_match,
             order_counts=orders,
@@ -182,9 +205,8 @@ class Market:
         dest = self.w_dest[o_idx]
         dist = self._distance[self.w_origin[o_idx], dest]
         type_index = self.w_type[o_idx].astype(np.int64) - 1  # 0, 1, 2 for types 1, 2, 3
-        on = fleet.option_on[drv]
-        discounted = (type_index == 0) | ((type_index == 2) & on & self._type3_discount)
-        fare = np.where(discounted, self._discount[dist], self._standard[dist])
+        discounted = self._discounted[type_index * 2 + fleet.option_on[drv]]
+        fare = self._fare[discounted * self._standard.size + dist]
         plat = fleet.platform[drv]
         revenue = np.bincount(plat, weights=fare, minlength=P)
         revenue_discount = np.bincount(plat, weights=fare * discounted, minlength=P)
@@ -253,31 +275,34 @@ class Market:
 
     def earnings_by_option(self) -> tuple[float, float]:
         """Mean earnings today of online drivers with the option on, and off (nan if none)."""
-        on = self.fleet.option_on.astype(np.int64)
-        total = np.bincount(on, weights=self.fleet.earnings, minlength=2).tolist()
-        count = np.bincount(on, minlength=2).tolist()
-        mean_off = total[0] / count[0] if count[0] else float("nan")
-        mean_on = total[1] / count[1] if count[1] else float("nan")
+        on = self.fleet.option_on
+        total_off, total_on = np.bincount(on, weights=self.fleet.earnings, minlength=2).tolist()
+        count_on = int(np.count_nonzero(on))
+        count_off = on.size - count_on
+        mean_off = total_off / count_off if count_off else float("nan")
+        mean_on = total_on / count_on if count_on else float("nan")
         return mean_on, mean_off
 
 
 class _NowCache:
     """What ``Market`` counted at interval ``*_t`` (-1: nothing yet). The observation and the
-    step of an interval both need the idle drivers and the waiting orders, which change only
+    step of an interval both need the idle drivers (their indices, groups and cells) and the
+    waiting orders, which change only
     when the market moves on (``_advance``) or a day starts (``reset``, a new cache)."""
 
-    __slots__ = ("idle", "idle_t", "orders", "orders_t")
+    __slots__ = ("cell", "group", "group_t", "idle", "idle_t", "orders", "orders_t")
 
     def __init__(self) -> None:
-        self.idle_t = self.orders_t = -1
-        self.idle = self.orders = np.zeros(0, dtype=np.int64)
+        self.idle_t = self.orders_t = self.group_t = -1
+        self.idle = self.orders = self.group = self.cell = np.zeros(0, dtype=np.int64)
 
 
 def gini(values: np.ndarray) -> float:
     """Gini coefficient of non-negative values (0: all equal; 0 for an empty or zero set)."""
-    x = np.sort(np.asarray(values, dtype=np.float64))
+    x = np.array(values, dtype=np.float64)  # a copy, sorted in place
+    x.sort()
     n = x.size
-    total = float(x.sum()) if n else 0.0
+    total = float(np.add.reduce(x)) if n else 0.0
     if total <= 0:
         return 0.0
     # G = sum_i (2i - n - 1) x_(i) / (n sum x), i = 1..n over the sorted values.
