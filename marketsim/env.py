@@ -56,6 +56,7 @@ Version history
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any
 
 import numpy as np
@@ -236,7 +237,7 @@ class MarketEnv(ParallelEnv):
                     raise ValueError(f"{agent}: action must have shape ({n},), got {a.shape}")
                 ratios[k] = a
         # A sum is finite when every term is (it may overflow for finite terms: then look).
-        if not np.isfinite(np.add.reduce(ratios, axis=None)) and not np.isfinite(ratios).all():
+        if not math.isfinite(np.add.reduce(ratios, axis=None)) and not np.isfinite(ratios).all():
             bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(ratios).all(axis=1))[0])]
             raise ValueError(f"{bad}: action holds NaN or inf")
         ratios.clip(0.0, 1.0, out=ratios)  # np.clip's own path, without its wrapper

@@ -181,6 +181,7 @@ class PriorityMatcher:
         # drivers at (_dst[_source[r], c], d_rank_row[r, s]).
         self._o_seg = (np.arange(n) * self._o_width + o_rank_row[:, :, None]).reshape(-1)
         self._d_rank_row = d_rank_row[:, :, None]
+        self._dst_rank = self._dst * self._d_width  # first rank position of each driver cell
         # Exclusive sums: cum[p] = sum of the gathered counts before position p.
         self._o_cum = np.zeros(n * self._o_width + 1, dtype=np.int64)
         self._d_cum = np.zeros(n * self._d_width + 1, dtype=np.int64)
@@ -197,6 +198,7 @@ class PriorityMatcher:
         "_source",
         "_o_seg",
         "_d_rank_row",
+        "_dst_rank",
         "_o_cum",
         "_d_cum",
         "_flow_gather",
@@ -311,13 +313,15 @@ class PriorityMatcher:
         o_first = self._o_cum[self._o_seg[seg]]
         d_gather = self._d_gather - self._offset[source[self._d_gather_round]]
         np.add.accumulate(buf[d_gather].reshape(-1), out=self._d_cum[1:])
-        dst = self._dst[source]  # (round, order cell): the driver cell
-        d_seg = dst[:, None, :] * self._d_width + self._d_rank_row
+        # (round, order cell): the driver cell's first position in the driver sums.
+        dst_rank = self._dst_rank[source]
+        d_seg = dst_rank[:, None, :] + self._d_rank_row
         d_first = self._d_cum[d_seg.reshape(-1)[seg]]
 
         # Pair the k-th order of each segment with its k-th driver.
-        before = np.add.accumulate(count) - count
-        within = np.arange(before[-1] + count[-1] if seg.size else 0)
+        upto = np.add.accumulate(count)
+        before = upto - count
+        within = np.arange(upto[-1] if seg.size else 0)
         order_index = np.repeat(o_first - before, count) + within
         driver_index = dsorted[np.repeat(d_first - before, count) + within]
         return order_index, driver_index
