@@ -53,6 +53,7 @@ class Matcher(Protocol):
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
+        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pair orders with idle drivers.
 
@@ -63,6 +64,8 @@ class Matcher(Protocol):
             driver_cell: (n_drivers,) cell of each idle driver.
             driver_on: (n_drivers,) bool, the driver's discount option.
             rng: the matching generator.
+            order_counts: (n_cells, 3) the orders per origin cell and type, if the caller has
+                counted them already (the market has, for the observation); else counted here.
 
         Returns:
             (order_index, driver_index): matched pairs, each order and driver at most once.
@@ -178,6 +181,7 @@ class PriorityMatcher:
         # drivers at (_dst[_source[r], c], d_rank_row[r, s]).
         self._o_seg = (np.arange(n) * self._o_width + o_rank_row[:, :, None]).reshape(-1)
         self._d_rank_row = d_rank_row[:, :, None]
+        self._dst_rank = self._dst * self._d_width  # first rank position of each driver cell
         # Exclusive sums: cum[p] = sum of the gathered counts before position p.
         self._o_cum = np.zeros(n * self._o_width + 1, dtype=np.int64)
         self._d_cum = np.zeros(n * self._d_width + 1, dtype=np.int64)
@@ -194,6 +198,7 @@ class PriorityMatcher:
         "_source",
         "_o_seg",
         "_d_rank_row",
+        "_dst_rank",
         "_o_cum",
         "_d_cum",
         "_flow_gather",
@@ -279,11 +284,13 @@ class PriorityMatcher:
         driver_cell: np.ndarray,
         driver_on: np.ndarray,
         rng: np.random.Generator,
+        order_counts: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         n = self.n
         directions = self.round_order(rng)
-        ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
-        order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
+        if order_counts is None:
+            ogroup = origin * N_TYPES + (otype.astype(np.int64) - 1)
+            order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
         dgroup = driver_cell * 2 + driver_on
         driver_counts = np.bincount(dgroup, minlength=n * 2).reshape(n, 2)
 
@@ -301,19 +308,20 @@ class PriorityMatcher:
         # Rank starts of the segments in their order group and driver group, from the
         # exclusive sums of ``_make_rank_tables``.
         source = self._source
-        source[1:] = directions
-        source[1:] += 1
+        np.add(directions, 1, out=source[1:])
         np.add.accumulate(buf[self._o_gather], out=self._o_cum[1:])
         o_first = self._o_cum[self._o_seg[seg]]
         d_gather = self._d_gather - self._offset[source[self._d_gather_round]]
         np.add.accumulate(buf[d_gather].reshape(-1), out=self._d_cum[1:])
-        dst = self._dst[source]  # (round, order cell): the driver cell
-        d_seg = dst[:, None, :] * self._d_width + self._d_rank_row
+        # (round, order cell): the driver cell's first position in the driver sums.
+        dst_rank = self._dst_rank[source]
+        d_seg = dst_rank[:, None, :] + self._d_rank_row
         d_first = self._d_cum[d_seg.reshape(-1)[seg]]
 
         # Pair the k-th order of each segment with its k-th driver.
-        before = np.add.accumulate(count) - count
-        within = np.arange(before[-1] + count[-1] if seg.size else 0)
+        upto = np.add.accumulate(count)
+        before = upto - count
+        within = np.arange(upto[-1] if seg.size else 0)
         order_index = np.repeat(o_first - before, count) + within
         driver_index = dsorted[np.repeat(d_first - before, count) + within]
         return order_index, driver_index
