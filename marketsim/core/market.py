@@ -287,8 +287,8 @@ class Market:
 class _NowCache:
     """What ``Market`` counted at interval ``*_t`` (-1: nothing yet). The observation and the
     step of an interval both need the idle drivers (their indices, groups and cells) and the
-    waiting orders, which change only
-    when the market moves on (``_advance``) or a day starts (``reset``, a new cache)."""
+    waiting orders, which change only when the market moves on (``_advance``) or a day starts
+    (``reset``, a new cache)."""
 
     __slots__ = ("cell", "group", "group_t", "idle", "idle_t", "orders", "orders_t")
 
