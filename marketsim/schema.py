@@ -124,7 +124,10 @@ class Rule:
     check: Callable[[Any], Any]
 
 
-def _rule(rule: Rule, python_type: Any, optional: bool) -> Any:
+def rule_type(rule: Rule, python_type: Any, optional: bool = False) -> Any:
+    """A field type checked by ``rule`` (a model's annotation: ``Seeds = rule_type(...)``);
+    ``optional``: or null. The rules below are made this way; a model may make its own."""
+
     def check(value: Any) -> Any:
         return None if optional and value is None else rule.check(value)
 
@@ -213,7 +216,7 @@ def Integer(  # noqa: N802 (a type, written like one)
         " and ".join(p for p in parts if p),
         lambda v: check_integer(v, minimum, maximum),
     )
-    return _rule(rule, int, optional)
+    return rule_type(rule, int, optional)
 
 
 def Number(  # noqa: N802
@@ -231,17 +234,17 @@ def Number(  # noqa: N802
         _interval_text(low, high, low_open, high_open),
         lambda v: check_number(v, low, high, low_open, high_open),
     )
-    return _rule(rule, float, optional)
+    return rule_type(rule, float, optional)
 
 
 def Flag() -> Any:  # noqa: N802
     """A boolean field."""
-    return _rule(Rule("boolean", "", check_flag), bool, False)
+    return rule_type(Rule("boolean", "", check_flag), bool, False)
 
 
 def Text(*, optional: bool = False) -> Any:  # noqa: N802
     """A non-empty string field; ``optional``: or null."""
-    return _rule(Rule("string", "", check_text), str, optional)
+    return rule_type(Rule("string", "", check_text), str, optional)
 
 
 def Choice(options: Sequence[str], *, optional: bool = False) -> Any:  # noqa: N802
@@ -256,7 +259,7 @@ def Choice(options: Sequence[str], *, optional: bool = False) -> Any:  # noqa: N
             raise ConfigError("", f"must be one of {', '.join(options)}, got {shown}{hint}")
         return value
 
-    return _rule(
+    return rule_type(
         Rule("string", "one of " + ", ".join(f"`{o}`" for o in options), check), str, optional
     )
 
@@ -275,7 +278,7 @@ def Mapping() -> Any:  # noqa: N802
                 raise ConfigError(str(key), f"keys must be strings, got {type_name(key)}")
         return dict(value)
 
-    return _rule(Rule("mapping", "", check), dict[str, Any], False)
+    return rule_type(Rule("mapping", "", check), dict[str, Any], False)
 
 
 def Integers(minimum: int | None = None) -> Any:  # noqa: N802
@@ -297,7 +300,7 @@ def Integers(minimum: int | None = None) -> Any:  # noqa: N802
         return out
 
     rule = Rule("list of integers", f"each >= {minimum}" if minimum is not None else "", check)
-    return _rule(rule, list[int], False)
+    return rule_type(rule, list[int], False)
 
 
 def _at_least(minimum: int | None) -> str:

@@ -119,6 +119,7 @@ ROOMS = {
     "marketsim.lab.cli": 4,  # the command line: every verb's parser and handler
     "marketsim.lab.cliargs": 4,
     "marketsim.lab.tournament.cli": 4,
+    "marketsim.lab.experiment.cli": 4,
     "marketsim.lab.tournament.__main__": 4,
     "marketsim.calibration.cli": 4,
     "marketsim.calibration.synthlogs": 4,

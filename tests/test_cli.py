@@ -181,7 +181,7 @@ def test_set_changes_a_key_for_one_run_validated_as_the_file(tmp_path: Path) -> 
         ("platforms.default.params.ratio=2", "platforms.default.params.ratio", "[0, 1]"),
         ("platforms.platform_2.params.ratio=0.5", "platforms.platform_2.agent: missing"),
         ("training.episodes", "--set wants KEY=VALUE", "training.episodes"),
-        ("name.x=1", "name: is not a section", "--set name.x"),
+        ("name.x=1", "name: is not a section", "name.x cannot be set"),
         ("training.episodes=[1", "training.episodes: --set value is not YAML", "[1"),
     ]
     for setting, *words in bad:

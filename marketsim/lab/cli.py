@@ -45,6 +45,8 @@ from marketsim.lab.cliargs import (
 )
 from marketsim.lab.configfile import parse_seeds
 from marketsim.lab.evaluation import EvaluationError, evaluate_run
+from marketsim.lab.experiment.cli import add_cli as add_experiment_cli
+from marketsim.lab.experiment.config import ExperimentError
 from marketsim.lab.rundir import ResumeError, is_seeds_dir
 from marketsim.lab.runner import RunDirError, RunInterrupted, check_run_dir
 from marketsim.lab.runs import resume_run, run_scenario
@@ -169,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     calibration_cli.add_cli(verbs)
     synthlogs.add_cli(verbs)
     add_tournament_cli(verbs)
+    add_experiment_cli(verbs)
     return parser
 
 
@@ -180,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is not None:
         try:
             return handler(args)
-        except (CalibrationError, TournamentError) as err:
+        except (CalibrationError, ExperimentError, TournamentError) as err:
             fail(str(err))
         except KeyboardInterrupt:
             print("marketsim: interrupted", file=sys.stderr)

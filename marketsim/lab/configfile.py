@@ -71,25 +71,42 @@ def apply_settings(
         error: a setting not of the form KEY=VALUE, a VALUE that is not YAML, or a KEY that
             runs through a value that is not a section.
     """
-    out = copy.deepcopy(data) if isinstance(data, dict) else {}
+    pairs = []
     for setting in settings:
         key, equals, text = setting.partition("=")
-        parts = key.strip().split(".")
-        if not equals or not all(parts):
+        if not equals or not all(key.strip().split(".")):
             raise error("", f"--set wants KEY=VALUE with a dotted KEY, got {setting!r}")
         try:
             value = yaml.load(text, Loader=StrictLoader)  # noqa: S506 (a SafeLoader subclass)
         except yaml.YAMLError:
             raise error(key, f"--set value is not YAML: {text!r}") from None
+        pairs.append((key.strip(), value))
+    return set_keys(data, pairs, error)
+
+
+def set_keys(
+    data: Any, pairs: Sequence[tuple[str, Any]], error: type[ConfigError] = ScenarioError
+) -> Any:
+    """A copy of parsed config data with each dotted ``key`` set to its ``value`` (sections
+    missing on the way created; a copy: ``data`` and the values are left as they are).
+
+    Raises:
+        error: a key that is empty or runs through a value that is not a section.
+    """
+    out = copy.deepcopy(data) if isinstance(data, dict) else {}
+    for key, value in pairs:
+        parts = key.split(".")
+        if not all(parts):
+            raise error("", f"not a dotted key: {key!r}")
         node = out
         for depth, part in enumerate(parts[:-1]):
             if node.get(part) is None:
                 node[part] = {}
             elif not isinstance(node[part], dict):
                 where = ".".join(parts[: depth + 1])
-                raise error(where, f"is not a section, so --set {key} cannot go into it")
+                raise error(where, f"is not a section, so {key} cannot be set in it")
             node = node[part]
-        node[parts[-1]] = value
+        node[parts[-1]] = copy.deepcopy(value)
     return out
 
 

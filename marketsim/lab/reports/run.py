@@ -26,7 +26,6 @@ import pandas as pd
 import yaml
 
 import agents
-from marketsim.core.grid import HexGrid
 from marketsim.core.profiles import interval_text
 from marketsim.files import write_text_atomic
 from marketsim.lab.evaluation import BASELINE, read_evaluation, summarize
@@ -127,11 +126,7 @@ def write_report(run_dir: str | Path) -> Path:
     ]
 
     if traces is not None and int(traces["episodes"]) > 0:
-        cells = [str(c) for c in traces["cells"]]
-        grid = HexGrid.from_cells(cells, center=_centre(traces))
-        # Per-cell arrays are in the run's cell order; follow the rebuilt grid's order.
-        position = {c: k for k, c in enumerate(cells)}
-        reorder = np.array([position[c] for c in grid.cells])
+        grid, reorder = figures.grid_of_traces(traces)
         n_ep = int(traces["episodes"])
         lines += ["", "## The market over the day", ""]
         figures.market_day_figure(run_dir / MARKET_DAY_PNG, traces, order)
@@ -332,10 +327,7 @@ def _learning_sections(
     if traces is not None and "cells" in traces:
         blocks = _policy_blocks(run_dir, learners)
         if blocks:
-            cells = [str(c) for c in traces["cells"]]
-            grid = HexGrid.from_cells(cells, center=_centre(traces))
-            position = {c: k for k, c in enumerate(cells)}
-            reorder = np.array([position[c] for c in grid.cells])
+            grid, reorder = figures.grid_of_traces(traces)
             lines += ["", "## Policy evolution", ""]
             figures.policy_evolution_figure(
                 run_dir / POLICY_EVOLUTION_PNG,
@@ -520,11 +512,3 @@ def _stat_columns(metrics: pd.DataFrame) -> list[str]:
         and pd.api.types.is_numeric_dtype(metrics[key])
         and metrics[key].notna().any()
     ]
-
-
-def _centre(traces: dict[str, np.ndarray]) -> str | None:
-    rings = traces.get("ring")
-    if rings is None:
-        return None
-    zero = np.flatnonzero(np.asarray(rings) == 0)
-    return str(traces["cells"][zero[0]]) if zero.size else None

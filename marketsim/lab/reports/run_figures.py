@@ -21,6 +21,18 @@ from marketsim.lab.rundir import REFERENCE_COLUMN, platform_metrics
 from marketsim.lab.stats import smooth
 
 
+def grid_of_traces(traces: dict[str, np.ndarray]) -> tuple[HexGrid, np.ndarray]:
+    """The run's grid rebuilt from ``traces.npz`` (its cells, the ring-0 cell as centre) and
+    the index that puts the run's per-cell arrays in the rebuilt grid's cell order
+    (``values[..., reorder]``)."""
+    cells = [str(c) for c in traces["cells"]]
+    rings = traces.get("ring")
+    zero = np.flatnonzero(np.asarray(rings) == 0) if rings is not None else np.empty(0, int)
+    grid = HexGrid.from_cells(cells, center=cells[zero[0]] if zero.size else None)
+    position = {c: k for k, c in enumerate(cells)}
+    return grid, np.array([position[c] for c in grid.cells])
+
+
 def platform_styles(order: list[str]) -> dict[str, dict[str, Any]]:
     """One colour per platform; the focal one (first in ``order``) drawn thicker."""
     colours = [f"C{k}" for k in range(10)]

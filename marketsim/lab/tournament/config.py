@@ -37,10 +37,10 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import yaml
-from pydantic import Field, PlainValidator, ValidationInfo
+from pydantic import Field, ValidationInfo
 
 import agents
 from marketsim.lab.configfile import read_yaml
@@ -61,6 +61,7 @@ from marketsim.schema import (
     Text,
     check_integer,
     check_text,
+    rule_type,
     settle,
     type_name,
     unknown_message,
@@ -298,18 +299,11 @@ def _backgrounds(value: Any) -> Any:
     return value
 
 
-def _rule_type(rule: Rule, python_type: Any) -> Any:
-
-    return Annotated[
-        python_type, PlainValidator(rule.check, json_schema_input_type=python_type), rule
-    ]
-
-
-Seats = _rule_type(
+Seats = rule_type(
     Rule("list of strings", "", _distinct("platform", check_text, "{!r} is listed twice")),
     list[str],
 )
-Seeds = _rule_type(
+Seeds = rule_type(
     Rule(
         "list of integers",
         "each >= 0, distinct",
@@ -317,7 +311,7 @@ Seeds = _rule_type(
     ),
     list[int],
 )
-Backgrounds = _rule_type(Rule("mapping or list", "", _backgrounds), Any)
+Backgrounds = rule_type(Rule("mapping or list", "", _backgrounds), Any)
 
 
 class EntrantConfig(PlatformConfig):

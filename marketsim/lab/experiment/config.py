@@ -1,0 +1,237 @@
+"""Experiment files: a base scenario, its variants, the budgets to run them on, validated once.
+
+An experiment is read from YAML by ``load_experiment``, validated by the ``ExperimentFile``
+model (``marketsim.schema``) into a frozen ``Experiment`` whose every variant is already a
+validated ``Scenario``: a bad key anywhere, in the file or in a variant's scenario, is an
+``ExperimentError`` with its dotted path (``variants.lr_fast.platforms.platform_1.params.
+actor_lr: must be > 0, got -1.0``), before anything runs.
+
+The schema (``docs/reproduction.md``)::
+
+    name: actor_lr                     # names the default output folder (default: file stem)
+    scenario: ../scenarios/five_platforms_paper.yaml   # the base, relative to this file
+    variants:                          # name -> the keys it changes, as `run --set` takes them
+      lr_1e-3: {platforms.platform_1.params.actor_lr: 1.0e-3}
+      lr_1e-4: {platforms.platform_1.params.actor_lr: 1.0e-4}
+    budgets:                           # name -> seeds and training episodes per variant
+      quick: {seeds: 0-2, episodes: 30, evaluation: 5}
+      paper: {seeds: 0-9, episodes: 1000}
+    compare: [[lr_1e-4, lr_1e-3]]      # pairs whose per-episode improvement is drawn
+    threads: 1                         # torch threads of each variant's run
+
+Every variant is trained on the budget's seeds as one ``marketsim run --seeds`` run (its
+learners batched as populations), so variant ``a`` and ``b`` meet the same days on each seed.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, ValidationInfo
+
+from marketsim.lab.configfile import parse_seeds, read_yaml, set_keys
+from marketsim.lab.scenario import Scenario, ScenarioError
+from marketsim.schema import (
+    Config,
+    ConfigError,
+    Integer,
+    Mapping,
+    Rule,
+    Text,
+    rule_type,
+    type_name,
+    unknown_message,
+    validate,
+)
+
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.-]+$")
+THREADS_DEFAULT = 1
+
+
+class ExperimentError(ConfigError):
+    """An invalid experiment file or output folder; ``str(err)`` is ``"<dotted path>:
+    <problem>"``, printed by the CLI as one line (exit code 2)."""
+
+
+def _seeds(value: Any) -> list[int]:
+    """Seeds as a list (``[0, 1, 2]``) or as ``run --seeds`` writes them (``"0-4"``)."""
+    if isinstance(value, str):
+        try:
+            return parse_seeds(value)
+        except ValueError as err:
+            raise ConfigError("", str(err)) from None
+    if not isinstance(value, list) or not value:
+        raise ConfigError("", f"must be a non-empty list of seeds or '0-4', got {value!r}")
+    seeds: list[int] = []
+    for k, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, int) or item < 0:
+            raise ConfigError(f"[{k}]", f"must be an integer >= 0, got {type_name(item)}")
+        if item in seeds:
+            raise ConfigError(f"[{k}]", f"duplicate seed {item}")
+        seeds.append(item)
+    return seeds
+
+
+def _pairs(value: Any) -> list[tuple[str, str]]:
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise ConfigError("", f"must be a list of [a, b] variant pairs, got {type_name(value)}")
+    out = []
+    for k, pair in enumerate(value):
+        names = isinstance(pair, list) and len(pair) == 2
+        if not (names and all(isinstance(v, str) for v in pair)):
+            raise ConfigError(f"[{k}]", f"must be a pair of variant names [a, b], got {pair!r}")
+        out.append((pair[0], pair[1]))
+    return out
+
+
+Seeds = rule_type(Rule("list of integers or '0-4'", "each >= 0, distinct", _seeds), list[int])
+Pairs = rule_type(Rule("list of [a, b] pairs", "variant names", _pairs), list)
+
+
+class BudgetConfig(Config):
+    """How much of an experiment to run."""
+
+    seeds: Seeds = Field(description="seeds every variant is trained on")
+    episodes: Integer(1) = Field(description="training episodes (days) of each seed's run")
+    evaluation: Integer(0, optional=True) = Field(
+        None,
+        description="greedy evaluation days after training (0: none)",
+        json_schema_extra={"shown": "the scenario's `evaluation.episodes`"},
+    )
+
+
+class ExperimentFile(Config):
+    """An experiment file's keys (the schema above); ``Experiment`` is what it resolves to."""
+
+    name: Text(optional=True) = Field(
+        None,
+        description="names the default output folder; letters, digits, `_`, `.`, `-`",
+        json_schema_extra={"shown": "the file's stem"},
+    )
+    scenario: Text() = Field(description="the base scenario file, relative to this file")
+    variants: dict[str, Mapping()] = Field(
+        description="name -> the scenario keys it changes (dotted paths, as `run --set`)"
+    )
+    budgets: dict[str, BudgetConfig] = Field(description="name -> seeds and episodes")
+    compare: Pairs = Field(
+        default_factory=list, description="variant pairs [a, b]: a's per-episode gain over b"
+    )
+    threads: Integer(1) = Field(
+        THREADS_DEFAULT, description="torch threads of each variant's run (results depend on it)"
+    )
+
+    @classmethod
+    def _resolve(cls, parsed: Any, info: ValidationInfo, given: Any) -> Any:
+        if parsed.name is not None and not NAME_PATTERN.match(parsed.name):
+            raise ConfigError("name", f"letters, digits, '_', '.', '-' only, got {parsed.name!r}")
+        if not parsed.variants:
+            raise ConfigError("variants", "must name at least one variant")
+        if not parsed.budgets:
+            raise ConfigError("budgets", "must name at least one budget (quick, paper, ...)")
+        for name in (*parsed.variants, *parsed.budgets):
+            if not NAME_PATTERN.match(name):
+                raise ConfigError(name, "a name of letters, digits, '_', '.', '-' only")
+        for k, pair in enumerate(parsed.compare):
+            for j, name in enumerate(pair):
+                if name not in parsed.variants:
+                    where = f"compare[{k}][{j}]"
+                    raise ConfigError(where, unknown_message(name, parsed.variants, "variant"))
+        return parsed
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A budget: the seeds and the training episodes of every variant's run."""
+
+    name: str
+    seeds: tuple[int, ...]
+    episodes: int
+    evaluation: int | None
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A validated experiment: every variant a ``Scenario`` ready to run.
+
+    Attributes:
+        name: names the default output folder.
+        scenarios: variant name -> its scenario (the base with the variant's keys), in the
+            file's order.
+        settings: variant name -> the keys it changes, as given.
+        budgets: budget name -> ``Budget``.
+        compare: variant pairs (a, b) whose per-episode improvement is drawn.
+        threads: torch threads of each variant's run.
+        source: the file, if read from one.
+        base: the base scenario's file.
+    """
+
+    name: str
+    scenarios: dict[str, Scenario]
+    settings: dict[str, dict[str, Any]]
+    budgets: dict[str, Budget]
+    compare: tuple[tuple[str, str], ...]
+    threads: int
+    source: Path | None
+    base: Path
+
+    @property
+    def variants(self) -> list[str]:
+        return list(self.scenarios)
+
+    def budget(self, name: str) -> Budget:
+        """The budget called ``name``.
+
+        Raises:
+            ExperimentError: the file has no such budget (the message lists those it has).
+        """
+        if name not in self.budgets:
+            raise ExperimentError("budget", unknown_message(name, self.budgets, "budget"))
+        return self.budgets[name]
+
+    def focal(self, variant: str) -> str:
+        return self.scenarios[variant].focal
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read and validate an experiment file (and every variant's scenario).
+
+    Raises:
+        ExperimentError: the file, its base scenario or a variant is invalid; the message
+            gives the dotted path (a variant's scenario errors under ``variants.<name>.``).
+    """
+    path = Path(path)
+    data = read_yaml(path, "experiment", ExperimentError)
+    error = lambda field, problem: ExperimentError(field, problem, path)  # noqa: E731
+    parsed = validate(ExperimentFile, data, error=error)
+    base = (path.parent / parsed.scenario).resolve()
+    base_data = read_yaml(base, "scenario", ExperimentError)
+    scenarios = {}
+    for variant, settings in parsed.variants.items():
+        name = f"{parsed.name or path.stem}-{variant}"
+        try:
+            changed = set_keys(base_data, list(settings.items()), ScenarioError)
+            scenarios[variant] = Scenario.from_dict(
+                {**changed, "name": name}, base_dir=base.parent, name=name, source=base
+            )
+        except ScenarioError as err:
+            where = f"variants.{variant}" + (f".{err.field}" if err.field else "")
+            raise ExperimentError(where, err.problem, path) from None
+    budgets = {
+        name: Budget(name, tuple(b.seeds), b.episodes, b.evaluation)
+        for name, b in parsed.budgets.items()
+    }
+    return Experiment(
+        name=parsed.name or path.stem,
+        scenarios=scenarios,
+        settings={v: dict(s) for v, s in parsed.variants.items()},
+        budgets=budgets,
+        compare=tuple(parsed.compare),
+        threads=parsed.threads,
+        source=path,
+        base=base,
+    )

@@ -1,0 +1,369 @@
+"""Running an experiment: every variant trained on the budget's seeds, resumably, side by side.
+
+``run_experiment(experiment, budget, out)`` writes::
+
+    OUT/experiment.json   what is being run (variants' scenarios, budget): written first;
+                          a rerun with the same content resumes, another is refused
+    OUT/scenarios/<v>.yaml   each variant's resolved scenario, with the budget's episodes
+    OUT/runs/<v>/         each variant's run over seeds (``marketsim run --seeds``: one run
+                          folder per seed, learners batched as populations, its own report)
+    OUT/logs/<v>.log      what that run printed
+    OUT/results.csv       the focal platform's training days: one row per variant, seed, day
+    OUT/evaluation.csv    each seed's greedy evaluation against always-accept, per variant
+    OUT/report.md, *.png  the figures and the table of results (``experiment.report``)
+
+Each variant's run is ``marketsim run OUT/scenarios/<v>.yaml --seeds S --out OUT/runs/<v>``
+(or ``--resume`` once it has checkpoints), a subprocess of its own: a crash or a Ctrl-C costs
+at most the days since each run's last checkpoint, and rerunning the command continues every
+run from there (``marketsim run --resume``'s guarantee: the same bytes as an uninterrupted
+run). ``workers`` runs go at once on the local backend; on Ray each run is a task on the
+cluster's nodes, which must share the output folder's file system (one machine always does).
+A variant's results do not depend on the backend or the workers: each run is the same command.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from marketsim.files import LOCK_FILE, FolderInUse, folder_lock, write_text_atomic
+from marketsim.lab.checkpoints import list_checkpoints
+from marketsim.lab.configfile import differences
+from marketsim.lab.experiment.config import Budget, Experiment, ExperimentError
+from marketsim.lab.rundir import SEEDS_FILE, seed_dir
+from marketsim.lab.runs import evaluated_checkpoint
+from marketsim.lab.tournament.backends import import_ray
+
+EXPERIMENT_FILE = "experiment.json"
+VERSION = 1
+LOG_TAIL = 20  # lines of a failed run's log repeated in the error
+
+
+@dataclass(frozen=True)
+class VariantRun:
+    """One variant's run over seeds: the command that (re)starts it and where it writes."""
+
+    variant: str
+    scenario: Path
+    out: Path
+    log: Path
+    seeds: tuple[int, ...]
+    episodes: int
+    evaluates: bool
+    threads: int
+
+    def finished(self) -> bool:
+        """Whether the run is complete: every seed trained for ``episodes``, checkpointed,
+        evaluated (if it has learners and evaluation days) and reported."""
+        if not (self.out / "report.md").is_file():
+            return False
+        for s in self.seeds:
+            run = seed_dir(self.out, s)
+            held = list_checkpoints(run)
+            if not held or held[-1].episodes != self.episodes or not (run / "report.md").is_file():
+                return False
+            if self.evaluates and evaluated_checkpoint(run) != self.episodes:
+                return False
+        return True
+
+    def command(self) -> list[str]:
+        """``marketsim run`` to start the run, or to resume it once it has checkpoints."""
+        common = ["--threads", str(self.threads), "--no-progress"]
+        if resumable(self.out, self.seeds):
+            return [
+                sys.executable,
+                "-m",
+                "marketsim",
+                "run",
+                "--out",
+                str(self.out),
+                "--resume",
+            ] + common
+        seeds = ",".join(str(s) for s in self.seeds)
+        return [
+            sys.executable, "-m", "marketsim", "run", str(self.scenario),
+            "--seeds", seeds, "--out", str(self.out),
+        ] + common  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ExperimentOutcome:
+    """What ``run_experiment`` did: the folder, the variants it ran now, those it found done."""
+
+    out_dir: Path
+    ran: list[str]
+    done_before: list[str]
+    seconds: float
+
+
+def default_out_dir(experiment: Experiment, budget: str) -> Path:
+    return Path("runs") / "experiments" / experiment.name / budget
+
+
+def variant_runs(experiment: Experiment, budget: Budget, out: Path) -> list[VariantRun]:
+    runs = []
+    for v in experiment.variants:
+        scenario = _scenario_of(experiment, v, budget)
+        runs.append(
+            VariantRun(
+                variant=v,
+                scenario=out / "scenarios" / f"{v}.yaml",
+                out=out / "runs" / v,
+                log=out / "logs" / f"{v}.log",
+                seeds=budget.seeds,
+                episodes=budget.episodes,
+                evaluates=bool(scenario.learners) and scenario.evaluation.episodes > 0,
+                threads=experiment.threads,
+            )
+        )
+    return runs
+
+
+def resumable(run_out: Path, seeds: Sequence[int]) -> bool:
+    """Whether a variant's seeds folder exists and every seed has a checkpoint to go on from."""
+    if not (run_out / SEEDS_FILE).is_file():
+        return False
+    return all(list_checkpoints(seed_dir(run_out, s)) for s in seeds)
+
+
+def run_experiment(
+    experiment: Experiment,
+    budget: str,
+    out_dir: str | Path | None = None,
+    *,
+    backend: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    progress: bool = True,
+    report: bool = True,
+) -> ExperimentOutcome:
+    """Run (or continue) every variant of ``experiment`` on ``budget``, then write the
+    results and the report.
+
+    Raises:
+        ExperimentError: an unknown budget, an output folder holding another experiment, or a
+            variant's run that failed (the message ends with its log's last lines).
+        KeyboardInterrupt: on Ctrl-C, after every running variant checkpointed and stopped;
+            what finished is in the results; rerunning continues.
+    """
+    chosen = experiment.budget(budget)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(experiment, budget)
+    _check_empty_or_ours(out)
+    try:
+        with folder_lock(out):  # one process per experiment folder
+            return _run_locked(experiment, chosen, out, backend, workers, address, progress, report)
+    except FolderInUse as err:
+        raise ExperimentError("", str(err)) from None
+
+
+def _run_locked(
+    experiment: Experiment,
+    chosen: Budget,
+    out: Path,
+    backend: str,
+    workers: int,
+    address: str | None,
+    progress: bool,
+    report: bool,
+) -> ExperimentOutcome:
+    _claim(out, _description(experiment, chosen))
+    runs = variant_runs(experiment, chosen, out)
+    for run in runs:
+        run.scenario.parent.mkdir(exist_ok=True)
+        write_text_atomic(run.scenario, _scenario_text(experiment, run.variant, chosen))
+    todo = [r for r in runs if not r.finished()]
+    for run in todo:
+        if run.out.exists() and not resumable(run.out, run.seeds):
+            shutil.rmtree(run.out)  # started, but nothing to go on from
+    start = time.perf_counter()
+    say = print if progress else (lambda *a, **k: None)
+    try:
+        if todo:
+            play = _play_ray if backend == "ray" else _play_local
+            play(todo, workers=workers, address=address, say=say)
+    finally:
+        if report:
+            from marketsim.lab.experiment.report import write_report  # matplotlib: only to report
+
+            write_report(experiment, chosen, out)
+    done_before = [r.variant for r in runs if r not in todo]
+    return ExperimentOutcome(
+        out, [r.variant for r in todo], done_before, time.perf_counter() - start
+    )
+
+
+# --------------------------------------------------------------------------- the folder
+
+
+def _description(experiment: Experiment, budget: Budget) -> dict[str, Any]:
+    return {
+        "version": VERSION,
+        "experiment": experiment.name,
+        "budget": {
+            "name": budget.name,
+            "seeds": list(budget.seeds),
+            "episodes": budget.episodes,
+            "evaluation": budget.evaluation,
+        },  # fmt: skip
+        "threads": experiment.threads,
+        "variants": {v: experiment.settings[v] for v in experiment.variants},
+        "scenarios": {
+            v: _scenario_of(experiment, v, budget).to_dict() for v in experiment.variants
+        },
+    }
+
+
+def _claim(out: Path, description: dict[str, Any]) -> None:
+    """Write ``experiment.json``, or check that the folder holds this same experiment."""
+    path = out / EXPERIMENT_FILE
+    if path.is_file():
+        try:
+            held = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError:
+            raise ExperimentError("", f"{path}: not readable; use another --out") from None
+        changed = differences(held, json.loads(json.dumps(description)))
+        if changed:
+            where = ", ".join(key for key, _, _ in changed[:3])
+            raise ExperimentError(
+                "",
+                f"{out} holds another experiment or budget (differs at {where}); use another --out",
+            )
+        return
+    write_text_atomic(path, json.dumps(description, indent=1, sort_keys=True) + "\n")
+
+
+def _check_empty_or_ours(out: Path) -> None:
+    """Refuse a folder that holds something other than an experiment."""
+    if (out / EXPERIMENT_FILE).is_file() or not out.exists():
+        return
+    if not out.is_dir() or any(p.name != LOCK_FILE for p in out.iterdir()):
+        raise ExperimentError(
+            "", f"{out} exists and is not an experiment's folder; use another --out"
+        )
+
+
+def _scenario_of(experiment: Experiment, variant: str, budget: Budget) -> Any:
+    scenario = experiment.scenarios[variant]
+    training = scenario.training.model_copy(update={"episodes": budget.episodes})
+    update: dict[str, Any] = {"training": training}
+    if budget.evaluation is not None:
+        update["evaluation"] = scenario.evaluation.model_copy(
+            update={"episodes": budget.evaluation}
+        )
+    return scenario.model_copy(update=update)
+
+
+def _scenario_text(experiment: Experiment, variant: str, budget: Budget) -> str:
+    header = (
+        f"# Variant {variant!r} of experiment {experiment.name!r} ({budget.name} budget), "
+        f"from {experiment.source}: the base scenario {experiment.base} with "
+        f"{experiment.settings[variant] or 'no change'}.\n"
+    )
+    return header + _scenario_of(experiment, variant, budget).to_yaml()
+
+
+# --------------------------------------------------------------------------- backends
+
+
+def _play_local(
+    runs: list[VariantRun], *, workers: int, address: str | None, say: Callable[..., None]
+) -> None:
+    """At most ``workers`` variant runs at once, each a subprocess; Ctrl-C stops them all
+    after their checkpoint."""
+    pending = list(runs)
+    running: dict[str, tuple[VariantRun, subprocess.Popen]] = {}
+    failed: list[tuple[VariantRun, int]] = []
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                run = pending.pop(0)
+                running[run.variant] = (run, _start(run))
+                say(f"experiment: {run.variant}: started ({len(run.seeds)} seed(s))")
+            time.sleep(0.2)
+            for variant, (run, proc) in list(running.items()):
+                if proc.poll() is not None:
+                    del running[variant]
+                    if proc.returncode == 0:
+                        say(f"experiment: {variant}: done")
+                    else:
+                        failed.append((run, proc.returncode))
+    except KeyboardInterrupt:
+        for _, proc in running.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)  # each run checkpoints and stops
+        for _, proc in running.values():
+            proc.wait()
+        raise
+    _raise_failures(failed)
+
+
+def _start(run: VariantRun) -> subprocess.Popen:
+    run.log.parent.mkdir(parents=True, exist_ok=True)
+    log = open(run.log, "a", encoding="utf-8")  # noqa: SIM115 (the child holds it open)
+    log.write(f"$ {' '.join(run.command())}\n")
+    log.flush()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # A group of its own: a Ctrl-C at the terminal reaches the parent, which forwards it once.
+    proc = subprocess.Popen(
+        run.command(), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
+    )
+    log.close()
+    return proc
+
+
+def _raise_failures(failed: list[tuple[VariantRun, int]]) -> None:
+    if not failed:
+        return
+    if any(code == 130 for _, code in failed):
+        raise KeyboardInterrupt  # a run was stopped from outside: as a Ctrl-C
+    run, code = failed[0]
+    tail = run.log.read_text(encoding="utf-8").splitlines()[-LOG_TAIL:] if run.log.is_file() else []
+    last = next((line for line in reversed(tail) if line.strip()), "")
+    others = f" (and {len(failed) - 1} other variant(s))" if len(failed) > 1 else ""
+    raise ExperimentError(
+        "", f"variant {run.variant!r} failed (exit {code}){others}: {last.strip()} (log: {run.log})"
+    )
+
+
+def _play_ray(
+    runs: list[VariantRun], *, workers: int, address: str | None, say: Callable[..., None]
+) -> None:
+    """Each variant run a Ray task running the same command (the nodes share the folder)."""
+    ray = import_ray()
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=runs[0].threads)(_run_task)
+    futures = {remote.remote(run): run for run in runs}
+    failed = []
+    try:
+        for future in futures:
+            code = ray.get(future)
+            run = futures[future]
+            if code == 0:
+                say(f"experiment: {run.variant}: done")
+            else:
+                failed.append((run, code))
+    except KeyboardInterrupt:
+        for future in futures:
+            ray.cancel(future)  # KeyboardInterrupt in each task: its run checkpoints and stops
+        raise
+    _raise_failures(failed)
+
+
+def _run_task(run: VariantRun) -> int:
+    """A Ray task: one variant run, to the end (or to its checkpoint on cancellation)."""
+    proc = _start(run)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.send_signal(signal.SIGINT)
+        return proc.wait()
