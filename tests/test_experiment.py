@@ -16,6 +16,7 @@ import yaml
 from marketsim.lab.experiment import ExperimentError, load_experiment, run_experiment
 from marketsim.lab.experiment.report import RESULT_COLUMNS, read_results
 
+ROOT = Path(__file__).parents[1]
 HAS_RAY = importlib.util.find_spec("ray") is not None
 LEARNER = {"batch_size": 8, "learning_starts": 8, "hidden_channels": 4, "buffer_size": 400}
 EPISODES = 3
@@ -186,3 +187,14 @@ def test_ray_gives_the_results_of_the_local_backend(uninterrupted: Path, tmp_pat
     assert (tmp_path / "ray" / "results.csv").read_bytes() == (
         uninterrupted / "results.csv"
     ).read_bytes()
+
+
+@pytest.mark.parametrize(
+    "path", sorted((ROOT / "experiments").glob("*.yaml")), ids=lambda p: p.stem
+)
+def test_every_shipped_experiment_loads_with_a_quick_and_a_paper_budget(path: Path):
+    experiment = load_experiment(path)
+    assert {"quick", "paper"} <= set(experiment.budgets)
+    quick, paper = experiment.budget("quick"), experiment.budget("paper")
+    assert quick.episodes <= paper.episodes and len(quick.seeds) <= len(paper.seeds)
+    assert all(s.learners for s in experiment.scenarios.values())

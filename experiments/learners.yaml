@@ -1,0 +1,19 @@
+# Beyond the paper: several platforms learning at once. Platform 1 learns with pi-DDPG alone,
+# beside platform 2 learning too, and with all five learning; its gain over always-accept on the
+# same days in each case (each learning platform's own gains are in the variants' run reports,
+# section "Several learners at once").
+#
+#   marketsim experiment experiments/learners.yaml --budget quick
+
+name: learners
+scenario: ../scenarios/five_platforms.yaml    # the shipped learner on platform 1
+variants:
+  alone: {}
+  two_learn:
+    platforms.platform_2: {agent: pi_ddpg, learn: true, params: {gamma: 0.5, noise_decay_episodes: 100, per_beta_steps: 9600}}
+  five_learn:
+    platforms.default: {agent: pi_ddpg, learn: true, params: {gamma: 0.5, noise_decay_episodes: 100, per_beta_steps: 9600}}
+budgets:
+  quick: {seeds: 0-2, episodes: 15, evaluation: 3}
+  paper: {seeds: 0-4, episodes: 100}
+compare: [[alone, two_learn], [alone, five_learn]]
