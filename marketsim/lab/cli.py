@@ -25,7 +25,6 @@ must name a new or empty folder, or one without a run's files.
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +41,7 @@ from marketsim.lab.cliargs import (
     count,
     fail,
     positive,
+    quote,
 )
 from marketsim.lab.configfile import parse_seeds
 from marketsim.lab.evaluation import EvaluationError, evaluate_run
@@ -209,7 +209,7 @@ def _run(args: argparse.Namespace) -> int:
             check = check_seeds_dir if args.seeds is not None else check_run_dir
             check(args.out)
         except RunDirError as err:
-            fail(f"{err} (to continue it: marketsim run --out {_quote(args.out)} --resume)")
+            fail(f"{err} (to continue it: marketsim run --out {quote(args.out)} --resume)")
     try:
         scenario = load_scenario(args.scenario, args.settings)
     except ScenarioError as err:
@@ -358,7 +358,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _interrupted(stop: RunInterrupted) -> int:
     """The one line after SIGINT / SIGTERM: what was kept and how to go on."""
     run_dir, done, checkpoint = stop.run_dir, stop.episodes_done, stop.checkpoint
-    command = f"marketsim run --out {_quote(run_dir)} --resume"
+    command = f"marketsim run --out {quote(run_dir)} --resume"
     if stop.during == "evaluation":
         message = (
             f"interrupted during the evaluation, after {done} finished and checkpointed "
@@ -377,10 +377,6 @@ def _interrupted(stop: RunInterrupted) -> int:
         )
     print(f"marketsim: {message}", file=sys.stderr)
     return EXIT_INTERRUPTED
-
-
-def _quote(path: Path | str) -> str:
-    return shlex.quote(str(path))
 
 
 if __name__ == "__main__":

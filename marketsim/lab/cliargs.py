@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 import warnings
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from agents.checkpoint import TRUST_VARIABLE
@@ -97,3 +99,8 @@ def apply_trust_flag(args: argparse.Namespace) -> None:
             original(message, category, filename, lineno, file, line)
 
     warnings.showwarning = show
+
+
+def quote(path: Path | str) -> str:
+    """A path as a shell word, for the commands the messages suggest."""
+    return shlex.quote(str(path))

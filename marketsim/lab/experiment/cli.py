@@ -15,12 +15,11 @@ line naming its log); 130 interrupted (every run checkpointed; rerun to continue
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from marketsim.lab.cliargs import EXIT_INTERRUPTED, EXIT_OK, positive, run_verb
+from marketsim.lab.cliargs import EXIT_INTERRUPTED, EXIT_OK, positive, quote, run_verb
 from marketsim.lab.experiment.config import ExperimentError, load_experiment
 from marketsim.lab.experiment.run import EXPERIMENT_FILE, default_out_dir, run_experiment
 from marketsim.lab.tournament.backends import available_cores, import_ray
@@ -108,7 +107,7 @@ def run_cli(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         command = (
-            f"marketsim experiment {_quote(args.file)} --budget {budget.name} --out {_quote(out)}"
+            f"marketsim experiment {quote(args.file)} --budget {budget.name} --out {quote(out)}"
         )
         print(
             f"marketsim: interrupted: every running variant checkpointed; the report shows what "
@@ -125,7 +124,3 @@ def run_cli(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m marketsim.lab.experiment.cli FILE ...``: the verb on its own."""
     return run_verb("experiment", add_cli, (ExperimentError,), argv)
-
-
-def _quote(path: Path | str) -> str:
-    return shlex.quote(str(path))

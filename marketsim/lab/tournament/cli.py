@@ -26,7 +26,6 @@ one line); 130 interrupted (finished matches are kept; rerun to continue).
 from __future__ import annotations
 
 import argparse
-import shlex
 import signal
 import sys
 import threading
@@ -34,7 +33,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from marketsim.lab.cliargs import EXIT_INTERRUPTED, EXIT_OK, add_trust_flag, positive, run_verb
+from marketsim.lab.cliargs import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    add_trust_flag,
+    positive,
+    quote,
+    run_verb,
+)
 from marketsim.lab.tournament.backends import available_cores, import_ray
 from marketsim.lab.tournament.config import TournamentError, load_tournament
 from marketsim.lab.tournament.play import default_out_dir, read_records, run_tournament
@@ -126,7 +132,7 @@ def run_cli(args: argparse.Namespace) -> int:
             )
     except KeyboardInterrupt:
         done = len(read_records(out, tournament)) if out.is_dir() else 0
-        command = f"marketsim tournament {_quote(args.file)} --out {_quote(out)}"
+        command = f"marketsim tournament {quote(args.file)} --out {quote(out)}"
         print(
             f"marketsim: interrupted: {done} of {len(tournament.matches())} matches recorded in "
             f"{out}; continue with: {command}",
@@ -169,7 +175,3 @@ class _SigtermAsInterrupt:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m marketsim.lab.tournament FILE ...``: the verb on its own."""
     return run_verb("tournament", add_cli, (TournamentError,), argv)
-
-
-def _quote(path: Path | str) -> str:
-    return shlex.quote(str(path))
