@@ -66,6 +66,8 @@ def marketsim(*args: str | Path, cwd: Path) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # A child of a non-interactive shell may inherit SIGINT ignored; restore the default.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
 
 
@@ -108,8 +110,9 @@ def test_an_experiment_trains_every_variant_on_every_seed_and_reports(uninterrup
     assert (uninterrupted / "runs" / "ddpg" / "seed-1" / "evaluation.csv").is_file()
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_stops_every_run_at_its_checkpoint_and_the_rerun_ends_the_same(
-    uninterrupted: Path, tmp_path: Path
+    uninterrupted: Path, tmp_path: Path, sig: signal.Signals
 ):
     path = write_experiment(tmp_path)
     out = tmp_path / "out"
@@ -118,7 +121,8 @@ def test_ctrl_c_stops_every_run_at_its_checkpoint_and_the_rerun_ends_the_same(
     deadline = time.time() + 300
     while not first.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    assert first.exists(), "the first checkpoint never appeared"
+    proc.send_signal(sig)  # to the experiment only: it stops its runs
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
     assert "continue with: marketsim experiment" in err

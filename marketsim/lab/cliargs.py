@@ -9,10 +9,13 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import FrameType
 from typing import Any, NoReturn
 
 from agents.checkpoint import TRUST_VARIABLE
@@ -104,3 +107,22 @@ def apply_trust_flag(args: argparse.Namespace) -> None:
 def quote(path: Path | str) -> str:
     """A path as a shell word, for the commands the messages suggest."""
     return shlex.quote(str(path))
+
+
+class SigtermAsInterrupt:
+    """SIGTERM raises KeyboardInterrupt in the main thread while the block runs, so a verb that
+    runs workers (a pool, subprocesses) stops them as on Ctrl-C instead of orphaning them."""
+
+    def __enter__(self) -> SigtermAsInterrupt:
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGTERM, self._raise)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+
+    @staticmethod
+    def _raise(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt

@@ -19,7 +19,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from marketsim.lab.cliargs import EXIT_INTERRUPTED, EXIT_OK, positive, quote, run_verb
+from marketsim.lab.cliargs import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    SigtermAsInterrupt,
+    positive,
+    quote,
+    run_verb,
+)
 from marketsim.lab.experiment.config import ExperimentError, load_experiment
 from marketsim.lab.experiment.run import EXPERIMENT_FILE, default_out_dir, run_experiment
 from marketsim.lab.tournament.backends import available_cores, import_ray
@@ -96,15 +103,16 @@ def run_cli(args: argparse.Namespace) -> int:
         raise ExperimentError("", f"--resume: {out} holds no experiment to continue")
     workers = args.workers or max(1, available_cores() // experiment.threads)
     try:
-        outcome = run_experiment(
-            experiment,
-            budget.name,
-            out,
-            backend=args.backend,
-            workers=workers,
-            address=args.address,
-            progress=not args.no_progress,
-        )
+        with SigtermAsInterrupt():
+            outcome = run_experiment(
+                experiment,
+                budget.name,
+                out,
+                backend=args.backend,
+                workers=workers,
+                address=args.address,
+                progress=not args.no_progress,
+            )
     except KeyboardInterrupt:
         command = (
             f"marketsim experiment {quote(args.file)} --budget {budget.name} --out {quote(out)}"

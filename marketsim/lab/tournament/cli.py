@@ -26,16 +26,14 @@ one line); 130 interrupted (finished matches are kept; rerun to continue).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 
 from marketsim.lab.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
+    SigtermAsInterrupt,
     add_trust_flag,
     positive,
     quote,
@@ -121,7 +119,7 @@ def run_cli(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     try:
-        with _SigtermAsInterrupt():
+        with SigtermAsInterrupt():
             outcome = run_tournament(
                 tournament,
                 out,
@@ -152,24 +150,6 @@ def run_cli(args: argparse.Namespace) -> int:
         )
         return EXIT_FAILED_MATCHES
     return EXIT_OK
-
-
-class _SigtermAsInterrupt:
-    """SIGTERM raises KeyboardInterrupt in the main thread, so the pool is stopped cleanly."""
-
-    def __enter__(self) -> _SigtermAsInterrupt:
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
-
-    @staticmethod
-    def _raise(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
 
 
 def main(argv: Sequence[str] | None = None) -> int:
