@@ -8,6 +8,7 @@ is what is executed and stored. Learning is DDPG's, unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import torch
@@ -69,6 +70,29 @@ class PiDDPG(DDPG):
             bound=self.params["refine_bound"],
         )
         return {"action": result.action, "q_actor": result.q_before, "q_refined": result.q_after}
+
+    def refinement_at(self, steps: Sequence[int]) -> list[tuple[float, float]]:
+        """At the current history (that of the last ``act``), Q of the actor's action and of
+        the action refined with K steps, for each K of ``steps``: the same critic, state and
+        actor's action for every K, in reward units. ``marketsim.lab.refiner_gains`` records
+        these per decision at kept checkpoints (the paper's Q-gain boxplots, section 6.3)."""
+        history = torch.from_numpy(self._history[None])
+        scale = self.params["reward_scale"]
+        out = []
+        with torch.no_grad():
+            encoding = self.critic.encode(history)
+            action = self._actor_action(history, encoding)
+            head = self.critic.action_head(encoding)
+            for k in steps:
+                result = refine(
+                    head,
+                    action,
+                    steps=k,
+                    lr=self.params["refine_lr"],
+                    bound=self.params["refine_bound"],
+                )
+                out.append((float(result.q_before[0]) / scale, float(result.q_after[0]) / scale))
+        return out
 
     def end_episode(self) -> dict[str, float]:
         """DDPG's statistics plus ``q_refined``, the mean Q of the refined actions at the same

@@ -281,21 +281,21 @@ def Mapping() -> Any:  # noqa: N802
     return rule_type(Rule("mapping", "", check), dict[str, Any], False)
 
 
-def Integers(minimum: int | None = None) -> Any:  # noqa: N802
-    """A non-empty list of integers, each ``>= minimum`` where given."""
+def Integers(minimum: int | None = None, *, empty: bool = False) -> Any:  # noqa: N802
+    """A list of integers, each ``>= minimum`` where given; non-empty unless ``empty``."""
+    what = "list of integers" if empty else "non-empty list of integers"
 
     def check(value: Any) -> list[int]:
-        if isinstance(value, str | bytes) or not isinstance(value, Sequence) or not value:
-            raise ConfigError(
-                "", f"must be a non-empty list of integers{_at_least(minimum)}, got {value!r}"
-            )
+        listed = not isinstance(value, str | bytes) and isinstance(value, Sequence)
+        if not listed or not (value or empty):
+            raise ConfigError("", f"must be a {what}{_at_least(minimum)}, got {value!r}")
         out = []
         for item in value:
             try:
                 out.append(check_integer(item, minimum))
             except ConfigError:
                 raise ConfigError(
-                    "", f"must be a non-empty list of integers{_at_least(minimum)}, got {value!r}"
+                    "", f"must be a {what}{_at_least(minimum)}, got {value!r}"
                 ) from None
         return out
 

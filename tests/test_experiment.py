@@ -9,12 +9,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import yaml
 
+from marketsim.lab.checkpoints import list_checkpoints
 from marketsim.lab.experiment import ExperimentError, load_experiment, run_experiment
-from marketsim.lab.experiment.report import RESULT_COLUMNS, read_results
+from marketsim.lab.experiment.report import RESULT_COLUMNS, read_refiner_gain, read_results
 
 ROOT = Path(__file__).parents[1]
 HAS_RAY = importlib.util.find_spec("ray") is not None
@@ -146,6 +148,14 @@ def test_ctrl_c_stops_every_run_at_its_checkpoint_and_the_rerun_ends_the_same(
         ({"budgets": {"quick": {"seeds": [0], "episodes": 0}}}, ["budgets.quick.episodes", ">= 1"]),
         ({"scenario": "missing.yaml"}, ["scenario file not found"]),
         ({"variant": {}}, ["unknown key 'variant'", "did you mean 'variants'"]),
+        ({"refiner_gain": {"variant": "dpdg", "checkpoints": [1]}},
+         ["refiner_gain.variant", "did you mean 'ddpg'"]),
+        ({"refiner_gain": {"variant": "pi", "checkpoints": [0]}},
+         ["refiner_gain.checkpoints", ">= 1"]),
+        ({"refiner_gain": {"variant": "ddpg", "checkpoints": [1]}},
+         ["refiner_gain.variant", "does not play pi_ddpg"]),
+        ({"refiner_gain": {"variant": "pi", "checkpoints": [1], "seed": 7}},
+         ["refiner_gain.seed", "not among budget 'quick'"]),
     ],
 )  # fmt: skip
 def test_a_bad_experiment_file_is_one_line_naming_the_field(
@@ -176,6 +186,41 @@ def test_a_folder_holding_another_experiment_is_refused(uninterrupted: Path, tmp
     path = write_experiment(tmp_path, budgets={"quick": {"seeds": [0], "episodes": 1}})
     with pytest.raises(ExperimentError, match="holds another experiment or budget"):
         run_experiment(load_experiment(path), "quick", uninterrupted, progress=False)
+
+
+def test_the_refiner_gain_scores_every_k_on_the_same_kept_checkpoints(tmp_path: Path):
+    steps = [0, 1, 3]
+    path = write_experiment(
+        tmp_path,
+        variants={"pi": {"training.checkpoint_every": 0}},  # only the kept ones and the end
+        compare=[],
+        budgets={"quick": {"seeds": [1], "episodes": EPISODES, "evaluation": 0}},
+        refiner_gain={"variant": "pi", "checkpoints": [1, 2, 9], "steps": steps, "days": 2},
+    )
+    out = tmp_path / "out"
+    run_experiment(load_experiment(path), "quick", out, progress=False)
+    held = [c.episodes for c in list_checkpoints(out / "runs" / "pi" / "seed-1")]
+    assert held == [1, 2, EPISODES]  # 1 kept beside the newest two; 9 is past the budget
+
+    gains = read_refiner_gain(out)
+    horizon = 8
+    assert len(gains) == 2 * len(steps) * 2 * horizon  # checkpoints x K x days x decisions
+    assert set(gains["episode"]) == {1, 2} and set(gains["steps"]) == set(steps)
+    # Every K meets the same states and actor's actions: one q_actor per decision.
+    per_decision = gains.groupby(["episode", "day", "interval"])["q_actor"].nunique()
+    assert (per_decision == 1).all()
+    still = gains[gains["steps"] == 0]
+    assert (still["q_refined"] == still["q_actor"]).all() and (still["gain"] == 0).all()
+    gain = (gains["q_refined"] - gains["q_actor"]) / gains["q_actor"].abs()
+    assert np.allclose(gains["gain"], gain)
+    by_k = gains.groupby("steps")["gain"].median()
+    assert 0 < by_k[1] < by_k[3]  # gradient ascent on the critic: more steps, more Q
+    assert (out / "refiner_steps.png").is_file()
+    assert "![Refiner's gain by K](refiner_steps.png)" in (out / "report.md").read_text()
+    # A rerun keeps the table (its checkpoints have not changed) and reports the same.
+    before = (out / "refiner_gain.csv").read_bytes()
+    run_experiment(load_experiment(path), "quick", out, progress=False)
+    assert (out / "refiner_gain.csv").read_bytes() == before
 
 
 @pytest.mark.slow

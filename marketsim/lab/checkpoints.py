@@ -1,4 +1,5 @@
-"""Checkpoints of a run folder: written atomically, found by episode, the last two kept.
+"""Checkpoints of a run folder: written atomically, found by episode, the last two kept
+(and those of the episodes a scenario names).
 
 A checkpoint after E finished episodes is the folder ``RUN_DIR/checkpoints/ep-<E:06d>/``::
 
@@ -14,8 +15,9 @@ folder are fsynced; the folder is renamed to ``ep-<E>/`` (atomic on POSIX) and t
 fsynced. A crash at any point leaves either the previous checkpoints untouched beside a
 ``.tmp-*`` folder, or the new one complete. ``newest_checkpoint`` takes the highest ``ep-*``
 folder whose ``runner.json`` parses, so even a half-copied folder (no ``runner.json``) is never
-picked. After a successful write, older complete checkpoints beyond the last two, incomplete
-folders and leftover ``.tmp-*`` folders are removed.
+picked. After a successful write, older complete checkpoints beyond the last two (except those
+of the episode counts a scenario keeps, ``training.keep_checkpoints``), incomplete folders and
+leftover ``.tmp-*`` folders are removed.
 
 Integrity (``intact``, ``newest_intact_checkpoint``): a complete checkpoint can still be
 damaged afterwards (a full disk, a bad copy). Before a checkpoint is used, every file it lists
@@ -31,7 +33,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -123,11 +125,18 @@ def newest_intact_checkpoint(
     return None
 
 
+def due(episodes: int, every: int, kept: Collection[int] = ()) -> bool:
+    """Whether a checkpoint is due after ``episodes`` finished episodes: every ``every``
+    episodes (0: never on a schedule), and at each episode count in ``kept``."""
+    return bool(every and episodes % every == 0) or episodes in kept
+
+
 def write_checkpoint(
     run_dir: str | Path,
     episodes: int,
     fill: Callable[[Path], None],
     state: Mapping[str, Any],
+    kept: Collection[int] = (),
 ) -> Checkpoint:
     """Write the checkpoint after ``episodes`` episodes, atomically, and prune old ones.
 
@@ -136,6 +145,8 @@ def write_checkpoint(
         episodes: episodes finished; names the folder and is stored as ``episodes_done``.
         fill: writes the checkpoint's files into the (temporary) folder it is given.
         state: the runner's state, JSON-ready; ``runner.json`` is written after ``fill``.
+        kept: episode counts whose checkpoints the pruning keeps beside the newest two
+            (``training.keep_checkpoints``).
 
     Returns:
         The new checkpoint.
@@ -150,20 +161,27 @@ def write_checkpoint(
 
     # A checkpoint of the same episode (a rerun after resume) is replaced.
     write_folder_atomic(final, fill_all, durable=True)
-    prune(run_dir)
+    prune(run_dir, kept=kept)
     return Checkpoint(final, episodes, full_state)
 
 
-def prune(run_dir: str | Path, keep: int = KEEP, *, newer_than: int | None = None) -> None:
-    """Remove all but the ``keep`` newest complete checkpoints, and every other entry of
-    ``checkpoints/`` that looks like ours (incomplete ``ep-*`` folders, ``.tmp-*`` and
-    ``.old-*`` leftovers of a crash).
+def prune(
+    run_dir: str | Path,
+    keep: int = KEEP,
+    *,
+    newer_than: int | None = None,
+    kept: Collection[int] = (),
+) -> None:
+    """Remove all but the ``keep`` newest complete checkpoints and those of the episode
+    counts in ``kept``, and every other entry of ``checkpoints/`` that looks like ours
+    (incomplete ``ep-*`` folders, ``.tmp-*`` and ``.old-*`` leftovers of a crash).
 
     Args:
         run_dir: the run folder.
         keep: complete checkpoints to keep.
         newer_than: also remove complete checkpoints with more episodes than this (a resume
             from an older one makes them stale).
+        kept: episode counts whose complete checkpoints are kept however old.
     """
     folder = checkpoint_dir(run_dir)
     if not folder.is_dir():
@@ -171,10 +189,11 @@ def prune(run_dir: str | Path, keep: int = KEEP, *, newer_than: int | None = Non
     complete = list_checkpoints(run_dir)
     if newer_than is not None:
         complete = [c for c in complete if c.episodes <= newer_than]
-    kept = {c.path.name for c in complete[-keep:]} if keep > 0 else set()
+    names = {c.path.name for c in complete[-keep:]} if keep > 0 else set()
+    names |= {c.path.name for c in complete if c.episodes in kept}
     for path in folder.iterdir():
         ours = _NAME.match(path.name) or re.match(r"^ep-\d{6,}\.(tmp|old)-\d+$", path.name)
-        if ours and path.name not in kept:
+        if ours and path.name not in names:
             if path.is_dir():
                 shutil.rmtree(path, ignore_errors=True)
             else:

@@ -7,6 +7,7 @@ for these.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import agents
@@ -46,9 +47,15 @@ def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | N
 
 
 def play_greedy_day(
-    env: Any, players: dict[str, Any], env_seed: int, focal: str
+    env: Any,
+    players: dict[str, Any],
+    env_seed: int,
+    focal: str,
+    after_act: Callable[[], Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """One day with every agent greedy (no exploration, no learning).
+    """One day with every agent greedy (no exploration, no learning). ``after_act``, if
+    given, is called at each interval once every agent has acted, before the step (an agent's
+    current history is then that of its action: ``marketsim.lab.refiner_gains``).
 
     Returns:
         Per platform, in the env's order, the day's figures (``DayLog.day_rows``).
@@ -60,6 +67,8 @@ def play_greedy_day(
     while env.agents:
         live = list(env.agents)
         actions = {p: players[p].act(obs[p], explore=False) for p in live}
+        if after_act is not None:
+            after_act()
         obs, rewards, _, _, infos = env.step(actions)
         log.add_step(actions, rewards, infos)
     return log.day_rows()

@@ -28,7 +28,8 @@ Learning platforms (``learn: true``) explore and learn: ``act(obs, explore=True)
 - ``evaluation.csv``: the greedy evaluation at the end (``marketsim.lab.evaluation``).
 
 Checkpoints (``marketsim.lab.checkpoints``, ``docs/training.md``): every ``checkpoint_every``
-episodes, at the end, and on SIGINT or SIGTERM (after the episode in flight), every platform's
+episodes, after each episode count of ``training.keep_checkpoints`` (kept for good), at the
+end, and on SIGINT or SIGTERM (after the episode in flight), every platform's
 agent (its own ``save``) and the runner's state go to ``checkpoints/ep-<E>/``. ``resume_run``
 restores the newest complete one, cuts ``metrics.csv``, ``traces.npz`` and the action logs
 back to it and plays on; env seeds derive from (seed, episode), so the continuation equals an
@@ -61,6 +62,7 @@ from tqdm import tqdm
 import agents
 from marketsim.lab.checkpoints import (
     Checkpoint,
+    due,
     prune,
     write_checkpoint,
 )
@@ -195,6 +197,7 @@ class Runner:
         if isinstance(every, bool) or not isinstance(every, int) or every < 0:
             raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
         self.checkpoint_every = every
+        self.kept_checkpoints = frozenset(scenario.training.keep_checkpoints)
         self.handle_signals = handle_signals
         self.episodes_done = 0
         self.last_checkpoint: int | None = None  # episodes of the newest checkpoint written
@@ -287,7 +290,7 @@ class Runner:
             self.run_dir / ACTIONS_DIR, self.learners, (int(self.env.horizon), self._n_cells())
         )
         self.actions.truncate(episodes)
-        prune(self.run_dir, newer_than=episodes)
+        prune(self.run_dir, newer_than=episodes, kept=self.kept_checkpoints)
         self.episodes_done = episodes
         self.last_checkpoint = episodes
 
@@ -474,9 +477,16 @@ class Runner:
             },
             "written": datetime.now().isoformat(timespec="seconds"),
         }
-        saved = write_checkpoint(self.run_dir, self.episodes_done, fill, state)
+        saved = write_checkpoint(
+            self.run_dir, self.episodes_done, fill, state, kept=self.kept_checkpoints
+        )
         self.last_checkpoint = saved.episodes
         return saved
+
+    def checkpoint_due(self) -> bool:
+        """Whether the schedule asks for a checkpoint after the episodes done
+        (``checkpoint_every``, ``training.keep_checkpoints``)."""
+        return due(self.episodes_done, self.checkpoint_every, self.kept_checkpoints)
 
     # --- the loop ---------------------------------------------------------------------------
 
@@ -517,8 +527,7 @@ class Runner:
                         refresh=False,
                     )
                     bar.update()
-                    every = self.checkpoint_every
-                    if stop.requested or (every and self.episodes_done % every == 0):
+                    if stop.requested or self.checkpoint_due():
                         self.checkpoint()
                     if stop.requested:
                         raise RunInterrupted(self.run_dir, self.episodes_done, self.last_checkpoint)

@@ -51,6 +51,7 @@ from marketsim.schema import (
     ConfigError,
     Flag,
     Integer,
+    Integers,
     Mapping,
     Number,
     Text,
@@ -235,6 +236,13 @@ class TrainingConfig(Config):
         description="episodes between checkpoints (`checkpoints/ep-<E>/`, every platform's agent "
         "and the runner's state); 0 = only after the last episode and on SIGINT / SIGTERM. "
         "`--checkpoint-every N` overrides it. See `docs/training.md`",
+    )
+    keep_checkpoints: Integers(1, empty=True) = Field(
+        default_factory=list,
+        description="episodes whose checkpoints are also written and kept beside the newest "
+        "two, e.g. `[10, 20, 50]` for the refiner's gain at those points of training "
+        "(`marketsim experiment`'s `refiner_gain`)",
+        json_schema_extra={"shown": "`[]`"},
     )
 
 

@@ -232,14 +232,13 @@ class SeedRuns:
             dynamic_ncols=True,
         )
         stop = StopRequests(True, notice=lambda m: tqdm.write(m, file=sys.stderr))
-        every = self.runners[0].checkpoint_every
         try:
             with stop:
                 for episode in range(start, start + episodes):
                     revenue = statistics.fmean(self.play_episode(episode))
                     bar.set_postfix_str(f"{focal} revenue {revenue:.1f} (mean over seeds)")
                     bar.update()
-                    if stop.requested or (every and self.episodes_done % every == 0):
+                    if stop.requested or self.runners[0].checkpoint_due():
                         self.checkpoint()
                     if stop.requested:
                         raise RunInterrupted(self.out_dir, self.episodes_done, self.last_checkpoint)

@@ -18,6 +18,11 @@ The schema (``docs/reproduction.md``)::
       paper: {seeds: 0-9, episodes: 1000}
     compare: [[lr_1e-4, lr_1e-3]]      # pairs whose per-episode improvement is drawn
     threads: 1                         # torch threads of each variant's run
+    refiner_gain:                      # optional: pi-DDPG's Q gain per decision by K
+      variant: lr_1e-4                 # whose run (its first seed, or `seed:`) is scored
+      checkpoints: [10, 20, 50]        # the training episodes whose checkpoints are kept
+      steps: [5, 10, 20]               # K, all scored on the same critic and states
+      days: 1                          # fresh days per checkpoint
 
 Every variant is trained on the budget's seeds as one ``marketsim run --seeds`` run (its
 learners batched as populations), so variant ``a`` and ``b`` meet the same days on each seed.
@@ -38,6 +43,7 @@ from marketsim.schema import (
     Config,
     ConfigError,
     Integer,
+    Integers,
     Mapping,
     Rule,
     Text,
@@ -105,6 +111,27 @@ class BudgetConfig(Config):
     )
 
 
+class RefinerGainConfig(Config):
+    """The refiner's Q gain per decision at points of one run's training (``refiner_gain``)."""
+
+    variant: Text() = Field(description="the variant whose pi-DDPG is scored")
+    checkpoints: Integers(1) = Field(
+        description="training episodes after which the run's checkpoint is kept and scored "
+        "(those past the budget's episodes are left out)"
+    )
+    steps: Integers(0) = Field(
+        default_factory=lambda: [5, 10, 20],
+        description="the refinement steps K scored at each checkpoint, on the same states",
+        json_schema_extra={"shown": "`[5, 10, 20]`"},
+    )
+    days: Integer(1) = Field(1, description="fresh days played per checkpoint (96 decisions each)")
+    seed: Integer(0, optional=True) = Field(
+        None,
+        description="the seed whose run is scored",
+        json_schema_extra={"shown": "the budget's first seed"},
+    )
+
+
 class ExperimentFile(Config):
     """An experiment file's keys (the schema above); ``Experiment`` is what it resolves to."""
 
@@ -124,6 +151,9 @@ class ExperimentFile(Config):
     threads: Integer(1) = Field(
         THREADS_DEFAULT, description="torch threads of each variant's run (results depend on it)"
     )
+    refiner_gain: RefinerGainConfig | None = Field(
+        None, description="the refiner's Q gain per decision at kept checkpoints (boxplots by K)"
+    )
 
     @classmethod
     def _resolve(cls, parsed: Any, info: ValidationInfo, given: Any) -> Any:
@@ -141,6 +171,10 @@ class ExperimentFile(Config):
                 if name not in parsed.variants:
                     where = f"compare[{k}][{j}]"
                     raise ConfigError(where, unknown_message(name, parsed.variants, "variant"))
+        gain = parsed.refiner_gain
+        if gain is not None and gain.variant not in parsed.variants:
+            message = unknown_message(gain.variant, parsed.variants, "variant")
+            raise ConfigError("refiner_gain.variant", message)
         return parsed
 
 
@@ -152,6 +186,24 @@ class Budget:
     seeds: tuple[int, ...]
     episodes: int
     evaluation: int | None
+
+
+@dataclass(frozen=True)
+class RefinerGain:
+    """Where and how the refiner's gain is scored (``RefinerGainConfig``, validated)."""
+
+    variant: str
+    checkpoints: tuple[int, ...]
+    steps: tuple[int, ...]
+    days: int
+    seed: int | None
+
+    def seed_of(self, budget: Budget) -> int:
+        return budget.seeds[0] if self.seed is None else self.seed
+
+    def checkpoints_of(self, budget: Budget) -> tuple[int, ...]:
+        """The listed checkpoints a budget's training reaches."""
+        return tuple(e for e in self.checkpoints if e <= budget.episodes)
 
 
 @dataclass(frozen=True)
@@ -168,6 +220,7 @@ class Experiment:
         threads: torch threads of each variant's run.
         source: the file, if read from one.
         base: the base scenario's file.
+        refiner_gain: the refiner's gain to score at kept checkpoints, or None.
     """
 
     name: str
@@ -178,6 +231,7 @@ class Experiment:
     threads: int
     source: Path | None
     base: Path
+    refiner_gain: RefinerGain | None = None
 
     @property
     def variants(self) -> list[str]:
@@ -225,6 +279,15 @@ def load_experiment(path: str | Path) -> Experiment:
         name: Budget(name, tuple(b.seeds), b.episodes, b.evaluation)
         for name, b in parsed.budgets.items()
     }
+    gain = parsed.refiner_gain
+    if gain is not None:
+        for name, b in budgets.items():
+            if gain.seed is not None and gain.seed not in b.seeds:
+                problem = f"seed {gain.seed} is not among budget {name!r}'s seeds {list(b.seeds)}"
+                raise ExperimentError("refiner_gain.seed", problem, path)
+        if scenarios[gain.variant].platforms[scenarios[gain.variant].focal].agent != "pi_ddpg":
+            problem = f"variant {gain.variant!r}'s focal platform does not play pi_ddpg"
+            raise ExperimentError("refiner_gain.variant", problem, path)
     return Experiment(
         name=parsed.name or path.stem,
         scenarios=scenarios,
@@ -234,4 +297,9 @@ def load_experiment(path: str | Path) -> Experiment:
         threads=parsed.threads,
         source=path,
         base=base,
+        refiner_gain=None
+        if gain is None
+        else RefinerGain(
+            gain.variant, tuple(gain.checkpoints), tuple(gain.steps), gain.days, gain.seed
+        ),
     )

@@ -18,7 +18,10 @@ skipped: every statistic is over the values present.
 Each ``*_figure`` writes the PNG of a ``draw_*`` that returns the ``Figure`` (the tests check
 the figures without rendering them).
 
-Length (about 550 lines): six figures, each a ``draw_*`` and its ``*_figure``, over the
+``refiner_steps_figure`` draws the other table, ``refiner_gain.csv`` (``marketsim.lab.
+refiner_gains``): the refiner's gain per decision as boxplots, by checkpoint and K.
+
+Length (about 610 lines): seven figures, each a ``draw_*`` and its ``*_figure``, over the
 tables and band helpers they share.
 """
 
@@ -542,3 +545,55 @@ def q_gain_figure(path: str | Path, results: pd.DataFrame, variants: Sequence[st
         return False
     plots.save_figure(fig, path)
     return True
+
+
+def draw_refiner_steps(gains: pd.DataFrame) -> Figure:
+    """The figure of ``refiner_steps_figure``.
+
+    Raises:
+        ValueError: ``gains`` has no finite gain.
+    """
+    values = gains.assign(pct=100.0 * pd.to_numeric(gains["gain"], errors="coerce"))
+    values = values[np.isfinite(values["pct"])]
+    if values.empty:
+        raise ValueError("no finite refiner gain to draw")
+    episodes = sorted(values["episode"].unique())
+    steps = sorted(values["steps"].unique())
+    fig = plots.new_figure(max(8.0, 1.6 * len(episodes) + 2.0), 4.6)
+    ax = fig.add_subplot()
+    width = 0.8 / len(steps)
+    for j, k in enumerate(steps):
+        data = [values[(values["episode"] == e) & (values["steps"] == k)]["pct"] for e in episodes]
+        positions = [i + (j - (len(steps) - 1) / 2) * width for i in range(len(episodes))]
+        colour = f"C{j % 10}"
+        ax.boxplot(
+            data,
+            positions=positions,
+            widths=width * 0.85,
+            showfliers=False,
+            patch_artist=True,
+            boxprops={"facecolor": colour, "alpha": 0.6, "edgecolor": colour},
+            medianprops={"color": "black"},
+            whiskerprops={"color": colour},
+            capprops={"color": colour},
+        )
+        ax.plot([], [], color=colour, linewidth=6, alpha=0.6, label=f"K = {k}")
+    ax.axhline(0.0, color="black", linewidth=0.8)
+    ax.set_xticks(range(len(episodes)), [str(e) for e in episodes])
+    ax.set_xlabel("checkpoint: training episodes finished")
+    ax.set_ylabel("Q gain per decision,\n(q_refined - q_actor) / |q_actor| (%)")
+    ax.legend(fontsize=8, frameon=False)
+    decisions = int(values.groupby(["episode", "steps"]).size().min())
+    ax.set_title(
+        "The refiner's gain in the critic's value, by training stage and refinement steps"
+        f"\n({decisions} decisions per box, the same states and critic for every K;"
+        "\nboxes 25-75%, whiskers 1.5 IQR, outliers not drawn)",
+        fontsize=10,
+    )
+    return fig
+
+
+def refiner_steps_figure(path: str | Path, gains: pd.DataFrame) -> None:
+    """Boxplots of the percentage Q gain per decision (the paper's section 6.3 figure): one
+    group per checkpoint, one box per K, from ``refiner_gain.csv``'s frame."""
+    plots.save_figure(draw_refiner_steps(gains), path)

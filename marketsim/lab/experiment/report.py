@@ -12,8 +12,6 @@ finished.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 from pathlib import Path
@@ -22,10 +20,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from marketsim.files import csv_cells, read_table, write_text_atomic
+from marketsim.files import read_table, write_text_atomic
 from marketsim.lab.evaluation import read_evaluation
 from marketsim.lab.experiment import figures
 from marketsim.lab.experiment.config import Budget, Experiment
+from marketsim.lab.experiment.tables import (
+    EVALUATION_FILE,
+    REFINER_GAIN_FILE,
+    RESULTS_FILE,
+    write_table,
+)
+from marketsim.lab.refiner_gains import COLUMNS as GAIN_COLUMNS
 from marketsim.lab.reports.over_seeds import mean_interval, seed_row
 from marketsim.lab.reports.run_figures import grid_of_traces
 from marketsim.lab.rundir import (
@@ -37,8 +42,6 @@ from marketsim.lab.rundir import (
     seed_dir,
 )
 
-RESULTS_FILE = "results.csv"
-EVALUATION_FILE = "evaluation.csv"
 REPORT_FILE = "report.md"
 METRICS = (
     "revenue",
@@ -125,8 +128,8 @@ def write_report(experiment: Experiment, budget: Budget, out: Path) -> Path:
     report's path."""
     results = gather_results(experiment, budget, out)
     evaluation = gather_evaluation(experiment, budget, out)
-    _write_table(out / RESULTS_FILE, results, RESULT_COLUMNS)
-    _write_table(out / EVALUATION_FILE, evaluation, EVALUATION_COLUMNS)
+    write_table(out / RESULTS_FILE, results, RESULT_COLUMNS)
+    write_table(out / EVALUATION_FILE, evaluation, EVALUATION_COLUMNS)
     lines = _head(experiment, budget, out, results)
     if results.empty:
         lines += ["", "No training day has finished yet."]
@@ -137,20 +140,6 @@ def write_report(experiment: Experiment, budget: Budget, out: Path) -> Path:
     path = out / REPORT_FILE
     write_text_atomic(path, "\n".join(lines).rstrip() + "\n")
     return path
-
-
-def _write_table(path: Path, frame: pd.DataFrame, columns: tuple[str, ...]) -> None:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(columns), lineterminator="\n")
-    writer.writeheader()
-    for row in frame.to_dict("records"):
-        writer.writerow(csv_cells({k: _plain(v) for k, v in row.items()}))
-    write_text_atomic(path, buffer.getvalue())
-
-
-def _plain(value: Any) -> Any:
-    """numpy scalars as Python numbers, so the cells are written as any other table's."""
-    return value.item() if isinstance(value, np.generic) else value
 
 
 # --------------------------------------------------------------------------- text
@@ -303,6 +292,7 @@ def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.Data
             "(pi-DDPG only).",
             "",
         ]
+    lines += _refiner_gain_section(experiment, budget, out)
     policy = _policies(experiment, budget, out, variants)
     if policy is not None:
         actions, grid, minutes = policy
@@ -315,6 +305,40 @@ def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.Data
             "",
         ]
     return lines
+
+
+def read_refiner_gain(out: str | Path) -> pd.DataFrame | None:
+    """An experiment folder's ``refiner_gain.csv``, or None if it has none."""
+    path = Path(out) / REFINER_GAIN_FILE
+    return read_table(path, GAIN_COLUMNS) if path.is_file() else None
+
+
+def _refiner_gain_section(experiment: Experiment, budget: Budget, out: Path) -> list[str]:
+    gain = experiment.refiner_gain
+    gains = read_refiner_gain(out) if gain is not None else None
+    if gain is None or gains is None or gains.empty:
+        return []
+    figures.refiner_steps_figure(out / "refiner_steps.png", gains)
+    seed = gain.seed_of(budget)
+    lines = [
+        "![Refiner's gain by K](refiner_steps.png)",
+        "",
+        "The refiner's Q gain per decision, `(q_refined - q_actor) / |q_actor|` (the paper's "
+        f"`q_refined / q_actor - 1` where Q > 0), of `{gain.variant}`'s "
+        f"seed {seed} at its kept checkpoints: each checkpoint plays {gain.days} fresh day(s) "
+        "greedily, and every K is scored on the same states, actor's actions and critic "
+        f"(`{REFINER_GAIN_FILE}`).",
+        "",
+        "| checkpoint (episodes) | K | decisions | median gain | mean gain | gain > 0 |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for (episode, k), rows in gains.groupby(["episode", "steps"], sort=True):
+        pct = 100.0 * pd.to_numeric(rows["gain"], errors="coerce").dropna()
+        lines.append(
+            f"| {episode} | {k} | {len(pct)} | {pct.median():+.3f}% | {pct.mean():+.3f}% | "
+            f"{100.0 * (pct > 0).mean():.0f}% |"
+        )
+    return lines + [""]
 
 
 def _policies(

@@ -10,6 +10,8 @@
     OUT/logs/<v>.log      what that run printed
     OUT/results.csv       the focal platform's training days: one row per variant, seed, day
     OUT/evaluation.csv    each seed's greedy evaluation against always-accept, per variant
+    OUT/refiner_gain.csv  with ``refiner_gain``: the refiner's Q gain per decision and K at
+                          the kept checkpoints of one run (``marketsim.lab.refiner_gains``)
     OUT/report.md, *.png  the figures and the table of results (``experiment.report``)
 
 Each variant's run is ``marketsim run OUT/scenarios/<v>.yaml --seeds S --out OUT/runs/<v>``
@@ -39,6 +41,9 @@ from marketsim.files import LOCK_FILE, FolderInUse, folder_lock, write_text_atom
 from marketsim.lab.checkpoints import list_checkpoints
 from marketsim.lab.configfile import differences
 from marketsim.lab.experiment.config import Budget, Experiment, ExperimentError
+from marketsim.lab.experiment.tables import REFINER_GAIN_FILE, write_table
+from marketsim.lab.refiner_gains import COLUMNS as GAIN_COLUMNS
+from marketsim.lab.refiner_gains import refiner_gains
 from marketsim.lab.rundir import SEEDS_FILE, seed_dir
 from marketsim.lab.runs import evaluated_checkpoint
 from marketsim.lab.tournament.backends import import_ray
@@ -190,6 +195,8 @@ def _run_locked(
         if todo:
             play = _play_ray if backend == "ray" else _play_local
             play(todo, workers=workers, address=address, say=say)
+        if experiment.refiner_gain is not None:
+            _score_refiner(experiment, chosen, out, say)
     finally:
         if report:
             from marketsim.lab.experiment.report import write_report  # matplotlib: only to report
@@ -253,7 +260,12 @@ def _check_empty_or_ours(out: Path) -> None:
 
 def _scenario_of(experiment: Experiment, variant: str, budget: Budget) -> Any:
     scenario = experiment.scenarios[variant]
-    training = scenario.training.model_copy(update={"episodes": budget.episodes})
+    changes: dict[str, Any] = {"episodes": budget.episodes}
+    gain = experiment.refiner_gain
+    if gain is not None and gain.variant == variant:
+        kept = sorted({*scenario.training.keep_checkpoints, *gain.checkpoints_of(budget)})
+        changes["keep_checkpoints"] = kept
+    training = scenario.training.model_copy(update=changes)
     update: dict[str, Any] = {"training": training}
     if budget.evaluation is not None:
         update["evaluation"] = scenario.evaluation.model_copy(
@@ -269,6 +281,22 @@ def _scenario_text(experiment: Experiment, variant: str, budget: Budget) -> str:
         f"{experiment.settings[variant] or 'no change'}.\n"
     )
     return header + _scenario_of(experiment, variant, budget).to_yaml()
+
+
+def _score_refiner(
+    experiment: Experiment, budget: Budget, out: Path, say: Callable[..., None]
+) -> None:
+    """Write ``refiner_gain.csv`` once the scored run is done (kept if already written: the
+    checkpoints it reads do not change)."""
+    gain = experiment.refiner_gain
+    path = out / REFINER_GAIN_FILE
+    checkpoints = gain.checkpoints_of(budget)
+    if path.is_file() or not checkpoints:
+        return
+    say(f"experiment: refiner gain of {gain.variant} at checkpoints {list(checkpoints)}")
+    run = seed_dir(out / "runs" / gain.variant, gain.seed_of(budget))
+    frame = refiner_gains(run, checkpoints, gain.steps, days=gain.days, threads=experiment.threads)
+    write_table(path, frame, GAIN_COLUMNS)
 
 
 # --------------------------------------------------------------------------- backends
