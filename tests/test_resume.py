@@ -20,7 +20,13 @@ import yaml
 
 import agents
 from agents.checkpoint import kind_of
-from marketsim.lab.checkpoints import list_checkpoints, newest_checkpoint
+from marketsim.lab.checkpoints import (
+    due,
+    list_checkpoints,
+    newest_checkpoint,
+    prune,
+    write_checkpoint,
+)
 from marketsim.lab.rundir import REFERENCE_COLUMN
 from marketsim.lab.runner import StopRequests
 from marketsim.lab.runs import run_scenario
@@ -161,6 +167,21 @@ def test_a_run_checkpoints_every_platform_and_keeps_the_last_two(reference: Path
     assert float(rows[0]["noise_sigma"]) > float(rows[-1]["noise_sigma"])  # sigma declines
     actions = np.load(reference / "actions" / "platform_1.npy")
     assert actions.shape == (EPISODES, 6, 37) and actions.dtype == np.float16
+
+
+def test_kept_checkpoints_outlive_the_newest_two_and_a_resume_from_before_them(
+    tmp_path: Path,
+) -> None:
+    kept = {2, 3}
+    assert [e for e in range(1, 9) if due(e, 4, kept)] == [2, 3, 4, 8]
+    assert [e for e in range(1, 9) if due(e, 0, kept)] == [2, 3]
+    for episodes in range(1, 7):
+        write_checkpoint(tmp_path, episodes, lambda folder: None, {}, kept=kept)
+    assert [c.episodes for c in list_checkpoints(tmp_path)] == [2, 3, 5, 6]
+    prune(tmp_path, newer_than=3, kept=kept)  # a resume from episode 3: 5 and 6 are stale
+    assert [c.episodes for c in list_checkpoints(tmp_path)] == [2, 3]
+    write_checkpoint(tmp_path, 4, lambda folder: None, {})  # not told: the newest two only
+    assert [c.episodes for c in list_checkpoints(tmp_path)] == [3, 4]
 
 
 def test_sigkill_then_resume_equals_an_uninterrupted_run(workdir: Path, reference: Path) -> None:
