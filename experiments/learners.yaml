@@ -1,7 +1,10 @@
-# Beyond the paper: several platforms learning at once. Platform 1 learns with pi-DDPG alone,
-# beside platform 2 learning too, and with all five learning; its gain over always-accept on the
-# same days in each case (each learning platform's own gains are in the variants' run reports,
-# section "Several learners at once").
+# Beyond the paper: several platforms learning at once. Platform 1 learns with the shipped
+# pi-DDPG (per-cell credit, scenarios/five_platforms.yaml) alone, beside platform 2 learning
+# too, and with all five learning; its gain over always-accept on the same days in each case
+# (each learning platform's own gains are in the variants' run reports, section "Several
+# learners at once", and in each seed's evaluation.csv). The other learners are pi-DDPG with
+# the package's defaults, which are the paper's choices (one critic on the total reward, the
+# tanh actor, rank-based replay): the shipped learner among the paper's.
 #
 #   marketsim experiment experiments/learners.yaml --budget quick
 
