@@ -1,6 +1,7 @@
 """Speed of ``MarketEnv.step`` on the default market: one code revision against another.
 
     .venv/bin/python benchmarks/ab_env.py --base REV [--new REV] [--reps 11] [--days 20]
+    .venv/bin/python benchmarks/ab_env.py --base REV --same-outputs [--days 15]
 
 ``--base`` and ``--new`` are git revisions of this repository; each is exported with
 ``git archive`` into a temporary folder (``--new`` defaults to the working tree as it is, with
@@ -12,6 +13,13 @@ worker waits for a core. A repetition's ratio is the median over its days of (ba
 time); the script prints every repetition's and the median over repetitions. A revision against
 itself gives about 1.00 (0.93-1.03 in 11 repetitions on the 2-core machine here), so ratios
 within a few percent of 1 are noise.
+
+``--same-outputs`` times nothing: it checks that a change to the step left its outputs bit for
+bit as they were. Each revision plays ``--days`` days of several markets (the default with
+actions 0.3, 1.0, 0.0 and random ratios per cell, the default with a patience of 3 intervals,
+``beijing_sparse``, a radius-6 synthetic city) and hashes every observation, reward,
+termination, truncation and info (numbers by their bytes, the rest by ``repr``, with their
+types) with SHA-256; the two digests must agree.
 """
 
 from __future__ import annotations
@@ -49,6 +57,72 @@ day(12345)  # warm up
 for line in sys.stdin:
     print(*day(int(line)), flush=True)
 """
+
+
+# Runs in the tree it checks: prints one SHA-256 of all the outputs of --days days.
+DIGEST_WORKER = """
+import hashlib, sys
+import numpy as np
+from marketsim import MarketEnv
+from marketsim.core.profiles import synthetic_profile
+
+days = int(sys.argv[1])
+digest = hashlib.sha256()
+
+
+def feed(value):
+    digest.update(type(value).__name__.encode())
+    if isinstance(value, dict):
+        for key in sorted(value, key=str):
+            feed(key)
+            feed(value[key])
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            feed(item)
+    elif isinstance(value, np.ndarray):
+        digest.update(str(value.dtype).encode() + str(value.shape).encode())
+        digest.update(np.ascontiguousarray(value).tobytes())
+    elif isinstance(value, np.generic):
+        digest.update(value.tobytes())
+    else:
+        digest.update(repr(value).encode())
+
+
+def play(env, actions, seed):
+    rng = np.random.default_rng(seed + 7)
+    feed(env.reset(seed=seed))
+    while env.agents:
+        if actions == "random":
+            act = {a: rng.random(env.grid.n_cells).astype(np.float32) for a in env.agents}
+        else:
+            act = {a: np.full(env.grid.n_cells, actions, dtype=np.float32) for a in env.agents}
+        feed(env.step(act))
+
+
+markets = [
+    (MarketEnv(), (0.3, 1.0, 0.0, "random")),
+    (MarketEnv(patience=3), (0.3, "random")),
+    (MarketEnv(profile="beijing_sparse"), (0.3, "random")),
+    (MarketEnv(profile=synthetic_profile(radius=6)), (0.3, "random")),
+]
+for env, choices in markets:
+    for day in range(days):
+        for actions in choices:
+            play(env, actions, day)
+print(digest.hexdigest())
+"""
+
+
+def digest(tree: Path, days: int) -> str:
+    """The SHA-256 of ``DIGEST_WORKER``'s outputs with the code of ``tree``."""
+    return subprocess.run(
+        [sys.executable, "-c", DIGEST_WORKER, str(days)],
+        cwd=tree,
+        env=dict(os.environ, PYTHONPATH=str(tree)),
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
 
 
 def export(rev: str, folder: Path) -> Path:
@@ -91,12 +165,33 @@ def main() -> None:
     parser.add_argument("--base", required=True, help="git revision to compare against")
     parser.add_argument("--new", help="git revision (default: the working tree)")
     parser.add_argument("--reps", type=int, default=11, help="repetitions (fresh workers each)")
-    parser.add_argument("--days", type=int, default=20, help="days per side per repetition")
+    parser.add_argument(
+        "--days",
+        type=int,
+        help="days per side per repetition (default 20; "
+        "with --same-outputs, days per market and action, default 15)",
+    )
+    parser.add_argument(
+        "--same-outputs",
+        action="store_true",
+        help="check that both revisions give the same outputs, bit for bit",
+    )
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
         base = export(args.base, Path(tmp) / "base")
         new = export(args.new, Path(tmp) / "new") if args.new else ROOT
+        if args.same_outputs:
+            days = args.days or 15
+            digests = {side: digest(tree, days) for side, tree in (("base", base), ("new", new))}
+            for side, value in digests.items():
+                print(f"{side}: {value}")
+            same = digests["base"] == digests["new"]
+            print(
+                f"{days} days per market and action: outputs " + ("identical" if same else "DIFFER")
+            )
+            sys.exit(0 if same else 1)
+        args.days = args.days or 20
         ratios, base_us, new_us = [], [], []
         seed = 0
         for rep in range(args.reps):

@@ -49,6 +49,8 @@ def measure(market: str | int, supply: float, demand: float, days: int, repeats:
     env = make_env(market, supply, demand)
     n = env.grid.n_cells
     actions = {a: np.full(n, 0.3, dtype=np.float32) for a in env.possible_agents}
+    env.reset(seed=999_999)  # one untimed step: the matcher's compiled kernel loads on first use
+    env.step(actions)
     rates, drivers = [], []
     for rep in range(repeats):
         steps, elapsed = 0, 0.0

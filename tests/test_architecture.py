@@ -14,8 +14,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("marketsim", "agents")
-# What the world may import besides the standard library and itself.
-CORE_ALLOWED = {"numpy", "h3"}
+# What the world may import besides the standard library and itself (numba: the matcher's
+# compiled loop, docs/performance.md).
+CORE_ALLOWED = {"numpy", "h3", "numba"}
 
 
 def modules() -> dict[str, Path]:
@@ -149,7 +150,7 @@ def test_the_cycle_finder_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
-def test_the_core_imports_only_numpy_h3_the_standard_library_and_itself():
+def test_the_core_imports_only_numpy_h3_numba_the_standard_library_and_itself():
     project = modules()
     stdlib = set(sys.stdlib_module_names)
     for name, path in project.items():
@@ -214,7 +215,10 @@ HEAVY = ("torch", "matplotlib", "ray", "pandas", "yaml", "pydantic")
 def test_the_light_paths_stay_light():
     """What keeps a function-level import worth its place: the world loads without the
     harness, and the CLI's parser and a rule-only market without torch, matplotlib or ray."""
-    assert _loaded_after("import marketsim.core.market, marketsim.env") == set()
+    # numba reads its optional config file with yaml when yaml is installed: that one is
+    # numba's import, not the world's.
+    world = _loaded_after("import marketsim.core.market, marketsim.env")
+    assert world - _loaded_after("import numba") == set()
     cli = "import marketsim.lab.cli as c; c.build_parser()"
     assert _loaded_after(cli) & {"torch", "matplotlib", "ray"} == set()
     rules = (

@@ -299,10 +299,9 @@ def test_flows_counts_by_hand() -> None:
         np.testing.assert_array_equal(dst[k], GRID1.neighbors[:, d])
 
 
-def test_flows_reuse_scratch_buffers_safely() -> None:
-    # The matcher keeps scratch buffers between calls: later calls, a call after one that
-    # matched nothing, and copies made by pickling (SuperSuit, Ray) give a fresh matcher's
-    # answer.
+def test_flows_same_after_earlier_calls_and_copies() -> None:
+    # Later calls, a call after one that matched nothing, and copies made by pickling
+    # (SuperSuit, Ray) give a fresh matcher's answer: no state leaks from call to call.
     rng = np.random.default_rng(3)
     matcher = PriorityMatcher(GRID1)
     for _ in range(5):

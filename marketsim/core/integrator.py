@@ -15,16 +15,20 @@ draws only from its neighbour in that direction, and no two cells share that nei
 round treats all cells at once with no conflict. Within a round the type order above holds.
 
 The rule works on counts: per cell, type and driver class it computes how many orders are
-matched in each round, then pairs concrete orders and drivers in one vectorised pass. Orders of
-a (cell, type) group are taken first-come first-served (the market keeps them in arrival order,
-and same-interval arrivals are exchangeable); drivers of a (cell, class) group in a random order.
-``tests/reference_matcher.py`` is a slow per-order version with the same semantics.
+matched in each round, and pairs concrete orders and drivers as it goes. Orders of a (cell,
+type) group are taken first-come first-served (the market keeps them in arrival order, and
+same-interval arrivals are exchangeable); drivers of a (cell, class) group in a random order.
+The rounds and the pairing are one compiled loop (``_priority_rounds``, numba): on the default
+market a numpy version cost about 60 small array operations per interval, a third of a step,
+most of it call overhead. ``tests/reference_matcher.py`` is a slow per-order version with the
+same semantics.
 """
 
 from __future__ import annotations
 
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from marketsim.core.grid import NEIGHBOR_OFFSETS, HexGrid
@@ -33,12 +37,8 @@ OFF, ON = 0, 1
 N_TYPES = 3
 # The paper's priority sequence within one round: (type index 0..2, driver class).
 SUBSTEPS: tuple[tuple[int, int], ...] = ((0, ON), (1, OFF), (1, ON), (2, OFF), (2, ON))
-_SUB_TYPE = np.array([j for j, _ in SUBSTEPS])
-_SUB_CLASS = np.array([k for _, k in SUBSTEPS])
-# Rows of the matcher's scratch buffer: orders left per type (0..2), drivers left per class
-# (option-on first), then the flows per (round, substep).
-_DRIVER_ROW = {ON: N_TYPES, OFF: N_TYPES + 1}
-_FLOW_ROW = N_TYPES + 2
+_SUB_TYPE = np.array([j for j, _ in SUBSTEPS], dtype=np.int64)
+_SUB_CLASS = np.array([k for _, k in SUBSTEPS], dtype=np.int64)
 
 
 class Matcher(Protocol):
@@ -74,208 +74,22 @@ class Matcher(Protocol):
 
 
 class PriorityMatcher:
-    """The paper's priority rule, same cell first, then the six neighbour directions.
-
-    Counts live on the grid's matrix padded by one empty cell on every side and flattened, so
-    the cells' neighbours in one direction are a shifted slice of the same array: a round is
-    nine array operations on contiguous views, with no gathering. The arrays are scratch
-    buffers of the matcher, with their views made once, because at the default market's size
-    creating a view costs about as much as the arithmetic on it.
-    """
+    """The paper's priority rule, same cell first, then the six neighbour directions."""
 
     name = "priority"
 
     def __init__(self, grid: HexGrid) -> None:
         self.grid = grid
-        n = grid.n_cells
-        self.n = n
-        h, w = grid.shape
-        width = w + 2
-        self._size = (h + 2) * width
-        # Flat positions of the cells in the padded matrix.
-        self._flat = (grid.ij[:, 0] + 1) * width + grid.ij[:, 1] + 1
-        # Every cell lies in [lo, hi); shifting that range by a direction's offset gives the
-        # neighbours, and a padded border means no row ever wraps into the next.
-        self._lo, self._hi = width + 1, (h + 1) * width - 1
-        self._width = width
+        self.n = grid.n_cells
         self.n_directions = len(NEIGHBOR_OFFSETS)
-        self._dst = np.vstack([np.arange(n)[None, :], grid.neighbors.T])  # (7, n)
-        self._make_buffers()
-        self._make_rank_tables()
-        # Group keys fit int16 on grids of up to 10,922 cells, and numpy sorts int16 stably by
-        # radix sort, in linear time.
-        self._key_dtype = np.int16 if N_TYPES * n < np.iinfo(np.int16).max else np.int64
-
-    def _make_buffers(self) -> None:
-        """The scratch buffer and its views. Its rows, each over the padded positions: orders
-        left (3 types), drivers left (ON, OFF), flows (round, substep). Positions outside the
-        cells stay zero, since only cells ever hold counts.
-
-        A round's views (see ``_round``) span two consecutive rows at once where two substeps
-        can run together: from the cells' range [lo, hi) of the first row to that of the
-        second. That is one contiguous 1-D view, so one cheap array operation (a 2-D view of
-        the two rows costs more). In between, the orders' views cover only padding, which
-        holds no orders, so nothing there is ever matched or changed."""
-        size, lo, hi = self._size, self._lo, self._hi
-        n_rounds = 1 + self.n_directions
-        self._buf = np.zeros((_FLOW_ROW + n_rounds * len(SUBSTEPS), size), dtype=np.int64)
-        self._o = self._buf[:N_TYPES]
-        self._d = self._buf[N_TYPES:_FLOW_ROW]
-        self._flow = self._buf[_FLOW_ROW:].reshape(n_rounds, len(SUBSTEPS), size)
-        flat = self._buf.reshape(-1)
-
-        def rows(first: int, last: int, shift: int = 0) -> np.ndarray:
-            """Rows first..last over the cells' range, shifted by ``shift`` positions."""
-            return flat[first * size + lo + shift : last * size + hi + shift]
-
-        on_row = _DRIVER_ROW[ON]
-        self._orders_in = (rows(0, 1), rows(1, 2), rows(2, 2))
-        # Drivers as seen from every cell: 0 its own, 1 + k its neighbour in direction k.
-        shifts = [0] + [di * self._width + dj for di, dj in NEIGHBOR_OFFSETS]
-        self._drivers_at = [
-            (rows(on_row, on_row + 1, sh), rows(on_row, on_row, sh)) for sh in shifts
-        ]
-        first = [_FLOW_ROW + r * len(SUBSTEPS) for r in range(n_rounds)]
-        self._flows_of = [(rows(f, f + 1), rows(f + 2, f + 3), rows(f + 4, f + 4)) for f in first]
-
-    _BUFFERS = ("_buf", "_o", "_d", "_flow", "_orders_in", "_drivers_at", "_flows_of")
-
-    def _make_rank_tables(self) -> None:
-        """Index tables of the pairing pass in ``match``.
-
-        The market sorts orders by (cell, type) and ``match`` sorts drivers by (cell, class).
-        Inside a group, the segments (round, then substep order) take the first ranks and the
-        ones left unmatched come last. So gathering the buffer per cell in that order, rows
-        (flows of the group's segments..., left over) per group, and taking an exclusive
-        cumulative sum gives the index of every segment's first order, or driver.
-        """
-        n, size = self.n, self._size
-        n_rounds, n_sub = 1 + self.n_directions, len(SUBSTEPS)
-        o_rows, o_rank_row = [], np.zeros((n_rounds, n_sub), dtype=np.int64)
-        for j in range(N_TYPES):
-            for r in range(n_rounds):
-                for s in np.flatnonzero(_SUB_TYPE == j):
-                    o_rank_row[r, s] = len(o_rows)
-                    o_rows.append(_FLOW_ROW + r * n_sub + s)
-            o_rows.append(j)  # orders left over
-        d_rows, d_rounds, d_rank_row = [], [], np.zeros((n_rounds, n_sub), dtype=np.int64)
-        for k in (OFF, ON):
-            for r in range(n_rounds):
-                for s in np.flatnonzero(_SUB_CLASS == k):
-                    d_rank_row[r, s] = len(d_rows)
-                    d_rows.append(_FLOW_ROW + r * n_sub + s)
-                    d_rounds.append(r)
-            d_rows.append(_DRIVER_ROW[k])  # drivers left over
-            d_rounds.append(0)  # read in place, like round 0's flows
-        self._o_width, self._d_width = len(o_rows), len(d_rows)
-        # Flat buffer indices of the gathers, (cell, rank row).
-        self._o_gather = (np.array(o_rows) * size + self._flat[:, None]).reshape(-1)
-        self._d_gather = np.array(d_rows) * size + self._flat[:, None]
-        self._d_gather_round = np.array(d_rounds)
-        # A round's flows sit at the order cell; the driver cell it drew from is that position
-        # plus the direction's offset, so the driver gather reads them at minus the offset.
-        # Indexed like ``_dst`` and ``_drivers_at``: 0 the own cell (no offset), 1 + k direction k.
-        self._offset = np.array([0] + [di * self._width + dj for di, dj in NEIGHBOR_OFFSETS])
-        self._source = np.zeros(n_rounds, dtype=np.int64)  # per round, that index (round 0: 0)
-        # Rank start of segment (r, s, c) in the exclusive sums: orders at (c, o_rank_row[r, s]);
-        # drivers at (_dst[_source[r], c], d_rank_row[r, s]).
-        self._o_seg = (np.arange(n) * self._o_width + o_rank_row[:, :, None]).reshape(-1)
-        self._d_rank_row = d_rank_row[:, :, None]
-        self._dst_rank = self._dst * self._d_width  # first rank position of each driver cell
-        # Exclusive sums: cum[p] = sum of the gathered counts before position p.
-        self._o_cum = np.zeros(n * self._o_width + 1, dtype=np.int64)
-        self._d_cum = np.zeros(n * self._d_width + 1, dtype=np.int64)
-        cells = self._flat + size * np.arange(_FLOW_ROW, _FLOW_ROW + n_rounds * n_sub)[:, None]
-        self._flow_gather = cells.reshape(-1)  # (round, substep, cell) order
-
-    _RANK_TABLES = (
-        "_o_width",
-        "_d_width",
-        "_o_gather",
-        "_d_gather",
-        "_d_gather_round",
-        "_offset",
-        "_source",
-        "_o_seg",
-        "_d_rank_row",
-        "_dst_rank",
-        "_o_cum",
-        "_d_cum",
-        "_flow_gather",
-    )
-
-    def __getstate__(self) -> dict:
-        # Views do not survive pickling or deep copies (SuperSuit, Ray): rebuild them instead,
-        # and the rank tables too, which would make a pickle several times larger.
-        skip = self._BUFFERS + self._RANK_TABLES
-        return {k: v for k, v in self.__dict__.items() if k not in skip}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self._make_buffers()
-        self._make_rank_tables()
+        # Row 0: every cell's own cell; row 1 + k: its neighbour in direction k (-1: none).
+        self._dst = np.ascontiguousarray(
+            np.vstack([np.arange(self.n)[None, :], grid.neighbors.T]), dtype=np.int64
+        )
 
     def round_order(self, rng: np.random.Generator) -> np.ndarray:
         """The shuffled direction order of one interval (drawn first from ``rng``)."""
         return rng.permutation(self.n_directions)
-
-    def flows(
-        self, orders: np.ndarray, drivers: np.ndarray, directions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Matched counts per round, substep and cell.
-
-        Args:
-            orders: (n, 3) waiting orders per cell and type.
-            drivers: (n, 2) idle drivers per cell and class (OFF, ON).
-            directions: the neighbour directions in round order.
-
-        Returns:
-            (flow, dst): flow[r, s, c] orders of cell c matched in round r (0: own cell) and
-            substep s (``SUBSTEPS``) with drivers of cell dst[r, c] (-1 where no neighbour).
-        """
-        self._run_rounds(orders, drivers, directions)
-        cells = self._flow[:, :, self._flat]
-        dst = self._dst[np.concatenate(([0], np.asarray(directions) + 1))]
-        return cells, dst
-
-    def _run_rounds(self, orders: np.ndarray, drivers: np.ndarray, directions) -> None:
-        """Fill the scratch buffer: flows, and the orders and drivers left after matching."""
-        o, d = self._o, self._d
-        o[:, self._flat] = orders.T
-        d[:, self._flat] = drivers[:, ::-1].T  # rows ON, OFF
-        self._round(self._orders_in, self._drivers_at[0], self._flows_of[0])
-        # No test for an early end: on the default market the own-cell round leaves both
-        # orders and drivers in over 99% of intervals, so the test would cost more than it saves.
-        for r, direction in enumerate(directions, start=1):
-            self._round(self._orders_in, self._drivers_at[1 + direction], self._flows_of[r])
-
-    @staticmethod
-    def _round(orders: tuple, drivers: tuple, out: tuple) -> None:
-        """One round of the priority sequence, in place on views of the scratch buffer.
-
-        The sequence is type 1 <- ON; type 2 <- OFF, then ON; type 3 <- OFF, then ON. Type 1
-        <- ON and type 2 <- OFF draw on different orders and different drivers, so they run
-        as one operation on two rows (orders of types 1-2 against drivers ON-OFF); so do the
-        next two, type 2 <- ON and type 3 <- OFF (orders 2-3 against drivers ON-OFF).
-
-        Args:
-            orders: views of the orders left in the round's cells: types (1, 2), (2, 3), 3.
-            drivers: views of the drivers left where those cells look this round: (ON, OFF),
-                ON.
-            out: views of the flows of substeps (0, 1), (2, 3) and 4 of ``SUBSTEPS``.
-        """
-        o12, o23, o3 = orders
-        on_off, on = drivers
-        f12, f34, f5 = out
-        np.minimum(o12, on_off, out=f12)  # type 1 <- ON, type 2 <- OFF
-        on_off -= f12
-        o12 -= f12
-        np.minimum(o23, on_off, out=f34)  # type 2 <- ON, type 3 <- OFF
-        on_off -= f34
-        o23 -= f34
-        np.minimum(o3, on, out=f5)  # type 3 <- ON
-        on -= f5
-        o3 -= f5
 
     def match(
         self,
@@ -293,38 +107,130 @@ class PriorityMatcher:
             order_counts = np.bincount(ogroup, minlength=n * N_TYPES).reshape(n, N_TYPES)
         dgroup = driver_cell * 2 + driver_on
         driver_counts = np.bincount(dgroup, minlength=n * 2).reshape(n, 2)
-
-        # Drivers in random order within their (cell, class) group: shuffle, then a stable
-        # sort by group keeps the shuffled order inside each group (a radix sort on int16 keys).
+        # Drivers are taken in a random order within their (cell, class) group.
         perm = rng.permutation(len(dgroup))
-        dsorted = perm[np.argsort(dgroup[perm].astype(self._key_dtype), kind="stable")]
-
-        self._run_rounds(order_counts, driver_counts, directions)
-        buf = self._buf.reshape(-1)
-        flow = buf[self._flow_gather]  # (round, substep, order cell), flat
-        seg = flow.nonzero()[0]  # the segments, in that order
-        count = flow[seg]
-
-        # Rank starts of the segments in their order group and driver group, from the
-        # exclusive sums of ``_make_rank_tables``.
-        source = self._source
-        np.add(directions, 1, out=source[1:])
-        np.add.accumulate(buf[self._o_gather], out=self._o_cum[1:])
-        o_first = self._o_cum[self._o_seg[seg]]
-        d_gather = self._d_gather - self._offset[source[self._d_gather_round]]
-        np.add.accumulate(buf[d_gather].reshape(-1), out=self._d_cum[1:])
-        # (round, order cell): the driver cell's first position in the driver sums.
-        dst_rank = self._dst_rank[source]
-        d_seg = dst_rank[:, None, :] + self._d_rank_row
-        d_first = self._d_cum[d_seg.reshape(-1)[seg]]
-
-        # Pair the k-th order of each segment with its k-th driver.
-        upto = np.add.accumulate(count)
-        before = upto - count
-        within = np.arange(upto[-1] if seg.size else 0)
-        order_index = np.repeat(o_first - before, count) + within
-        driver_index = dsorted[np.repeat(d_first - before, count) + within]
+        order_index, driver_index, _ = _priority_rounds(
+            order_counts.astype(np.int64, copy=False),
+            driver_counts,
+            perm,
+            dgroup.astype(np.int64, copy=False),
+            self._dst,
+            directions,
+        )
         return order_index, driver_index
+
+    def flows(
+        self, orders: np.ndarray, drivers: np.ndarray, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Matched counts per round, substep and cell.
+
+        Args:
+            orders: (n, 3) waiting orders per cell and type.
+            drivers: (n, 2) idle drivers per cell and class (OFF, ON).
+            directions: the neighbour directions in round order.
+
+        Returns:
+            (flow, dst): flow[r, s, c] orders of cell c matched in round r (0: own cell) and
+            substep s (``SUBSTEPS``) with drivers of cell dst[r, c] (-1 where no neighbour).
+        """
+        drivers = np.asarray(drivers, dtype=np.int64)
+        dgroup = np.repeat(np.arange(drivers.size), drivers.reshape(-1))
+        directions = np.asarray(directions, dtype=np.int64)
+        *_, flow = _priority_rounds(
+            np.asarray(orders, dtype=np.int64),
+            drivers,
+            np.arange(dgroup.size),
+            dgroup,
+            self._dst,
+            directions,
+        )
+        return flow, self._dst[np.concatenate(([0], directions + 1))]
+
+
+@numba.njit(cache=True, nogil=True)
+def _priority_rounds(
+    order_counts: np.ndarray,
+    driver_counts: np.ndarray,
+    perm: np.ndarray,
+    dgroup: np.ndarray,
+    dst: np.ndarray,
+    directions: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rounds of ``PriorityMatcher``: the pairs they make and the counts.
+
+    Args:
+        order_counts: (n, 3) waiting orders per cell and type; the orders themselves are
+            sorted by (cell, type), so group (c, j) holds consecutive indices.
+        driver_counts: (n, 2) idle drivers per cell and class (OFF, ON).
+        perm: a random permutation of the drivers: the order in which a group's drivers are
+            taken.
+        dgroup: cell * 2 + class of each driver.
+        dst: (7, n) the driver cell of each cell in the own-cell round (row 0) and in
+            direction k's round (row 1 + k), -1 where there is none.
+        directions: the six directions in round order.
+
+    Returns:
+        (order_index, driver_index, flow): the pairs, ordered by round, substep and order
+        cell, where inside one (round, substep, cell) the k-th next order of its group takes
+        the k-th next driver; and flow[r, s, c], the orders of cell c matched in round r and
+        substep s.
+    """
+    n = order_counts.shape[0]
+    # Drivers by group, each group in the order of ``perm`` (a counting sort, stable).
+    d_next = np.empty(2 * n, dtype=np.int64)
+    total = 0
+    for g in range(2 * n):
+        d_next[g] = total
+        total += driver_counts[g // 2, g % 2]
+    by_group = np.empty(perm.size, dtype=np.int64)
+    fill = d_next.copy()
+    for i in range(perm.size):
+        d = perm[i]
+        by_group[fill[dgroup[d]]] = d
+        fill[dgroup[d]] += 1
+    # The next unmatched order of each (cell, type) group.
+    o_next = np.empty(N_TYPES * n, dtype=np.int64)
+    n_orders = 0
+    for g in range(N_TYPES * n):
+        o_next[g] = n_orders
+        n_orders += order_counts[g // N_TYPES, g % N_TYPES]
+
+    o_left = order_counts.copy()
+    d_left = driver_counts.copy()
+    size = min(n_orders, perm.size)
+    order_index = np.empty(size, dtype=np.int64)
+    driver_index = np.empty(size, dtype=np.int64)
+    flows = np.zeros((1 + directions.size, len(SUBSTEPS), n), dtype=np.int64)
+    m = 0
+    for r in range(1 + directions.size):
+        row = 0 if r == 0 else directions[r - 1] + 1
+        flow = flows[r]
+        # Counts first: within a round no two cells draw on the same driver cell.
+        for c in range(n):
+            src = dst[row, c]
+            if src < 0:
+                continue
+            for s in range(len(SUBSTEPS)):
+                j, k = _SUB_TYPE[s], _SUB_CLASS[s]
+                f = min(o_left[c, j], d_left[src, k])
+                flow[s, c] = f
+                o_left[c, j] -= f
+                d_left[src, k] -= f
+        # Then the pairs, substep by substep over the cells.
+        for s in range(len(SUBSTEPS)):
+            j, k = _SUB_TYPE[s], _SUB_CLASS[s]
+            for c in range(n):
+                f = flow[s, c]
+                if f == 0:
+                    continue
+                og, dg = c * N_TYPES + j, dst[row, c] * 2 + k
+                for q in range(f):
+                    order_index[m] = o_next[og] + q
+                    driver_index[m] = by_group[d_next[dg] + q]
+                    m += 1
+                o_next[og] += f
+                d_next[dg] += f
+    return order_index[:m], driver_index[:m], flows
 
 
 MATCHERS: dict[str, type] = {"priority": PriorityMatcher}
