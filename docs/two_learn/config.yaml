@@ -1,4 +1,4 @@
-# Resolved scenario of the run in this folder (2026-12-16 17:11:56).
+# Resolved scenario of the run in this folder (2026-12-17 10:12:10).
 # `marketsim run config.yaml --out NEW_DIR` repeats it; `marketsim run --out THIS_DIR --resume` continues it.
 name: two_learn
 seed: 0
@@ -12,8 +12,7 @@ platforms:
   platform_1:
     agent: pi_ddpg
     params:
-      refine_steps_max: 10
-      refine_lr: 0.1
+      preset: null
       actor_lr: 0.0001
       critic_lr: 0.0003
       gamma: 0.5
@@ -21,9 +20,9 @@ platforms:
       batch_size: 128
       buffer_size: 50000
       learning_starts: 128
-      noise_sigma: 0.1
+      noise_sigma: 0.3
       noise_decay_episodes: 40
-      per_alpha: 0.7
+      per_alpha: 0.0
       per_beta0: 0.5
       per_beta_steps: 3840
       history_length: 4
@@ -33,12 +32,18 @@ platforms:
       - 256
       reward_scale: 0.01
       shared_encoder: true
+      per_cell_credit: true
+      cell_bias: true
+      action_echo: false
+      actor_output: linear
+      refine_steps_max: 10
+      refine_lr: 0.1
+      refine_bound: project
     learn: true
   platform_2:
     agent: pi_ddpg
     params:
-      refine_steps_max: 10
-      refine_lr: 0.1
+      preset: null
       actor_lr: 0.0001
       critic_lr: 0.0003
       gamma: 0.5
@@ -46,9 +51,9 @@ platforms:
       batch_size: 128
       buffer_size: 50000
       learning_starts: 128
-      noise_sigma: 0.1
+      noise_sigma: 0.3
       noise_decay_episodes: 40
-      per_alpha: 0.7
+      per_alpha: 0.0
       per_beta0: 0.5
       per_beta_steps: 3840
       history_length: 4
@@ -58,6 +63,13 @@ platforms:
       - 256
       reward_scale: 0.01
       shared_encoder: true
+      per_cell_credit: true
+      cell_bias: true
+      action_echo: false
+      actor_output: linear
+      refine_steps_max: 10
+      refine_lr: 0.1
+      refine_bound: project
     learn: true
   platform_3:
     agent: fixed_ratio
@@ -77,6 +89,7 @@ platforms:
 training:
   episodes: 40
   checkpoint_every: 10
+  keep_checkpoints: []
 evaluation:
   episodes: 5
 output:
