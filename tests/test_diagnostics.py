@@ -177,3 +177,14 @@ def test_the_seed_table_runs_seeds_resumes_and_tabulates(tmp_path):
     ratio, env = structure.greedy_ratios(out / "seed-0", None, days=1)
     assert ratio.shape == (6, env.grid.n_cells) and np.all((ratio >= 0) & (ratio <= 1))
     assert structure.main([str(out / "seed-0"), "--days", "1"]) == 0
+
+
+def test_compare_runs_moving_average_and_curves_figure(tmp_path):
+    compare = _tool("compare_runs")
+    # Trailing means over up to 3 values: shorter windows at the start.
+    np.testing.assert_allclose(
+        compare.moving_average([3.0, 1.0, 2.0, 6.0, 0.0], 3), [3.0, 2.0, 2.0, 3.0, 8 / 3]
+    )
+    gains = {"a": [[1.0, 2.0, 3.0], [3.0, 2.0, 1.0, 9.0]], "b": [[0.0, 0.0, 0.0]] * 2}
+    path = compare.curves_figure(gains, ("a", "b"), 2, tmp_path / "curves.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,6 +1,7 @@
 """Compare two learners seed by seed: greedy evaluation and training days, paired.
 
-    .venv/bin/python tools/compare_runs.py A_DIR B_DIR [--label-a pi_ddpg] [--label-b ddpg]
+    .venv/bin/python tools/compare_runs.py A_DIR B_DIR [--label-a pi_ddpg] [--label-b ddpg] \
+        [--episodes 100] [--figure curves.png]
 
 A_DIR and B_DIR each hold ``seed-<k>/`` run folders (``marketsim run --seeds``, or
 ``tools/seed_table.py``) of the same scenario with another learner in the same seat. For each
@@ -14,6 +15,8 @@ whatever the policies) and their evaluation days, so the differences pair day by
 
 Printed: a per-seed table and the means over seeds with 95% t intervals (seeds as the unit),
 the seeds on which A is ahead, and the share of training episodes A is ahead on average.
+``--figure PATH`` draws the training gains: each learner's gain over always-accept per
+episode (mean over seeds, a moving average over ``--window`` episodes) and A - B.
 """
 
 from __future__ import annotations
@@ -24,12 +27,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from marketsim.lab.evaluation import BASELINE, read_evaluation  # noqa: E402
 from marketsim.lab.reports.over_seeds import mean_interval  # noqa: E402
 from marketsim.lab.rundir import REFERENCE_COLUMN, platform_metrics, read_metrics  # noqa: E402
+from marketsim.plots import new_figure, save_figure  # noqa: E402
 
 
 def seeds_in(folder: Path) -> dict[int, Path]:
@@ -56,6 +62,45 @@ def training_gains(run: Path, seat: str, episodes: int) -> list[float]:
     return [float(g) for g in gains][:episodes]
 
 
+def moving_average(values: Sequence[float], window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` values (shorter at the start)."""
+    cum = np.concatenate(([0.0], np.cumsum(values)))
+    k = np.arange(1, len(values) + 1)
+    lo = np.maximum(0, k - window)
+    return (cum[k] - cum[lo]) / (k - lo)
+
+
+def curves_figure(
+    gains: dict[str, list[list[float]]], labels: tuple[str, str], window: int, path: Path
+) -> Path:
+    """Both learners' training gains (mean over seeds, over the episodes all runs have) and
+    their difference, drawn into ``path``."""
+    la, lb = labels
+    n = min(len(g) for runs in gains.values() for g in runs)
+    mean = {k: np.mean([g[:n] for g in runs], axis=0) for k, runs in gains.items()}
+    episodes = np.arange(1, n + 1)
+    fig = new_figure(9.0, 6.0)
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+    for label, colour in ((la, "tab:blue"), (lb, "tab:orange")):
+        top.plot(episodes, mean[label], color=colour, alpha=0.2, linewidth=0.6)
+        top.plot(episodes, moving_average(mean[label], window), color=colour, label=label)
+    top.axhline(0, color="black", linewidth=0.8)
+    top.set_ylabel("revenue over always-accept, %")
+    top.legend(loc="lower right")
+    seeds = len(gains[la])
+    top.set_title(
+        f"Training days against always-accept on the same day ({seeds} seed(s); lines: "
+        f"moving averages over {window})"
+    )
+    diff = mean[la] - mean[lb]
+    bottom.plot(episodes, diff, color="grey", alpha=0.3, linewidth=0.6)
+    bottom.plot(episodes, moving_average(diff, window), color="black")
+    bottom.axhline(0, color="black", linewidth=0.8)
+    bottom.set_ylabel(f"{la} - {lb}, points")
+    bottom.set_xlabel("training episode (day)")
+    return save_figure(fig, path)
+
+
 def summary(values: Sequence[float]) -> str:
     mean, lo, hi = mean_interval(values)
     return f"{mean:+.2f} (95% CI {lo:+.2f} to {hi:+.2f})"
@@ -68,6 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--label-a", default="A")
     parser.add_argument("--label-b", default="B")
     parser.add_argument("--episodes", type=int, default=100, help="training episodes compared")
+    parser.add_argument("--figure", type=Path, help="draw the training gains into this PNG")
+    parser.add_argument("--window", type=int, default=10, help="moving average of the figure")
     args = parser.parse_args(argv)
     a_runs, b_runs = seeds_in(args.a), seeds_in(args.b)
     seeds = sorted(set(a_runs) & set(b_runs))
@@ -79,6 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"| episodes {la} ahead |")  # fmt: skip
     print("|---:|---:|---:|---:|---:|---:|---:|")
     eval_diff, train_diff, ahead_share = [], [], []
+    gains: dict[str, list[list[float]]] = {la: [], lb: []}
     for seed in seeds:
         seat, a_days, a_base = evaluation_days(a_runs[seed])
         seat_b, b_days, b_base = evaluation_days(b_runs[seed])
@@ -96,6 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ta = training_gains(a_runs[seed], seat, args.episodes)
         tb = training_gains(b_runs[seed], seat, args.episodes)
         n = min(len(ta), len(tb))
+        gains[la].append(ta[:n])
+        gains[lb].append(tb[:n])
         per_episode = [x - y for x, y in zip(ta[:n], tb[:n], strict=True)]
         eval_diff.append(a_gain - b_gain)
         train_diff.append(statistics.fmean(per_episode))
@@ -110,6 +160,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"days 1-{args.episodes}: {summary(train_diff)} points, {la} ahead on "
         f"{100 * statistics.fmean(ahead_share):.0f}% of episodes on average."
     )
+    if args.figure:
+        curves_figure(gains, (la, lb), args.window, args.figure)
+        print(f"figure: {args.figure}")
     return 0
 
 
