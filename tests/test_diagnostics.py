@@ -188,3 +188,5 @@ def test_compare_runs_moving_average_and_curves_figure(tmp_path):
     gains = {"a": [[1.0, 2.0, 3.0], [3.0, 2.0, 1.0, 9.0]], "b": [[0.0, 0.0, 0.0]] * 2}
     path = compare.curves_figure(gains, ("a", "b"), 2, tmp_path / "curves.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert compare.summary([0.5]) == "+0.50 (one seed: no interval)"
+    assert compare.summary([1.0, 2.0, 3.0]) == "+2.00 (95% CI -0.48 to +4.48)"

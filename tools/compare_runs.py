@@ -103,6 +103,8 @@ def curves_figure(
 
 def summary(values: Sequence[float]) -> str:
     mean, lo, hi = mean_interval(values)
+    if len(values) < 2:
+        return f"{mean:+.2f} (one seed: no interval)"
     return f"{mean:+.2f} (95% CI {lo:+.2f} to {hi:+.2f})"
 
 
