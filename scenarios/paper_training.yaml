@@ -6,7 +6,8 @@
 # gives no discount factor; gamma 0.5 is the one that learned this market (docs/training.md).
 #
 # About 1.2 h at the runner's one torch thread (4.5 s per episode), 0.9 h with --threads 2 on a
-# 2-core machine of your own (3.3 s; docs/training.md).
+# 2-core machine of your own (3.3 s; docs/training.md); 85 min beside its DDPG twin
+# (scenarios/paper_training_ddpg.yaml) on 2026-12-17.
 # Checkpoints every 10 episodes; stop at any time with Ctrl-C (or let it be killed) and
 # continue with
 #

@@ -6,7 +6,7 @@
 # 5 entrants x 2 seats x 2 backgrounds x 2 seeds = 40 matches; the 16 learning ones train for
 # 15 full days each (3-10 s a day with one torch thread, as fast as the host is: 7 min in
 # all on 2026-12-14, 17 min 41 s on 2026-12-16, when one training interval took twice as
-# long; docs/performance.md). A modest budget: the paper trains
+# long; docs/performance.md; 18 min with --workers 1 on 2026-12-17). A modest budget: the paper trains
 # for 1,000 days, so read the learners' rows as "after 15 days", not as what they can reach.
 # An interrupted run resumes where it stopped with the same command.
 
