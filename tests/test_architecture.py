@@ -8,6 +8,7 @@ when it runs), resolved to the project's modules, and the graph checked.
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -104,28 +105,24 @@ def test_no_import_cycle_among_the_projects_modules():
     assert cycles(project_graph()) == []
 
 
-# The rooms, lowest first: a module may import its own room's modules and lower ones only
-# (the longest matching prefix names a module's room; ``docs/architecture.md`` draws them).
-ROOMS = {
-    "marketsim.core": 0,  # the world
-    "marketsim.schema": 0,  # utilities the agents build on: config rules, manifests, files
-    "marketsim.manifest": 0,
-    "marketsim.files": 0,
-    "marketsim.profiles": 1,  # the env and what it draws with
-    "marketsim.env": 1,
-    "marketsim.plots": 1,
-    "marketsim.calibration": 1,  # a city's logs -> a profile of the world
-    "agents": 2,
-    "marketsim.lab": 3,  # the harness
-    "marketsim.lab.cli": 4,  # the command line: every verb's parser and handler
-    "marketsim.lab.cliargs": 4,
-    "marketsim.lab.tournament.cli": 4,
-    "marketsim.lab.experiment.cli": 4,
-    "marketsim.lab.tournament.__main__": 4,
-    "marketsim.calibration.cli": 4,
-    "marketsim.calibration.synthlogs": 4,
-    "marketsim.__main__": 4,
-}
+DOC = ROOT / "docs" / "architecture.md"
+ROOM_ROW = re.compile(r"^\| `(?P<path>[\w/.]+)` \| (?P<room>\d) \|")
+
+
+def room_table(text: str) -> dict[str, int]:
+    """The rooms of ``docs/architecture.md``'s room table, lowest first: dotted module prefix ->
+    room (a row's path ``marketsim/lab/`` gives ``marketsim.lab``, ``marketsim/env.py`` gives
+    ``marketsim.env``). A module may import its own room's modules and lower ones only; the
+    longest matching prefix names a module's room."""
+    section = text.split("### The room table", 1)[1].split("\n#", 1)[0]
+    rows = [m for line in section.splitlines() if (m := ROOM_ROW.match(line))]
+    return {
+        m["path"].removesuffix("/").removesuffix(".py").replace("/", "."): int(m["room"])
+        for m in rows
+    }
+
+
+ROOMS = room_table(DOC.read_text(encoding="utf-8"))
 
 
 def room(name: str) -> int | None:
@@ -144,6 +141,53 @@ def test_imports_run_one_way_from_the_cli_down_to_the_world():
     ]
     assert upward == []
     assert {name for name in modules() if room(name) is None} == {"marketsim"}
+
+
+def test_the_room_table_is_read_from_the_doc_and_every_row_names_a_module():
+    assert ROOMS["marketsim.core"] == 0 and ROOMS["agents"] == 2
+    assert ROOMS["marketsim.lab"] == 3 and ROOMS["marketsim.lab.cli"] == 4
+    project = modules()
+    stale = [p for p in ROOMS if not any(n == p or n.startswith(p + ".") for n in project)]
+    assert stale == []
+
+
+def test_the_room_table_parser_reads_rows_and_ignores_prose():
+    text = (
+        "# A\n### The room table\n\nprose `x/` | 9 |\n| path | room |\n|---|---|\n"
+        "| `marketsim/core/` | 0 | the world |\n| `marketsim/lab/cli.py` | 4 | |\n"
+        "## Next\n| `agents/` | 2 | |\n"
+    )
+    assert room_table(text) == {"marketsim.core": 0, "marketsim.lab.cli": 4}
+
+
+def doc_names(path: Path, text: str) -> bool:
+    """Whether ``text`` names the module at ``path`` by its path from the repository root or
+    from ``marketsim/`` (a package by its folder), not as the tail of a longer path."""
+    relative = path.relative_to(ROOT)
+    if relative.name == "__init__.py":
+        wanted = [f"{relative.parent.as_posix()}/"]
+    else:
+        wanted = [relative.as_posix()]
+    if wanted[0].startswith("marketsim/") and wanted[0] != "marketsim/":
+        wanted.append(wanted[0].removeprefix("marketsim/"))
+    return any(re.search(rf"(?<![\w/.]){re.escape(w)}(?![\w])", text) for w in wanted)
+
+
+def test_the_architecture_doc_names_every_module():
+    text = DOC.read_text(encoding="utf-8")
+    unnamed = sorted(
+        str(path.relative_to(ROOT)) for path in modules().values() if not doc_names(path, text)
+    )
+    assert unnamed == [], f"docs/architecture.md does not name: {unnamed}"
+
+
+def test_a_module_is_named_by_its_path_not_as_the_tail_of_another():
+    run = ROOT / "marketsim" / "calibration" / "run.py"
+    assert doc_names(run, "the profile (`calibration/run.py`)")
+    assert doc_names(run, "`marketsim/calibration/run.py`")
+    assert not doc_names(run, "`lab/reports/run.py` and `run.py`")
+    assert not doc_names(run, "`calibration/run.pyc`")
+    assert doc_names(ROOT / "marketsim" / "lab" / "reports" / "__init__.py", "`lab/reports/`")
 
 
 def test_the_cycle_finder_finds_a_cycle():

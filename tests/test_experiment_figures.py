@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from marketsim.core.grid import HexGrid
-from marketsim.lab.experiment import figures
+from marketsim.lab.experiment import bands, figures
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 VARIANTS = ["pi_ddpg", "ddpg", "always_accept"]
@@ -69,6 +69,15 @@ def results(request: pytest.FixtureRequest) -> pd.DataFrame:
     return results_frame(*request.param)
 
 
+def refiner_gains() -> pd.DataFrame:
+    """A ``refiner_gain.csv`` frame: two checkpoints, K in {2, 4}, three decisions each."""
+    rng = np.random.default_rng(4)
+    keys = [(e, k) for e in (2, 3) for k in (2, 4) for _ in range(3)]
+    return pd.DataFrame({"episode": [e for e, _ in keys], "steps": [k for _, k in keys]}).assign(
+        gain=rng.normal(0.01, 0.02, len(keys))
+    )
+
+
 def is_png(path: Path) -> bool:
     return path.is_file() and path.read_bytes()[:8] == PNG_MAGIC
 
@@ -80,29 +89,29 @@ def n_axes(fig) -> int:
 
 def test_seed_table_is_episode_by_seed_over_the_days_present() -> None:
     res = results_frame(3, 5)
-    table = figures.seed_table(res, "ddpg", "revenue_standard")
+    table = bands.seed_table(res, "ddpg", "revenue_standard")
     assert list(table.index) == [0, 1, 2, 3, 4]
     assert list(table.columns) == [10, 11, 12]
     assert table.loc[3:, 10].isna().all() and table.loc[:2, 10].notna().all()
-    assert figures.seed_table(res, "nobody", "revenue").empty
-    assert figures.seed_table(res, "ddpg", "no_such_column").isna().all().all()
+    assert bands.seed_table(res, "nobody", "revenue").empty
+    assert bands.seed_table(res, "ddpg", "no_such_column").isna().all().all()
 
 
 def test_improvement_over_itself_is_zero_and_ratio_is_per_day() -> None:
     res = results_frame(3, 120)
-    same = figures.paired_improvement(res, "ddpg", "ddpg")
+    same = bands.paired_improvement(res, "ddpg", "ddpg")
     assert same.shape == (120, 3)
     finite = same.to_numpy()[np.isfinite(same.to_numpy())]
     assert finite.size > 0 and np.all(finite == 0.0)
     # NaN exactly where a revenue is NaN or the episode is missing
-    revenue = figures.seed_table(res, "ddpg", "revenue")
+    revenue = bands.seed_table(res, "ddpg", "revenue")
     assert (same.isna() == revenue.isna()).all().all()
 
-    gain = figures.paired_improvement(res, "pi_ddpg", "ddpg")
-    a = figures.seed_table(res, "pi_ddpg", "revenue")
-    b = figures.seed_table(res, "ddpg", "revenue")
+    gain = bands.paired_improvement(res, "pi_ddpg", "ddpg")
+    a = bands.seed_table(res, "pi_ddpg", "revenue")
+    b = bands.seed_table(res, "ddpg", "revenue")
     np.testing.assert_allclose(gain.loc[4, 11], 100.0 * (a.loc[4, 11] / b.loc[4, 11] - 1.0))
-    assert figures.paired_improvement(res, "pi_ddpg", "nobody").empty
+    assert bands.paired_improvement(res, "pi_ddpg", "nobody").empty
 
 
 def test_band_quantiles_match_numpy() -> None:
@@ -113,7 +122,7 @@ def test_band_quantiles_match_numpy() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy warns on an all-NaN row
             expected = np.nanpercentile(values, [25, 75], axis=1)
-        got = figures._row_quantiles(values, (0.25, 0.75))
+        got = bands.row_quantiles(values, (0.25, 0.75))
         np.testing.assert_allclose(got, expected, equal_nan=True)
 
 
@@ -152,7 +161,7 @@ def test_improvement_figure(results: pd.DataFrame, tmp_path: Path) -> None:
     assert n_axes(fig) == 3
     assert fig.axes[0].get_title().startswith("pi_ddpg over ddpg")
     with pytest.raises(ValueError, match="no pairs"):
-        figures.improvement_figure(tmp_path / "none.png", results, [])
+        figures.write("improvement", tmp_path, {"results": results, "pairs": []})
 
 
 def test_operations_figure(results: pd.DataFrame) -> None:
@@ -169,24 +178,24 @@ def test_q_gain_figure(results: pd.DataFrame, tmp_path: Path) -> None:
     assert fig.axes[0].get_legend_handles_labels()[1] == ["pi_ddpg"]
 
     no_refiner = results.assign(q_refined=np.nan)
-    assert figures.q_gain_figure(tmp_path / "none.png", no_refiner, VARIANTS) is False
+    assert figures.write("q_gain", tmp_path, {"results": no_refiner, "variants": VARIANTS}) is False
     absent = results.drop(columns=["q_actor", "q_refined"])
-    assert figures.q_gain_figure(tmp_path / "absent.png", absent, VARIANTS) is False
-    assert not (tmp_path / "none.png").exists() and not (tmp_path / "absent.png").exists()
+    assert figures.write("q_gain", tmp_path, {"results": absent, "variants": VARIANTS}) is False
+    assert not list(tmp_path.iterdir())
 
 
 def test_every_figure_writes_a_png(tmp_path: Path) -> None:
     long, one = results_frame(3, 120), results_frame(3, 1)  # smoothing; a band of one episode
-    figures.curves_figure(tmp_path / "curves.png", long, VARIANTS)
-    figures.gain_figure(tmp_path / "gain.png", one, VARIANTS)
-    figures.improvement_figure(tmp_path / "improvement.png", long, [("pi_ddpg", "ddpg")])
-    figures.operations_figure(tmp_path / "operations.png", long, VARIANTS)
-    assert figures.q_gain_figure(tmp_path / "q_gain.png", long, VARIANTS) is True
-    actions = {"pi_ddpg": np.random.default_rng(2).uniform(0.0, 1.0, (1, 8, GRID.n_cells))}
-    figures.policy_figure(tmp_path / "policy.png", actions, GRID, 15.0)
-    written = sorted(p.name for p in tmp_path.iterdir())
-    expected = ["curves", "gain", "improvement", "operations", "q_gain", "policy"]
-    assert written == sorted(f"{name}.png" for name in expected)
+    data = {"results": long, "variants": VARIANTS, "pairs": [("pi_ddpg", "ddpg")]}
+    data["actions"] = {"pi_ddpg": np.random.default_rng(2).uniform(0.0, 1.0, (1, 8, GRID.n_cells))}
+    data |= {"grid": GRID, "minutes": 15.0, "gains": refiner_gains()}
+    for name in figures.FIGURES:
+        assert figures.write(name, tmp_path, data) is True
+    (tmp_path / "one").mkdir()
+    assert figures.write("gain", tmp_path / "one", {"results": one, "variants": VARIANTS})
+    written = sorted(p.name for p in tmp_path.iterdir() if p.is_file())
+    assert written == sorted(kind.file for kind in figures.FIGURES.values())
+    assert is_png(tmp_path / "one" / "gain.png")
     assert all(is_png(tmp_path / name) for name in written)
 
 
@@ -217,8 +226,9 @@ def test_policy_figure(n_episodes: int) -> None:
 
 
 def test_policy_figure_rejects_bad_shapes(tmp_path: Path) -> None:
+    grid = {"grid": GRID, "minutes": 15.0}
     with pytest.raises(ValueError, match="must be"):
-        figures.policy_figure(tmp_path / "p.png", {"a": np.zeros((2, 8, 3))}, GRID, 15.0)
+        figures.write("policy", tmp_path, {"actions": {"a": np.zeros((2, 8, 3))}} | grid)
     with pytest.raises(ValueError, match="no variant"):
-        figures.policy_figure(tmp_path / "p.png", {"a": np.zeros((0, 8, 7))}, GRID, 15.0)
-    assert not (tmp_path / "p.png").exists()
+        figures.write("policy", tmp_path, {"actions": {"a": np.zeros((0, 8, 7))}} | grid)
+    assert not list(tmp_path.iterdir())

@@ -248,10 +248,11 @@ def _interval(low: float, high: float) -> str:
 def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.DataFrame) -> list[str]:
     variants = [v for v in experiment.variants if (results["variant"] == v).any()]
     lines = ["", "## Figures", ""]
-    figures.curves_figure(
-        out / "curves.png",
-        results,
-        variants,
+    data: dict[str, object] = {"results": results, "variants": variants}
+    figures.write(
+        "curves",
+        out,
+        data,
         column="revenue",
         ylabel="daily revenue (fare units)",
         title="Focal platform's revenue per training day",
@@ -264,11 +265,11 @@ def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.Data
         "",
     ]
     if results["gain_pct"].notna().any():
-        figures.gain_figure(out / "gain.png", results, variants)
+        figures.write("gain", out, data)
         lines += ["![Gain over always-accept](gain.png)", "", "The same as a gain in percent.", ""]
     pairs = [p for p in experiment.compare if p[0] in variants and p[1] in variants]
     if pairs:
-        figures.improvement_figure(out / "improvement.png", results, pairs)
+        figures.write("improvement", out, data | {"pairs": pairs})
         lines += [
             "![Per-episode improvement](improvement.png)",
             "",
@@ -276,7 +277,7 @@ def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.Data
             "mean over seeds with the 25-75% band.",
             "",
         ]
-    figures.operations_figure(out / "operations.png", results, variants)
+    figures.write("operations", out, data)
     lines += [
         "![Operational metrics](operations.png)",
         "",
@@ -284,7 +285,7 @@ def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.Data
         "per training day (means over seeds).",
         "",
     ]
-    if figures.q_gain_figure(out / "q_gain.png", results, variants):
+    if figures.write("q_gain", out, data):
         lines += [
             "![Refiner's Q gain](q_gain.png)",
             "",
@@ -296,7 +297,7 @@ def _figures(experiment: Experiment, budget: Budget, out: Path, results: pd.Data
     policy = _policies(experiment, budget, out, variants)
     if policy is not None:
         actions, grid, minutes = policy
-        figures.policy_figure(out / "policy.png", actions, grid, minutes)
+        figures.write("policy", out, {"actions": actions, "grid": grid, "minutes": minutes})
         lines += [
             "![Policy evolution](policy.png)",
             "",
@@ -318,7 +319,7 @@ def _refiner_gain_section(experiment: Experiment, budget: Budget, out: Path) -> 
     gains = read_refiner_gain(out) if gain is not None else None
     if gain is None or gains is None or gains.empty:
         return []
-    figures.refiner_steps_figure(out / "refiner_steps.png", gains)
+    figures.write("refiner_steps", out, {"gains": gains})
     seed = gain.seed_of(budget)
     lines = [
         "![Refiner's gain by K](refiner_steps.png)",
