@@ -10,8 +10,9 @@ greedy evaluation (mean daily revenue, paired difference with its 95% t interval
 further down come the learning curves against the always-accept level on the same seeds, the
 refiner's Q gain (pi-DDPG) and the policy's evolution over blocks of episodes.
 
-Length (about 530 lines): the text of one document, section by section, with the words that
-explain each figure; the figures are drawn in ``marketsim.lab.reports.run_figures``.
+The text of one document, section by section, with the words that explain each figure; the
+evaluation's first screen is ``marketsim.lab.reports.run_evaluation``'s, the figures are
+drawn in ``marketsim.lab.reports.run_figures``.
 """
 
 from __future__ import annotations
@@ -28,10 +29,11 @@ import yaml
 import agents
 from marketsim.core.profiles import interval_text
 from marketsim.files import write_text_atomic
-from marketsim.lab.evaluation import BASELINE, read_evaluation, summarize
+from marketsim.lab.evaluation import read_evaluation
 from marketsim.lab.reports import formatting as fmt
 from marketsim.lab.reports import run_figures as figures
 from marketsim.lab.reports.learners import multi_learner_section
+from marketsim.lab.reports.run_evaluation import REVENUE_UNIT, evaluation_section
 from marketsim.lab.rundir import (
     ACTIONS_DIR,
     CONFIG_FILE,
@@ -66,7 +68,6 @@ FIGURES = (
     REFINER_GAIN_PNG,
     POLICY_EVOLUTION_PNG,
 )
-REVENUE_UNIT = "fare units (a Standard trip to an adjacent cell pays 1)"
 POLICY_BLOCKS = 5  # blocks of episodes in the policy-evolution figure
 
 
@@ -98,7 +99,7 @@ def write_report(run_dir: str | Path) -> Path:
     evaluation = read_evaluation(run_dir)
     if learners or not evaluation.empty:
         lines += ["", "## Greedy evaluation", ""]
-        lines += _evaluation_section(run_dir, evaluation, len(episodes))
+        lines += evaluation_section(run_dir, evaluation, len(episodes))
     if metrics.empty:
         lines += ["", "No episode finished, so there is nothing to report yet.", ""]
         return _write(run_dir, lines)
@@ -203,77 +204,6 @@ def write_report(run_dir: str | Path) -> Path:
 # --------------------------------------------------------------------------- learning
 
 
-def _evaluation_section(run_dir: Path, evaluation: pd.DataFrame, n_episodes: int) -> list[str]:
-    """First-screen text: the trained policy against always_accept in greedy evaluation."""
-    if evaluation.empty:
-        return [
-            "Not evaluated yet: `marketsim evaluate "
-            f"{run_dir}` plays the trained policies greedily against always_accept, "
-            "fixed_ratio 0.3 and threshold in their seats.",
-        ]
-    summaries = summarize(evaluation)
-    days = summaries[0].days
-    trained = int(evaluation["checkpoint_episodes"].iloc[0])
-    lines = []
-    for seat in dict.fromkeys(s.seat for s in summaries):
-        mine = [s for s in summaries if s.seat == seat]
-        own = mine[0]  # the seat's own policy is evaluated first
-        base = next((s for s in mine if s.policy == BASELINE), None)
-        vs = own.vs_baseline
-        if base is None or vs is None:
-            continue
-        if vs.low > 0:
-            verdict = "above always_accept (the interval excludes 0)"
-        elif vs.high < 0:
-            verdict = "below always_accept (the interval excludes 0)"
-        else:
-            verdict = "no clear difference (the interval includes 0)"
-        lines.append(
-            f"**{seat}**'s {own.policy} `{own.agent}` policy earns "
-            f"**{fmt.num(own.mean_revenue)}** per day in greedy evaluation on {days} fresh days, "
-            f"vs **{fmt.num(base.mean_revenue)}** for always_accept in the same seat on the same "
-            f"days: {fmt.signed(vs.mean)} ({fmt.signed(100 * vs.mean / base.mean_revenue, '%')}), "
-            f"95% CI {_interval(vs.low, vs.high)}, higher on {vs.wins} of {vs.n} days: "
-            f"{verdict}."
-        )
-        lines.append("")
-    lines += [
-        "| seat | policy | agent | mean daily revenue | ± std | vs always_accept | 95% CI | "
-        "days won | match rate |",
-        "|---|---|---|---:|---:|---:|---|---:|---:|",
-    ]
-    for s in summaries:
-        vs = s.vs_baseline
-        cells = [
-            s.seat,
-            f"**{s.policy}**" if s.policy in ("trained", "scenario") else s.policy,
-            f"`{s.agent}`",
-            fmt.num(s.mean_revenue),
-            fmt.num(s.std_revenue),
-            "(baseline)" if vs is None else fmt.signed(vs.mean),
-            "" if vs is None else _interval(vs.low, vs.high),
-            "" if vs is None else f"{vs.wins}/{vs.n}",
-            fmt.pct(s.match_rate),
-        ]
-        table_row = "| " + " | ".join(cells) + " |"
-        lines.append(table_row)
-    stale = (
-        f" (the run now has {n_episodes} episodes: `marketsim evaluate {run_dir}` re-evaluates)"
-        if trained != n_episodes
-        else ""
-    )
-    lines += [
-        "",
-        f"Policies of the checkpoint after {trained} training episode(s){stale}, acting without",
-        "exploration noise, each in the seat while the other platforms keep their own policies.",
-        "Every policy plays the same evaluation days (seeds disjoint from the training days), so",
-        "the market's orders are identical and `vs always_accept` is the mean of the paired daily",
-        "differences; the interval is mean ± t(0.975, n-1) · sd / √n over the days.",
-        f"Days won: days the policy earned more than always_accept. Revenue in {REVENUE_UNIT}.",
-    ]
-    return lines
-
-
 def _learning_sections(
     run_dir: Path,
     metrics: pd.DataFrame,
@@ -363,12 +293,6 @@ def _policy_blocks(
             for a, b in zip(edges[:-1], edges[1:], strict=True)
         ]
     return out
-
-
-def _interval(low: float, high: float) -> str:
-    if math.isnan(low) or math.isnan(high):
-        return "– (one day)"
-    return f"[{fmt.signed(low)}, {fmt.signed(high)}]"
 
 
 # --------------------------------------------------------------------------- text
