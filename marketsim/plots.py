@@ -54,6 +54,7 @@ def hex_map(
     annotate: bool | None = None,
     fmt: str = "{:.2f}",
     title: str | None = None,
+    ink: str = "shade",
 ) -> PolyCollection:
     """Draw each H3 cell of ``grid`` as its polygon, coloured by its value.
 
@@ -68,6 +69,9 @@ def hex_map(
         annotate: write each value in its cell; default: when there are at most 61 cells.
         fmt: format of the annotations.
         title: axes title.
+        ink: how an annotation's colour is chosen: ``"shade"``, black above 60% of the colour
+            scale (for ``viridis``, light at the top); ``"luminance"``, black on a light fill
+            (for any colormap, e.g. a diverging one light in the middle).
 
     Returns:
         The polygons' collection (for a colour bar of the caller's own).
@@ -100,12 +104,18 @@ def hex_map(
         ax.set_title(title)
     if annotate is None:
         annotate = grid.n_cells <= 61
+    if ink not in ("shade", "luminance"):
+        raise ValueError(f"hex_map: ink must be 'shade' or 'luminance', got {ink!r}")
     if annotate:
-        for (lat, lng), value in zip(centres, values, strict=True):
+        fills = collection.to_rgba(values)
+        for (lat, lng), value, fill in zip(centres, values, fills, strict=True):
             if not np.isfinite(value):
                 continue
-            shade = collection.norm(value)
-            colour = "black" if shade > 0.6 else "white"
+            if ink == "shade":
+                light = collection.norm(value) > 0.6
+            else:  # ITU-R BT.601 luma of the fill
+                light = 0.299 * fill[0] + 0.587 * fill[1] + 0.114 * fill[2] > 0.5
+            colour = "black" if light else "white"
             ax.text(lng, lat, fmt.format(value), ha="center", va="center", fontsize=7, color=colour)
     if label is not None:
         ax.figure.colorbar(collection, ax=ax, label=label, shrink=0.85)

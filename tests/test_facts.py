@@ -18,11 +18,8 @@ from marketsim import profiles
 from marketsim.core.profiles import beijing
 from marketsim.lab import facts
 
-SEEDS = range(10)
-SWEEP_SEEDS = range(10)  # fact 3: every constant ratio (all but 0.9 are far below 1.0)
-NEIGHBOUR_SEEDS = range(40)  # fact 3: 1.0 against 0.9 and 0.8, close, so 40 paired days
-THRESHOLD_SEEDS = range(20)
-SLOW_SWEEP_SEEDS = range(200)
+# The days and bars are facts.py's, so docs/model.md states the ones asserted here.
+SEEDS = facts.TEST_SEEDS
 
 
 @pytest.fixture(scope="module")
@@ -64,18 +61,20 @@ def _check_constant_ratios(profile, seeds, min_t, ratios=facts.RATIOS):
 def test_fact3_always_accept_is_the_best_constant(profile):
     """Among constant ratios 0, 0.1, ..., 1 for platform 1, 1.0 earns the most (10 seeds), and
     beats its neighbours 0.9 and 0.8 over 40 paired seeds."""
-    _check_constant_ratios(profile, SWEEP_SEEDS, min_t=3.0)
-    _check_constant_ratios(profile, NEIGHBOUR_SEEDS, min_t=5.0, ratios=(0.8, 0.9, 1.0))
+    _check_constant_ratios(profile, facts.SWEEP_SEEDS, min_t=facts.SWEEP_MIN_T)
+    _check_constant_ratios(
+        profile, facts.NEIGHBOUR_SEEDS, min_t=facts.NEIGHBOUR_MIN_T, ratios=(0.8, 0.9, 1.0)
+    )
 
 
 @pytest.mark.slow
 def test_fact3_always_accept_is_the_best_constant_many_seeds(profile):
-    _check_constant_ratios(profile, SLOW_SWEEP_SEEDS, min_t=5.0)
+    _check_constant_ratios(profile, facts.SLOW_SWEEP_SEEDS, min_t=facts.NEIGHBOUR_MIN_T)
 
 
 def test_fact4_threshold_rule_beats_always_accept(profile):
     """The ``threshold`` agent (default parameters) earns >= 2% more than always-accept."""
-    result = facts.threshold_gain(THRESHOLD_SEEDS, profile)
+    result = facts.threshold_gain(facts.THRESHOLD_SEEDS, profile)
     p = result["paired"]
     assert p.relative >= facts.MIN_THRESHOLD_GAIN, p
     assert p.relative_ci()[0] >= facts.MIN_THRESHOLD_GAIN, p  # and not by luck
@@ -87,8 +86,9 @@ def test_fact4_threshold_rule_beats_always_accept(profile):
     centre = profile.grid.ring <= 1
     assert hourly[17:20, centre].mean() < 0.85
     assert hourly[17:20, centre].mean() < hourly[17:20, ~centre].mean() - 0.05
-    assert hourly[1:5, profile.grid.ring >= 2].mean() > 0.9
-    assert hourly[1:5].mean() > hourly[17:20].mean() + 0.05
+    night = slice(*facts.NIGHT_HOURS)
+    assert hourly[night, profile.grid.ring >= 2].mean() > 0.9
+    assert hourly[night].mean() > hourly[17:20].mean() + 0.05
 
 
 def test_fact5_peaks_and_thin_fleet(profile):
@@ -107,7 +107,7 @@ def test_fact5_peaks_and_thin_fleet(profile):
     assert np.all(supply[4] < np.delete(supply, 4, axis=0)), "platform_5 is not the smallest"
     thin = facts.sparse_fleet(profile, SEEDS)
     assert thin["platform"] == 4
-    assert thin["zero_or_one"] >= 0.5, thin
+    assert thin["zero_or_one"] >= facts.ZERO_OR_ONE_MIN, thin
     assert thin["one_of_held"] >= facts.SPARSE_MIN_ONE, thin
 
 
@@ -122,7 +122,7 @@ def test_fact6_dense_and_sparse_platforms(profile):
     assert sparse.one_of_held >= facts.SPARSE_MIN_ONE, sparse
     # Denser the larger the fleet: platform 1 to platform 5.
     assert [d.mean for d in dens] == sorted((d.mean for d in dens), reverse=True), dens
-    assert profile.demand.sum() >= 10_000, profile.demand.sum()
+    assert profile.demand.sum() >= facts.MIN_DAILY_ORDERS, profile.demand.sum()
 
 
 def test_density_statistics():

@@ -174,6 +174,26 @@ def test_hex_map_draws_one_polygon_per_cell() -> None:
         plots.hex_map(ax, grid, values[:5])
 
 
+def test_hex_map_inks_each_annotation_against_its_fill() -> None:
+    """``shade`` reads the colour scale (viridis: light at the top); ``luminance`` the fill, so
+    a diverging map's light middle gets black and its dark ends white."""
+    grid = HexGrid.disk(radius=1)
+    values = np.linspace(0.0, 1.0, grid.n_cells)  # 0 and 1 at the dark ends, 0.5 in the middle
+
+    def inks(cmap: str, ink: str) -> list[str]:
+        ax = plots.new_figure().add_subplot()
+        plots.hex_map(ax, grid, values, cmap, 0.0, 1.0, annotate=True, fmt="{:.2f}", ink=ink)
+        return [text.get_color() for text in ax.texts]
+
+    middle = grid.n_cells // 2
+    assert inks("viridis", "shade") == ["black" if v > 0.6 else "white" for v in values]
+    diverging = inks("RdYlBu_r", "luminance")
+    assert diverging[middle] == "black" and diverging[0] == diverging[-1] == "white"
+    assert inks("RdYlBu_r", "shade")[middle] == "white"  # what luminance is for
+    with pytest.raises(ValueError, match="ink must be"):
+        plots.hex_map(plots.new_figure().add_subplot(), grid, values, ink="bold")
+
+
 def test_render_rgb_is_an_image_of_the_requested_size() -> None:
     env = make_env(scenario({"agent": "always_accept"}))
     image = plots.render_rgb(env.grid, np.full(env.grid.n_cells, 0.3), size=(320, 240))

@@ -10,6 +10,10 @@ the profile, the mechanics or the ``threshold`` rule:
 It also runs the tuning sweep of the ``threshold`` rule (``tools/tune_threshold.py``, with its
 own training and held-out days whatever ``--seeds`` says) and measures the ``beijing_sparse``
 profile. Figures go to ``docs/figures/*.png``.
+
+The measurements are ``marketsim.lab.facts``' (the days and bars ``tests/test_facts.py``
+asserts included); the figures are drawn with ``marketsim.plots``; the page's text is
+``tools/templates/model*.md``, whose ``{fields}`` (``str.format``) this script fills.
 """
 
 from __future__ import annotations
@@ -21,16 +25,13 @@ import sys
 import time
 from pathlib import Path
 
-import h3
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import PolyCollection
-from matplotlib.figure import Figure
+from matplotlib.ticker import AutoLocator
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from marketsim import plots  # noqa: E402
 from marketsim.core import profiles as mp  # noqa: E402
 from marketsim.core.fares import trip_intervals  # noqa: E402
 from marketsim.core.market import Market  # noqa: E402
@@ -39,62 +40,41 @@ from marketsim.lab import facts  # noqa: E402
 
 DOCS = ROOT / "docs"
 FIGURES = DOCS / "figures"
+TEMPLATES = Path(__file__).resolve().parent / "templates"
 SPARSE_SCENARIO = ROOT / "scenarios" / "beijing_sparse.yaml"
-TYPE_LABELS = ("type 1: Discount only", "type 2: Standard only", "type 3: either")
-DPI = 110
-
-# Bars that tests/test_facts.py writes as literals (facts.py names the others): keep in step.
-NEIGHBOUR_MIN_T = 5.0  # fact 3: t of 1.0 against each other constant ratio
-ZERO_OR_ONE_MIN = 0.5  # fact 5c: "many" cells hold 0 or 1 of platform_5's idle drivers
-MIN_DAILY_ORDERS = 10_000  # fact 6: "tens of thousands of orders a day"
-NIGHT_HOURS = (1, 5)  # fact 4: the night the test reads the threshold rule's ratios in
+TYPE_LABELS = plots.ORDER_TYPE_LABELS
 # The large market the generation section describes (any radius and scale would do).
 LARGE_RADIUS = 20
 LARGE_SCALE = 3
 
 
+def fill(template, **values):
+    """The page's text ``tools/templates/TEMPLATE`` with its fields filled (``str.format``)."""
+    return (TEMPLATES / template).read_text(encoding="utf-8").format(**values)
+
+
 # --- drawing helpers --------------------------------------------------------------------------
 
 
-def new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def save(fig: Figure, name: str) -> str:
+def save(fig, name):
+    """Write ``fig`` as ``docs/figures/NAME`` and return its path from ``docs/``."""
     FIGURES.mkdir(parents=True, exist_ok=True)
-    fig.savefig(FIGURES / name, format="png", dpi=DPI)
+    plots.save_figure(fig, FIGURES / name)
     return f"figures/{name}"
 
 
-def hex_map(ax, cells, values, cmap="viridis", label="", fmt="{:.0f}", vmin=None, vmax=None):
-    """Each H3 cell as its polygon (``h3.cell_to_boundary``), coloured by its value."""
-    polys = [[(lng, lat) for lat, lng in h3.cell_to_boundary(c)] for c in cells]
-    values = np.asarray(values, dtype=np.float64)
-    coll = PolyCollection(polys, cmap=colormaps[cmap], edgecolors="white", linewidths=0.8)
-    coll.set_array(values)
-    coll.set_clim(
-        vmin if vmin is not None else values.min(), vmax if vmax is not None else values.max()
+def hex_map(ax, grid, values, cmap="viridis", label="", fmt="{:.0f}", vmin=None, vmax=None):
+    """``plots.hex_map`` with every cell annotated in the ink its fill needs, as this page's
+    maps have always been drawn: axes labelled without units, matplotlib's own ticks, and a
+    colour bar 0.8 of the axes' height (the run reports' maps: units, fewer ticks, 0.85)."""
+    cells = plots.hex_map(
+        ax, grid, values, cmap, vmin, vmax, annotate=True, fmt=fmt, ink="luminance"
     )
-    ax.add_collection(coll)
-    for c, v, rgba in zip(cells, values, coll.to_rgba(values), strict=True):
-        lat, lng = h3.cell_to_latlng(c)
-        light = 0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2] > 0.5
-        ax.text(
-            lng,
-            lat,
-            fmt.format(v),
-            ha="center",
-            va="center",
-            fontsize=7,
-            color="black" if light else "white",
-        )
-    ax.autoscale_view()
-    ax.set_aspect(1.0 / np.cos(np.radians(np.mean([h3.cell_to_latlng(c)[0] for c in cells]))))
     ax.set_xlabel("longitude")
     ax.set_ylabel("latitude")
-    ax.figure.colorbar(coll, ax=ax, label=label, shrink=0.8)
+    ax.xaxis.set_major_locator(AutoLocator())
+    ax.yaxis.set_major_locator(AutoLocator())
+    ax.figure.colorbar(cells, ax=ax, label=label, shrink=0.8)
 
 
 @functools.cache
@@ -122,64 +102,16 @@ def _tune_script():
 
 
 def _test_days():
-    """The days ``tests/test_facts.py`` measures each fact on (its module-level seed ranges),
-    so that the page states them as the test has them."""
-    mod = _load("tests/test_facts.py")
+    """The days ``tests/test_facts.py`` asserts each fact on, so that the page states them."""
     return {
-        "seeds": mod.SEEDS,
-        "sweep": mod.SWEEP_SEEDS,
-        "neighbour": mod.NEIGHBOUR_SEEDS,
-        "threshold": mod.THRESHOLD_SEEDS,
+        "seeds": facts.TEST_SEEDS,
+        "sweep": facts.SWEEP_SEEDS,
+        "neighbour": facts.NEIGHBOUR_SEEDS,
+        "threshold": facts.THRESHOLD_SEEDS,
     }
 
 
 # --- measurements -----------------------------------------------------------------------------
-
-
-def per_cell_day(profile, seeds, policy=1.0, hours=None):
-    """Mean per cell over seeds of orders, and of idle drivers of every platform (summed over
-    the intervals in ``hours``, or the whole day), with the focal platform at ``policy``."""
-    m = Market(profile)
-    n, P = m.n_cells, m.n_platforms
-    ratios = np.full((P, n), facts.RIVALS_RATIO)
-    ratios[facts.FOCAL] = policy
-    per_hour = 60 // profile.interval_minutes
-    orders = np.zeros(n)
-    idle = np.zeros(n)
-    for s in seeds:
-        m.reset(int(s))
-        while not m.done:
-            t = m.t
-            iv = m.step(ratios)
-            if hours is None or hours[0] <= t // per_hour < hours[1]:
-                orders += iv.orders.sum(axis=1)
-                idle += iv.idle.sum(axis=(0, 2))
-    return orders / len(seeds), idle / len(seeds)
-
-
-def ring_type_mix(profile):
-    """(rings, 3) shares of order types 1, 2, 3 among each ring's expected orders of the day."""
-    ring = profile.grid.ring
-    per_cell = profile.demand.sum(axis=0)  # (n, 3)
-    mix = np.array([per_cell[ring == k].sum(axis=0) for k in range(int(ring.max()) + 1)])
-    return mix / mix.sum(axis=1, keepdims=True)
-
-
-def measure_sparse(seeds):
-    """The ``beijing_sparse`` profile: density, match rate and the threshold rule with its
-    defaults and with ``share=1``, on the same days."""
-    prof = mp.beijing_sparse()
-    default = facts.threshold_gain(seeds, prof)
-    share1 = facts.threshold_gain(seeds, prof, share=1.0)
-    return {
-        "profile": prof,
-        "seeds": seeds,
-        "density": facts.platform_density(prof, seeds),
-        "match_rate": facts.match_rate(prof, seeds),
-        "default": default["paired"],
-        "share1": share1["paired"],
-        "share1_vs_default": facts.paired(share1["threshold"], default["threshold"]),
-    }
 
 
 def measure(seeds, fact_seeds, sparse_seeds):
@@ -194,19 +126,19 @@ def measure(seeds, fact_seeds, sparse_seeds):
     out["peaks"] = facts.peaks(prof)
     out["sparse"] = facts.sparse_fleet(prof, fact_seeds)
     out["shapes"] = facts.hourly_shapes(prof)
-    out["cells_day"] = per_cell_day(prof, fact_seeds)
+    out["cells_day"] = facts.per_cell_day(prof, fact_seeds)
     pk = out["peaks"]["evening_peak"]
     out["evening_hours"] = (int(pk) - 1, int(pk) + 2)
-    out["cells_evening"] = per_cell_day(prof, fact_seeds, hours=out["evening_hours"])
+    out["cells_evening"] = facts.per_cell_day(prof, fact_seeds, hours=out["evening_hours"])
     out["density"] = facts.platform_density(prof, fact_seeds)
     out["idle_hist"] = facts.idle_histogram(prof, fact_seeds, facts.DENSE_HOURS)
-    out["ring_mix"] = ring_type_mix(prof)
+    out["ring_mix"] = facts.ring_type_mix(prof)
     # The tuning sweep with the script's own defaults (training and held-out days), so the
     # page shows what `tools/tune_threshold.py` prints.
     tune = _tune_script()
     out["tune"] = tune.sweep()
     out["tune_grid"] = (tune.SHARES, tune.FLOORS)
-    out["sparse_run"] = measure_sparse(sparse_seeds)
+    out["sparse_run"] = facts.sparse_regime(mp.beijing_sparse(), sparse_seeds)
     out["seconds"] = time.time() - t0
     return out
 
@@ -218,7 +150,7 @@ def fig_hourly(r):
     prof = r["profile"]
     sh = r["shapes"]
     hours = np.arange(24) + 0.5
-    fig = new_figure(10, 3.8)
+    fig = plots.new_figure(10, 3.8)
     ax1, ax2 = fig.subplots(1, 2)
     d = sh["demand"]
     ax1.stackplot(hours, d.T, labels=TYPE_LABELS, alpha=0.85)
@@ -244,14 +176,14 @@ def fig_maps(r):
     orders_day, _ = r["cells_day"]
     orders_ev, idle_ev = r["cells_evening"]
     h0, h1 = r["evening_hours"]
-    fig = new_figure(11, 4.2)
+    fig = plots.new_figure(11, 4.2)
     ax1, ax2 = fig.subplots(1, 2)
-    hex_map(ax1, prof.cells, orders_day, cmap="magma", label="mean orders per day")
+    hex_map(ax1, prof.grid, orders_day, cmap="magma", label="mean orders per day")
     ax1.set_title("Orders per cell and day")
     ratio = orders_ev / np.maximum(idle_ev, 1e-9)
     hex_map(
         ax2,
-        prof.cells,
+        prof.grid,
         ratio,
         cmap="RdYlBu_r",
         label="orders per idle driver",
@@ -268,7 +200,7 @@ def fig_sweep(r):
     mean = sweep.mean(axis=1)
     half = 1.96 * sweep.std(axis=1, ddof=1) / np.sqrt(sweep.shape[1])
     diffs = [facts.paired(sweep[k], sweep[-1]) for k in range(len(ratios))]
-    fig = new_figure(10, 3.8)
+    fig = plots.new_figure(10, 3.8)
     ax1, ax2 = fig.subplots(1, 2)
     ax1.errorbar(ratios, mean, yerr=half, fmt="o-", capsize=3)
     ax1.set_xlabel("constant ratio of platform_1")
@@ -290,7 +222,7 @@ def fig_threshold(r):
     th = r["threshold"]
     gain = th["threshold"] / th["always_accept"] - 1.0
     p = th["paired"]
-    fig = new_figure(11, 4.0)
+    fig = plots.new_figure(11, 4.0)
     ax1, ax2 = fig.subplots(1, 2, width_ratios=(1, 1.4))
     ax1.hist(100 * gain, bins=20, color="C2", alpha=0.8)
     lo, hi = p.relative_ci()
@@ -329,7 +261,7 @@ def fig_type_mix(r):
     cell: the spatial type mix of ``standard_decay``."""
     prof = r["profile"]
     mix = r["ring_mix"]
-    fig = new_figure(11, 4.2)
+    fig = plots.new_figure(11, 4.2)
     ax1, ax2 = fig.subplots(1, 2)
     rings = np.arange(mix.shape[0])
     bottom = np.zeros(mix.shape[0])
@@ -353,7 +285,7 @@ def fig_type_mix(r):
     ax1.legend(loc="lower right", fontsize=8, framealpha=0.9)
     per_cell = prof.demand.sum(axis=0)
     standard = per_cell[:, 1] / per_cell.sum(axis=1)
-    hex_map(ax2, prof.cells, 100 * standard, cmap="viridis", label="type 2 share (%)")
+    hex_map(ax2, prof.grid, 100 * standard, cmap="viridis", label="type 2 share (%)")
     ax2.set_title("Standard-only (type 2) share of each cell's orders")
     return save(fig, "type_mix.png")
 
@@ -367,7 +299,7 @@ def fig_density(r):
     dens = r["density"]
     dense, sparse = facts.FOCAL, r["sparse"]["platform"]
     h0, h1 = facts.DENSE_HOURS
-    fig = new_figure(11, 4.0)
+    fig = plots.new_figure(11, 4.0)
     ax1, ax2 = fig.subplots(1, 2)
     width = 0.4
     colour = {p: f"C{p}" for p in range(prof.n_platforms)}  # one colour per platform, both panels
@@ -438,17 +370,6 @@ def param_text(value):
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def threshold_by_ring(r, hours):
-    """The threshold rule's mean ratio per ring over the hours [start, end) of fact 4's days."""
-    prof = r["profile"]
-    ratio_t = np.mean([d["ratio_t"] for d in r["threshold"]["threshold_days"]], axis=0)  # (T, n)
-    per_hour = 60 // prof.interval_minutes
-    hourly = ratio_t.reshape(24, per_hour, -1).mean(axis=1)  # (24, n)
-    ring = prof.grid.ring
-    part = hourly[hours[0] : hours[1]]
-    return {k: float(part[:, ring == k].mean()) for k in range(int(ring.max()) + 1)}
-
-
 def tune_section(r, seeds, test_days):
     """The tuning sweep of ``tools/tune_threshold.py``: training grid and held-out gains."""
     tune = _tune_script()
@@ -485,26 +406,25 @@ def tune_section(r, seeds, test_days):
         else f"{len(tuned_on & reported)} of the days reported on here are among those the "
         "profile's parameters were chosen on."
     )
-    return f"""### Tuning the threshold rule
-
-`tools/tune_threshold.py` tries every `share` in {{{", ".join(f"{s:g}" for s in shares)}}} and
-`floor` in {{{", ".join(f"{f:g}" for f in floors)}}} for platform_1 (rivals at {facts.RIVALS_RATIO})
-on training days ({tune.seed_span(res.train_seeds)}), each paired against always-accept on the
-same days, and keeps the rule of the highest mean gain. Gain in mean daily revenue over
-always-accept on the training days:
-
-{header}
-{rule}
-{rows}
-
-The best on the training days is share={share:g}, floor={floor:g}. On held-out days
-({tune.seed_span(res.test_seeds)}) the tuned rule earns {tune.gain_text(res.tuned)} more than
-always-accept, and the defaults (share={res.defaults[0]:g}, floor={res.defaults[1]:g})
-{tune.gain_text(res.default)}.{same}{same_days} The held-out days are not the days the rule was
-tuned on (the sweep refuses overlapping days). {profile_days}
-Rerun it with `.venv/bin/python tools/tune_threshold.py` ({res.seconds:.0f} s here; `--profile
-beijing_sparse` for the sparse profile).
-"""
+    return fill(
+        "model_tuning.md",
+        default_gain=tune.gain_text(res.default),
+        facts=facts,
+        floor=floor,
+        floors_text=", ".join(f"{f:g}" for f in floors),
+        header=header,
+        held_out_days=tune.seed_span(res.test_seeds),
+        profile_days=profile_days,
+        res=res,
+        rows=rows,
+        rule=rule,
+        same=same,
+        same_days=same_days,
+        share=share,
+        shares_text=", ".join(f"{s:g}" for s in shares),
+        train_days=tune.seed_span(res.train_seeds),
+        tuned_gain=tune.gain_text(res.tuned),
+    )
 
 
 def density_section(r, figs):
@@ -516,20 +436,25 @@ def density_section(r, figs):
     h0, h1 = facts.DENSE_HOURS
     means = ", ".join(f"{d.mean:.1f}" for d in dens)
     n1, n5 = prof.platforms[dense], prof.platforms[sparse]
-    return f"""## Dense and sparse platforms
-
-![Idle drivers per cell of each platform, {h0:g}:00-{h1:g}:00]({figs["density"]})
-
-From {h0:g}:00 to {h1:g}:00, with {n1} always accepting and the others at
-{facts.RIVALS_RATIO} ({days_text(r["fact_seeds"])}), {n1} holds an idle driver in
-{100 * d1.held:.0f}% of the cell-intervals; where it holds any, the median is {d1.median} and
-{100 * d1.one_of_held:.0f}% hold exactly one, so its ratio is a share of several drivers in most
-cells (the paper's platforms of "medium or large driver supply"). The smallest fleet, {n5},
-holds any in {100 * d5.held:.0f}% of them, and {100 * d5.one_of_held:.0f}% of those hold exactly one
-(median {d5.median}): there its ratio switches a single driver on or off (the paper's "often ...
-a single driver"). Mean idle drivers per cell-interval, {prof.platforms[0]} to
-{prof.platforms[-1]}: {means}.
-"""
+    return fill(
+        "model_density.md",
+        d1=d1,
+        d1_held_pct=100 * d1.held,
+        d1_one_pct=100 * d1.one_of_held,
+        d5=d5,
+        d5_held_pct=100 * d5.held,
+        d5_one_pct=100 * d5.one_of_held,
+        days=days_text(r["fact_seeds"]),
+        facts=facts,
+        figs=figs,
+        h0=h0,
+        h1=h1,
+        last_platform=prof.platforms[-1],
+        means=means,
+        n1=n1,
+        n5=n5,
+        prof=prof,
+    )
 
 
 def sparse_section(r):
@@ -561,31 +486,34 @@ def sparse_section(r):
     else:
         verdict = "share=1 does not do better here"
     scenario = SPARSE_SCENARIO.relative_to(ROOT)
-    return f"""## The `beijing_sparse` profile
-
-`beijing_sparse` (`marketsim/core/data/beijing_sparse.npz`, built by the same script from the same
-seed) is the first `beijing` profile, kept as a named profile. Its parameters,
-`SPARSE_PARAMS`, differ from the defaults in
-
-{differs_txt}
-
-It has the same {sprof.n_cells} cells at about a tenth of the volume: {sorders:,.0f} orders a
-day ({100 * sorders / orders:.0f}% of `beijing`'s {orders:,.0f}) and {speak:.0f} drivers online
-at the busiest interval (against {peak:.0f}).
-
-There every platform is as sparse as the paper's platform 5. From {h0:g}:00 to {h1:g}:00
-({n1} always accepting, the others at {facts.RIVALS_RATIO}, {days_text(sr["seeds"])}), {n1} holds an
-idle driver in {100 * d1.held:.0f}% of the cell-intervals; where it holds any the median is
-{d1.median} and {100 * d1.one_of_held:.0f}% hold exactly one ({n5}:
-{100 * d5.one_of_held:.0f}%). On the same days
-{n1}'s match rate always accepting is {fmt_ci(sr["match_rate"])} (95% CI); the threshold rule
-earns {tune.gain_text(sr["share1"])} over always-accept with share=1 and
-{tune.gain_text(sr["default"])} with its defaults: {verdict} (share=1 against the defaults, paired:
-{100 * better.relative:+.2f}%, 95% CI {100 * lo:+.2f}% to {100 * hi:+.2f}%). In a cell of one
-idle driver, one waiting standard-paying order is enough for share=1 to keep it off.
-
-`{scenario}` runs the five-platform scenario on it (`marketsim run {scenario}`).
-"""
+    return fill(
+        "model_sparse.md",
+        better_pct=100 * better.relative,
+        d1=d1,
+        d1_held_pct=100 * d1.held,
+        d1_one_pct=100 * d1.one_of_held,
+        d5_one_pct=100 * d5.one_of_held,
+        days=days_text(sr["seeds"]),
+        default_gain=tune.gain_text(sr["default"]),
+        differs_txt=differs_txt,
+        facts=facts,
+        h0=h0,
+        h1=h1,
+        high_pct=100 * hi,
+        low_pct=100 * lo,
+        match_rate=fmt_ci(sr["match_rate"]),
+        n1=n1,
+        n5=n5,
+        orders=orders,
+        peak=peak,
+        scenario=scenario,
+        share1_gain=tune.gain_text(sr["share1"]),
+        sorders=sorders,
+        sparse_orders_pct=100 * sorders / orders,
+        speak=speak,
+        sprof=sprof,
+        verdict=verdict,
+    )
 
 
 def fact_table(r, test_days):
@@ -600,7 +528,7 @@ def fact_table(r, test_days):
     d09 = facts.paired(sweep[-1], sweep[-2])
     t_others = min(facts.paired(sweep[-1], sweep[k]).t for k in range(len(facts.RATIOS) - 1))
     # t grows as the square root of the days: the days at which 1.0 - 0.9 reaches the test's bar.
-    days_needed = int(np.ceil(d09.n * (NEIGHBOUR_MIN_T / d09.t) ** 2)) if d09.t > 0 else None
+    days_needed = int(np.ceil(d09.n * (facts.NEIGHBOUR_MIN_T / d09.t) ** 2)) if d09.t > 0 else None
     th = r["threshold"]["paired"]
     lo4, hi4 = th.relative_ci()
     pk, sp = r["peaks"], r["sparse"]
@@ -614,13 +542,13 @@ def fact_table(r, test_days):
     f1 = ts[0] + ts[2]
     ok1 = abs(f1 - facts.DISCOUNT_TARGET) <= 0.01 and ts[0] == ts.max()
     ok2 = lo_mr <= mr.mean() <= hi_mr and bool(np.all((mr > lo_mr - slack) & (mr < hi_mr + slack)))
-    ok3 = best == 1.0 and d09.mean > 0 and t_others > NEIGHBOUR_MIN_T
+    ok3 = best == 1.0 and d09.mean > 0 and t_others > facts.NEIGHBOUR_MIN_T
     ok4 = th.relative >= facts.MIN_THRESHOLD_GAIN and lo4 >= facts.MIN_THRESHOLD_GAIN
     ok5a = pk["morning_peak"] < 12 <= pk["evening_peak"] and pk["midday_trough"] < 0.8
     ok5b = pk["supply_change_into_evening"] < 1.0
     ok5c = (
         sp["platform"] == prof.n_platforms - 1
-        and sp["zero_or_one"] >= ZERO_OR_ONE_MIN
+        and sp["zero_or_one"] >= facts.ZERO_OR_ONE_MIN
         and sp["one_of_held"] >= facts.SPARSE_MIN_ONE
     )
     mean_idle = [d.mean for d in dens]
@@ -629,14 +557,16 @@ def fact_table(r, test_days):
         and d1.one_of_held <= facts.DENSE_MAX_ONE
         and d5.one_of_held >= facts.SPARSE_MIN_ONE
         and mean_idle == sorted(mean_idle, reverse=True)
-        and orders >= MIN_DAILY_ORDERS
+        and orders >= facts.MIN_DAILY_ORDERS
     )
 
     def yes(ok):
         return "yes" if ok else "**NO**"
 
     needed = (
-        f"; at this spread t = {NEIGHBOUR_MIN_T:g} takes about {days_needed}" if days_needed else ""
+        f"; at this spread t = {facts.NEIGHBOUR_MIN_T:g} takes about {days_needed}"
+        if days_needed
+        else ""
     )
     closest = (
         "0.9 is the closest of the other ratios"
@@ -667,7 +597,7 @@ def fact_table(r, test_days):
             f"{best:.1f}; paired 1.0 − 0.9 = {d09.mean:+.1f} ± {1.96 * d09.se:.1f} per day "
             f"(95% CI; 1.0 earns {100 * d09.relative:.2f}% more; t = {d09.t:.1f}; {closest})",
             f"{seeds_txt}, paired: the sweep's days (0.9 and 1.0 are close: the test separates "
-            f"them, t > {NEIGHBOUR_MIN_T:g}, over {len(test_days['neighbour'])} paired days"
+            f"them, t > {facts.NEIGHBOUR_MIN_T:g}, over {len(test_days['neighbour'])} paired days"
             f"{needed})",
             yes(ok3),
         ),
@@ -696,7 +626,7 @@ def fact_table(r, test_days):
         ),
         (
             "5c. platform_5 smallest; cells holding 0 or 1 of its idle drivers (whole day)",
-            f"many (≥ {100 * ZERO_OR_ONE_MIN:.0f}%); of those holding any, "
+            f"many (≥ {100 * facts.ZERO_OR_ONE_MIN:.0f}%); of those holding any, "
             f"≥ {100 * facts.SPARSE_MIN_ONE:.0f}% hold exactly 1",
             f"smallest fleet: {prof.platforms[sp['platform']]}; {100 * sp['zero_or_one']:.1f}% "
             f"of cell-intervals hold 0 or 1; {100 * sp['one_of_held']:.0f}% of those "
@@ -709,7 +639,7 @@ def fact_table(r, test_days):
             "platform's idle drivers; volume",
             f"{n1}: median ≥ {facts.DENSE_MIN_MEDIAN}, ≤ {100 * facts.DENSE_MAX_ONE:.0f}% hold "
             f"exactly 1; {n5}: ≥ {100 * facts.SPARSE_MIN_ONE:.0f}% hold exactly 1; tens of "
-            f"thousands of orders a day (≥ {MIN_DAILY_ORDERS:,})",
+            f"thousands of orders a day (≥ {facts.MIN_DAILY_ORDERS:,})",
             f"{n1}: median {d1.median}, {100 * d1.one_of_held:.1f}% hold 1; {n5}: "
             f"{100 * d5.one_of_held:.1f}% hold 1 (median {d5.median}); mean idle per cell falls "
             f"from {mean_idle[0]:.1f} ({prof.platforms[0]}) to {mean_idle[-1]:.1f} "
@@ -811,217 +741,76 @@ def write_markdown(r, figs, command):
 
     # Where the threshold rule turns the option on, by ring: evening peak and night.
     ev_hours = r["evening_hours"]
-    ev_ring = threshold_by_ring(r, ev_hours)
-    night_ring = threshold_by_ring(r, NIGHT_HOURS)
+    ev_ring = facts.threshold_by_ring(prof, r["threshold"], ev_hours)
+    night_ring = facts.threshold_by_ring(prof, r["threshold"], facts.NIGHT_HOURS)
     periphery = [k for k in ev_ring if k >= 2]  # the test's periphery: rings 2 and beyond
     centre_night_off = 100 * (1 - night_ring[0])
 
-    text = f"""# The market model
-
-`marketsim` simulates one day of a ride-hailing market in which {prof.n_platforms} platforms sell
-Express rides through one third-party integrator (the setting of the source paper, section 6).
-Every {prof.interval_minutes} minutes each platform decides, for every hexagonal grid cell, what
-share of its idle drivers accept cheap "Discount Express" orders. This page explains the model
-for a new reader and shows what the built-in `beijing` profile looks like (and, near the end,
-the sparse `beijing_sparse`).
-
-> **The `beijing` profile is SYNTHETIC.** The paper's Beijing data is private. The profile that
-> ships with the package (`marketsim/core/data/beijing.npz`) is generated by
-> `tools/make_beijing_profile.py` from a fixed seed ({PROFILE_SEED}) with
-> `marketsim.profiles.synthetic_profile`; its parameters were chosen so that the simulated market
-> shows the paper's stylised facts (table at the end), at the volume of an integrator's five
-> biggest platforms in central Beijing ({demand_day:,.0f} orders a day). It is not real data.
-
-All numbers on this page were computed by `{command}`
-({r["seconds"]:.0f} s); rerun it after changing the profile, the mechanics or the rules.
-
-## Grid
-
-- {grid.n_cells} H3 cells of resolution {grid.resolution}: the grid disk of radius
-  {int(grid.ring.max())} around the cell `{grid.center}` (central Beijing).
-- Action order of the cells: by ring level (grid distance to the centre), then by H3 local IJ
-  coordinates. Cell k of every per-cell array (action, observation, profile) is `env.grid.cells[k]`.
-- For observations the cells sit on a {grid.shape[0]} x {grid.shape[1]} matrix built from H3
-  local IJ coordinates (`env.grid.ij`, with a validity `mask`). In local IJ the six neighbours
-  of a cell are at (+1,0), (-1,0), (0,+1), (0,-1), (+1,+1), (-1,-1).
-- Trip distance is the H3 grid distance d between origin and destination cells
-  (0 to {int(grid.distance.max())} here).
-
-## Time
-
-A day (an episode) is T = {prof.n_intervals} intervals of {prof.interval_minutes} minutes.
-
-## Demand
-
-- Three order types: 1 = Discount Express only, 2 = Standard Express only, 3 = either.
-- Orders of type j in cell i during interval t arrive as Poisson(d[t, i, j]). The profile's
-  `demand` array holds d; the `beijing` profile expects {demand_day:,.0f} orders per day.
-- The mix of types differs between cells: Standard-only orders are concentrated in the centre
-  (see "How the synthetic `beijing` profile is generated").
-- Each order draws a destination from the origin-destination distribution `od[i, :]` of its
-  origin cell. Every order is offered to every platform (one shared pool).
-- An order not matched within its patience expires (default {patience} interval: it expires at
-  the end of the interval in which it arrived; configurable).
-- A day's orders are drawn when the day starts, from the demand generator alone: two policies
-  run with the same seed face the same orders (common random numbers).
-
-## Supply
-
-Platform m has a mean online driver count n[m, t] (the profile's `supply`). Between t and t+1:
-
-- new drivers: Poisson(λ) with λ = max(0, n[m,t+1] − n[m,t]), placed uniformly over cells;
-- each idle driver goes offline with probability p(t) = max(0, (n[m,t] − n[m,t+1]) / n[m,t]);
-  busy drivers finish their trip first;
-- the day starts with n[m, 0] drivers, placed uniformly.
-
-Each driver has a fixed preference for discount orders drawn when it comes online. When a
-platform sets ratio a for a cell holding k of its idle drivers, the option goes on for the
-round(a·k) drivers of highest preference (stochastic rounding, so the expected count is a·k) and
-off for the others. A driver keeps its setting while busy; new drivers start with it off.
-
-## The integrator: the priority rule
-
-In every interval the integrator matches waiting orders with idle drivers of all platforms:
-
-1. type 1 orders go only to drivers with the discount option **on**;
-2. type 2 orders go first to drivers with the option **off**, then to drivers with it on;
-3. type 3 orders go to the drivers still free, option-off drivers first.
-
-Drivers of different platforms with the same setting are equally likely to be picked. Every
-cell first matches its own orders with its own drivers (all three steps above); then orders still
-unmatched look for eligible drivers in the six adjacent cells, in six rounds (one per H3
-direction, in an order shuffled every interval; each round repeats the three steps).
-
-## Fares and trips
-
-- A Standard trip over grid distance d pays f(d) = {fares.base:g} + {fares.per_distance:g} d
-  (normalised: f(1) = {float(fares.standard(1)):g}); a Discount trip pays {fares.discount_factor:g}
-  f(d). A type 3 order served by a driver with the option on is billed as
-  {fares.type3_on_billing.capitalize()}; type 2 orders always pay the Standard fare.
-- A matched driver is busy for max(1, ceil({prof.trip_per_distance:g} d)) intervals
-  ({", ".join(f"d={d}: {int(x)}" for d, x in enumerate(trip))}) and then becomes idle at the
-  destination cell.
-- A platform's reward for an interval is the sum of the fares of the orders its drivers were
-  matched to.
-
-## What a platform sees and does
-
-- **Observation** (`MarketEnv`, per platform, its own view only): a float32 array
-  (C, {grid.shape[0]}, {grid.shape[1]}) on the matrix above with the channels
-  `env.observation_channels` ({channels}): own idle drivers with the option on / off, waiting
-  orders of each type, its last action, its own matches of the last interval per type, sin and
-  cos of the time of day, and the cell mask. It never sees other platforms' drivers.
-- **Action**: a vector of {grid.n_cells} ratios in [0, 1], one per cell in action order.
-- **Reward**: the interval's fares earned by the platform's drivers.
-
-## Order of events in one interval t
-
-1. (Already done at decision time) the interval's orders have arrived and drivers have come
-   online or gone offline; each platform observes the market.
-2. Every platform's action sets the discount option of its idle drivers, cell by cell.
-3. The integrator matches orders and drivers (priority rule, own cell then neighbours).
-4. Trips are billed; matched drivers become busy and move to their destinations.
-5. Unmatched orders whose patience ran out expire.
-6. Move to t + 1: idle drivers may go offline, new drivers come online, new orders arrive.
-
-The last interval ends the episode (`terminations` True).
-
-## How the synthetic `beijing` profile is generated
-
-`synthetic_profile(radius={int(grid.ring.max())}, seed={PROFILE_SEED}, params=SyntheticParams())`:
-
-- **Where orders start**: cell weight w_i = exp(−ring_i / ({params.demand_decay:g} · radius)) ·
-  LogNormal(0, {params.cell_noise:g}), normalised to mean 1, so demand is concentrated in the
-  centre.
-- **When**: an hourly shape, the maximum of which is 1: {mp.DEMAND_NIGHT:g} (night floor) +
-  Gaussian bumps {bumps(mp.DEMAND_BUMPS)}: a morning and an evening peak, a broad midday shoulder.
-{mix_txt}
-- **Destinations**: od[i, k] ∝ w_k^{params.od_pull:g} · exp(−d(i, k) / {params.od_decay:g}):
-  mostly short trips, drawn towards busy cells less strongly than demand is concentrated
-  (od_pull = {params.od_pull:g} < 1), so drivers end up less concentrated in the centre than the
-  orders.
-- **Supply**: n[m, t] = {params.peak_drivers_per_cell:g} drivers per cell at the peak ·
-  {grid.n_cells} cells · platform share_m · shape_s(t), with platform shares
-  {tuple(params.platform_shares)} and the supply shape {mp.SUPPLY_NIGHT:g} (night floor) + bumps
-  {bumps(mp.SUPPLY_BUMPS)}: supply rises in the morning and does not follow the evening peak.
-  At its busiest interval the market has {peak_drivers:,.0f} drivers online.
-- Trips last max(1, ceil({params.trip_per_distance:g} d)) intervals.
-
-![Order types by ring level and the Standard-only share per cell]({figs["type_mix"]})
-
-Left: the share of each order type among the expected orders of each ring (the profile's
-`demand` array). Right: the Standard-only share of each cell's orders.
-
-The same function builds markets of any size with the same densities per cell
-({params.peak_orders_per_cell:g} orders and {params.peak_drivers_per_cell:g} drivers at the
-busiest interval): radius {LARGE_RADIUS} gives {cells_large:,} cells and about
-{round(drivers_large, -3):,.0f} drivers at the peak, and `supply_scale={LARGE_SCALE}` (with
-`demand_scale={LARGE_SCALE}` for the orders) about {round(LARGE_SCALE * drivers_large, -3):,.0f}.
-
-![Hourly demand by type and supply by platform]({figs["hourly"]})
-
-Demand peaks at {pk["morning_peak"]:.1f} h and {pk["evening_peak"]:.1f} h; the midday trough is
-{100 * pk["midday_trough"]:.0f}% of the lower peak and the night {100 * pk["night_to_peak"]:.0f}%
-of the highest. Supply peaks at {pk["supply_peak"]:.1f} h; at the evening demand peak it is
-{100 * pk["supply_at_evening"]:.0f}% of its maximum and {evening_drop:.0f}% lower
-than two hours earlier, so orders per online driver are {per_driver:.1f}
-times as many at the evening peak as at the morning peak.
-
-![Orders per cell and day, and orders per idle driver in the evening]({figs["maps"]})
-
-Left: mean orders per cell and day ({fseeds_txt}). Right: orders per idle driver of all
-platforms at decision time, {ev_hours[0]}:00-{ev_hours[1]}:00, with
-platform_1 always accepting and the others at {facts.RIVALS_RATIO} (same days): the centre is
-shorter of drivers than the periphery ({scarcity_txt}).
-
-## Constant ratios and a state-dependent rule
-
-The focal platform is `platform_1`; the other four keep a constant ratio of {facts.RIVALS_RATIO}
-in every cell (the paper's rivals). Days are paired: every policy runs on the same
-{seeds_txt}, so the paired differences below are free of the day-to-day noise that
-dominates the confidence intervals of the means.
-
-![Revenue against the constant ratio]({figs["sweep"]})
-
-| constant ratio | mean daily revenue | 95% CI ± | paired difference to 1.0 (95% CI) |
-|---|---|---|---|
-{sweep_rows}
-
-Ratio {best:.1f} earns the most. Paired, 1.0 earns {d09.mean:.1f} ± {1.96 * d09.se:.1f} (95% CI;
-t = {d09.t:.1f}) more per day than 0.9, and {d08.mean:.1f} ± {1.96 * d08.se:.1f} more than 0.8.
-
-The `threshold` rule ({", ".join(f"{k}={v:g}" for k, v in thr_params.items())}) uses only the
-platform's own observation: in each cell it keeps off the option as many of its idle drivers as
-`share` × the waiting type 2 and 3 orders (those that pay an option-off driver the full fare),
-and turns it on for the rest. Where standard orders are plentiful it keeps many drivers off: its
-mean ratio at {ev_hours[0]}:00-{ev_hours[1]}:00 is {ring_list(ev_ring, ev_ring)}. At night
-({NIGHT_HOURS[0]}:00-{NIGHT_HOURS[1]}:00) the periphery turns the option on for nearly all its
-idle drivers ({ring_list(night_ring, periphery)}), while the centre cell, rich in
-Standard-only riders, still keeps about {centre_night_off:.0f}% of them off (ratio
-{night_ring[0]:.2f}) and ring 1 about {100 * (1 - night_ring[1]):.0f}% ({night_ring[1]:.2f}).
-
-![Threshold rule against always-accept]({figs["threshold"]})
-
-Over the same {seeds_txt} the threshold rule earns {100 * th.relative:.1f}% (95% CI
-{100 * th.relative_ci()[0]:.1f}% to {100 * th.relative_ci()[1]:.1f}%) more mean daily revenue than
-always-accept ({th.mean:+.1f} per day, paired).
-
-{tune_section(r, seeds, test_days)}
-{density_section(r, figs)}
-{sparse_section(r)}
-## The stylised facts
-
-Measured by `{command}` and asserted by `tests/test_facts.py`
-(`.venv/bin/python -m pytest tests/test_facts.py`; the many-seed version of fact 3:
-`-m slow`). Focal platform `platform_1`, rivals at {facts.RIVALS_RATIO}. The "seeds" column
-gives the days behind each figure; comparisons of two policies are paired over the same days.
-
-| fact | required | measured | seeds | holds |
-|---|---|---|---|---|
-{fact_rows}
-
-{test_days_txt}
-"""
+    text = fill(
+        "model.md",
+        # what the page describes
+        prof=prof,
+        grid=grid,
+        fares=fares,
+        params=params,
+        mp=mp,
+        facts=facts,
+        figs=figs,
+        command=command,
+        seconds=r["seconds"],
+        PROFILE_SEED=PROFILE_SEED,
+        LARGE_RADIUS=LARGE_RADIUS,
+        LARGE_SCALE=LARGE_SCALE,
+        NIGHT_HOURS=facts.NIGHT_HOURS,
+        radius=int(grid.ring.max()),
+        max_distance=int(grid.distance.max()),
+        standard_fare_1=float(fares.standard(1)),
+        type3_billing=fares.type3_on_billing.capitalize(),
+        trip_text=", ".join(f"d={d}: {int(x)}" for d, x in enumerate(trip)),
+        demand_day=demand_day,
+        patience=patience,
+        channels=channels,
+        mix_txt=mix_txt,
+        demand_bumps=bumps(mp.DEMAND_BUMPS),
+        supply_bumps=bumps(mp.SUPPLY_BUMPS),
+        platform_shares=tuple(params.platform_shares),
+        peak_drivers=peak_drivers,
+        cells_large=cells_large,
+        drivers_large=round(drivers_large, -3),
+        drivers_large_scaled=round(LARGE_SCALE * drivers_large, -3),
+        # what it measured
+        pk=pk,
+        midday_trough_pct=100 * pk["midday_trough"],
+        night_to_peak_pct=100 * pk["night_to_peak"],
+        supply_at_evening_pct=100 * pk["supply_at_evening"],
+        evening_drop=evening_drop,
+        per_driver=per_driver,
+        fseeds_txt=fseeds_txt,
+        seeds_txt=seeds_txt,
+        ev_hours=ev_hours,
+        scarcity_txt=scarcity_txt,
+        sweep_rows=sweep_rows,
+        best=best,
+        d09=d09,
+        d08=d08,
+        d09_half=1.96 * d09.se,
+        d08_half=1.96 * d08.se,
+        threshold_params=", ".join(f"{k}={v:g}" for k, v in thr_params.items()),
+        evening_ratios=ring_list(ev_ring, ev_ring),
+        night_ratios=ring_list(night_ring, periphery),
+        night_ring=night_ring,
+        centre_night_off=centre_night_off,
+        ring1_night_off=100 * (1 - night_ring[1]),
+        th=th,
+        threshold_gain_pct=100 * th.relative,
+        threshold_low_pct=100 * th.relative_ci()[0],
+        threshold_high_pct=100 * th.relative_ci()[1],
+        tuning=tune_section(r, seeds, test_days),
+        density=density_section(r, figs),
+        sparse=sparse_section(r),
+        fact_rows=fact_rows,
+        test_days_txt=test_days_txt,
+    )
     DOCS.mkdir(exist_ok=True)
     (DOCS / "model.md").write_text(text)
 

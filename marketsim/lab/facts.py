@@ -1,27 +1,20 @@
 """Measure the stylised facts of SPEC section 6 on a profile (default: the built-in ``beijing``).
 
-Every measurement puts one *focal* platform (``platform_1``) against the others at a constant
-discount ratio (0.3, the paper's rivals) and runs whole days with common random numbers: a
-seed fixes the day's orders, drivers and tie-breaks, so two focal policies run with the same
-seeds differ only through the policies. Comparisons are therefore paired per seed.
-
-The functions are used by ``tests/test_facts.py`` and by ``tools/make_model_figures.py``
-(which writes ``docs/model.md``):
+Every measurement plays paired days (``marketsim.lab.focal_days``): the focal platform
+(``platform_1``) against the others at a constant discount ratio of 0.3, on common seeds.
+The bars each fact must clear and the days ``tests/test_facts.py`` asserts it on are named
+here, so the test and ``docs/model.md`` (``tools/make_model_figures.py``, which also draws the
+measurements below the facts) state the same ones:
 
 - ``type_shares``: realised shares of the three order types (fact 1);
-- ``focal_day``: one day's totals and per-interval series for a focal policy;
 - ``match_rate``: the focal platform's idle-driver match rate when it always accepts (fact 2);
 - ``constant_ratio_sweep``: daily revenue for constant ratios 0, 0.1, ..., 1 (fact 3);
 - ``threshold_gain``: the ``threshold`` rule against always-accept, paired (fact 4);
 - ``hourly_shapes`` and ``sparse_fleet``: peaks of demand and supply, and how thinly the
   smallest fleet covers the cells (fact 5);
-- ``platform_density``: how many idle drivers each platform holds in a cell (fact 6).
-
-Constant policies run on ``Market`` directly (no observation is built, about 7x faster);
-``agents.Agent`` policies run through ``MarketEnv``, exactly as a user would run them. Both give
-the same day for the same seed and policy (``tests/test_facts.py`` checks it).
-
-Length (about 550 lines): one measurement per fact, with the paired-day machinery they share.
+- ``platform_density``: how many idle drivers each platform holds in a cell (fact 6);
+- ``per_cell_day``, ``ring_type_mix`` and ``threshold_by_ring``: where the orders, the idle
+  drivers, the order types and the threshold rule's ratios are (the model page's maps).
 """
 
 from __future__ import annotations
@@ -32,252 +25,37 @@ from typing import Any
 
 import numpy as np
 
-import agents
 from marketsim.core.market import Market
 from marketsim.core.profiles import Profile
 from marketsim.core.profiles import get as get_profile
-from marketsim.env import MarketEnv
+from marketsim.lab.focal_days import (  # noqa: F401  (Paired, mean_ci: the facts' statistics)
+    FOCAL,
+    RIVALS_RATIO,
+    Paired,
+    Policy,
+    focal_day,
+    make_threshold,
+    mean_ci,
+    paired,
+    run_seeds,
+)
 
-FOCAL = 0  # platform_1
-RIVALS_RATIO = 0.3  # the paper's rivals: 30% of their idle drivers accept Discount Express
 RATIOS = tuple(round(0.1 * k, 1) for k in range(11))
 DISCOUNT_TARGET = 0.837  # fact 1: share of orders requesting Discount Express (types 1 and 3)
 MATCH_RATE_RANGE = (0.72, 0.85)  # fact 2
+SWEEP_MIN_T = 3.0  # fact 3: t of 1.0 against each other constant ratio, over SWEEP_SEEDS
+NEIGHBOUR_MIN_T = 5.0  # fact 3: t of 1.0 against 0.9 and 0.8 over NEIGHBOUR_SEEDS (and slow)
 MIN_THRESHOLD_GAIN = 0.02  # fact 4
+NIGHT_HOURS = (1, 5)  # fact 4: the night the threshold rule's ratios are near 1 in
+ZERO_OR_ONE_MIN = 0.5  # fact 5: "many" cells hold 0 or 1 of platform_5's idle drivers
+MIN_DAILY_ORDERS = 10_000  # fact 6: "tens of thousands of orders a day"
 
-# A focal policy: a constant ratio, a per-cell array, a callable of the market, or an Agent.
-Policy = Any
-
-
-# --- statistics -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Paired:
-    """A paired comparison over seeds: ``a - b`` per seed.
-
-    Attributes:
-        mean: mean difference.
-        se: standard error of the mean difference.
-        n: number of seeds.
-        relative: mean difference over the mean of ``b`` (ratio of means minus 1).
-        relative_se: standard error of ``relative`` (ratio estimator, delta method).
-    """
-
-    mean: float
-    se: float
-    n: int
-    relative: float
-    relative_se: float
-
-    @property
-    def t(self) -> float:
-        return self.mean / self.se if self.se > 0 else float("inf") * np.sign(self.mean)
-
-    def ci(self, z: float = 1.96) -> tuple[float, float]:
-        """Normal-approximation confidence interval of the mean difference."""
-        return self.mean - z * self.se, self.mean + z * self.se
-
-    def relative_ci(self, z: float = 1.96) -> tuple[float, float]:
-        return self.relative - z * self.relative_se, self.relative + z * self.relative_se
-
-
-def paired(a: Sequence[float], b: Sequence[float]) -> Paired:
-    """Compare per-seed values ``a`` and ``b`` (same seeds, same order)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if a.shape != b.shape or a.ndim != 1 or a.size < 2:
-        raise ValueError("paired: need two 1-D arrays of the same length >= 2")
-    n = a.size
-    d = a - b
-    mb = b.mean()
-    rel = a.mean() / mb - 1.0
-    # Ratio estimator R = mean(a) / mean(b): var(R) ~ var(a - R b) / (n mean(b)^2).
-    resid = a - (1.0 + rel) * b
-    return Paired(
-        mean=float(d.mean()),
-        se=float(d.std(ddof=1) / np.sqrt(n)),
-        n=n,
-        relative=float(rel),
-        relative_se=float(resid.std(ddof=1) / np.sqrt(n) / mb),
-    )
-
-
-def mean_ci(x: Sequence[float], z: float = 1.96) -> tuple[float, float]:
-    """Mean and half-width of its normal-approximation confidence interval."""
-    x = np.asarray(x, dtype=np.float64)
-    return float(x.mean()), float(z * x.std(ddof=1) / np.sqrt(x.size))
-
-
-# --- running days -----------------------------------------------------------------------------
-
-
-def _profile(profile: str | Profile) -> Profile:
-    return get_profile(profile)
-
-
-def _is_agent(policy: Policy) -> bool:
-    return hasattr(policy, "act") and hasattr(policy, "action_space")
-
-
-def focal_day(
-    profile: str | Profile,
-    focal_policy: Policy,
-    seed: int,
-    rivals_ratio: float = RIVALS_RATIO,
-    *,
-    focal: int = FOCAL,
-    market: Market | None = None,
-) -> dict[str, Any]:
-    """One day with the focal platform following ``focal_policy`` and the rest constant.
-
-    Args:
-        profile: a profile or built-in name.
-        focal_policy: a ratio in [0, 1], an (n_cells,) array of ratios, a callable
-            ``f(market) -> (n_cells,)`` evaluated at each decision time, or an ``agents.Agent``
-            (run through ``MarketEnv`` on its own observation).
-        seed: the episode seed (common random numbers).
-        rivals_ratio: the constant ratio of every other platform.
-        focal: index of the focal platform.
-        market: a ``Market`` of ``profile`` to reuse (constant and callable policies only).
-
-    Returns:
-        Day totals for the focal platform: ``revenue``, ``revenue_standard``,
-        ``revenue_discount``, ``matched`` (matched idle drivers), ``idle`` (idle drivers, summed
-        over intervals), ``match_rate`` (their ratio); market-wide ``orders`` and ``served`` (3,)
-        per type; and per-interval series ``revenue_t``, ``matched_t``, ``idle_t``,
-        ``online_t`` ((T, P)), ``orders_t`` ((T, 3)), ``mean_ratio_t`` and ``ratio_t`` ((T, n), the
-        focal platform's ratios).
-    """
-    if _is_agent(focal_policy):
-        return _agent_day(_profile(profile), focal_policy, seed, rivals_ratio, focal)
-    m = market if market is not None else Market(_profile(profile))
-    m.reset(seed)
-    P, n, T = m.n_platforms, m.n_cells, m.horizon
-    ratios = np.full((P, n), float(rivals_ratio))
-    constant = (
-        None
-        if callable(focal_policy)
-        else np.broadcast_to(np.clip(np.asarray(focal_policy, dtype=np.float64), 0.0, 1.0), (n,))
-    )
-    rec = _Recorder(T, P)
-    while not m.done:
-        if constant is None:
-            ratios[focal] = np.clip(focal_policy(m), 0.0, 1.0)
-        else:
-            ratios[focal] = constant
-        iv = m.step(ratios)
-        rec.add(iv, ratios[focal], focal)
-    return rec.totals()
-
-
-def _agent_day(
-    profile: Profile, agent: Any, seed: int, rivals_ratio: float, focal: int
-) -> dict[str, Any]:
-    env = MarketEnv(profile)
-    obs, _ = env.reset(seed=seed)
-    names = env.possible_agents
-    rival = np.full(env.grid.n_cells, rivals_ratio, dtype=np.float32)
-    rec = _Recorder(env.horizon, len(names))
-    agent.begin_episode()
-    while env.agents:
-        t = env.t
-        action = agent.act(obs[names[focal]])
-        actions = {a: rival for a in names}
-        actions[names[focal]] = action
-        obs, _, _, _, infos = env.step(actions)
-        me, market = infos[names[focal]], infos[names[focal]]["market"]
-        rec.put(
-            t,
-            revenue=me["revenue"],
-            revenue_discount=me["revenue_discount"],
-            matched=me["matched_1"] + me["matched_2"] + me["matched_3"],
-            idle=me["idle_drivers"],
-            online=[infos[a]["online_drivers"] for a in names],
-            orders=[market[f"orders_{j}"] for j in (1, 2, 3)],
-            served=[market[f"served_{j}"] for j in (1, 2, 3)],
-            ratio=float(np.clip(np.asarray(action, dtype=np.float64), 0.0, 1.0).mean()),
-        )
-        rec.ratio_cells.append(np.clip(np.asarray(action, dtype=np.float64), 0.0, 1.0))
-    agent.end_episode()
-    return rec.totals()
-
-
-class _Recorder:
-    def __init__(self, T: int, P: int) -> None:
-        self.revenue = np.zeros(T)
-        self.revenue_discount = np.zeros(T)
-        self.matched = np.zeros(T)
-        self.idle = np.zeros(T)
-        self.online = np.zeros((T, P))
-        self.orders = np.zeros((T, 3))
-        self.served = np.zeros((T, 3))
-        self.ratio = np.zeros(T)
-        self.ratio_cells: list[np.ndarray] = []
-
-    def put(self, t: int, **values: Any) -> None:
-        for name, value in values.items():
-            getattr(self, name)[t] = value
-
-    def add(self, iv: Any, ratio: np.ndarray, focal: int) -> None:
-        self.put(
-            iv.t,
-            revenue=iv.revenue[focal],
-            revenue_discount=iv.revenue_discount[focal],
-            matched=iv.matched[focal].sum(),
-            idle=iv.idle[focal].sum(),
-            online=iv.online,
-            orders=iv.orders.sum(axis=0),
-            served=iv.served,
-            ratio=float(np.mean(ratio)),
-        )
-        self.ratio_cells.append(np.array(ratio, dtype=np.float64))
-
-    def totals(self) -> dict[str, Any]:
-        idle = self.idle.sum()
-        return {
-            "revenue": float(self.revenue.sum()),
-            "revenue_discount": float(self.revenue_discount.sum()),
-            "revenue_standard": float(self.revenue.sum() - self.revenue_discount.sum()),
-            "matched": float(self.matched.sum()),
-            "idle": float(idle),
-            "match_rate": float(self.matched.sum() / idle) if idle else 0.0,
-            "orders": self.orders.sum(axis=0),
-            "served": self.served.sum(axis=0),
-            "revenue_t": self.revenue,
-            "matched_t": self.matched,
-            "idle_t": self.idle,
-            "online_t": self.online,
-            "orders_t": self.orders,
-            "mean_ratio_t": self.ratio,
-            "ratio_t": np.array(self.ratio_cells),
-        }
-
-
-def _run_seeds(
-    profile: str | Profile, policy: Policy, seeds: Sequence[int], rivals_ratio: float
-) -> list[dict[str, Any]]:
-    prof = _profile(profile)
-    market = None if _is_agent(policy) else Market(prof)
-    return [focal_day(prof, policy, int(s), rivals_ratio, market=market) for s in seeds]
-
-
-def make_threshold(profile: str | Profile = "beijing", seed: int | None = None, **params: Any):
-    """The ``threshold`` agent for the focal platform of ``profile`` (default parameters
-    unless given)."""
-    env = MarketEnv(_profile(profile))
-    layout = agents.ObservationLayout(
-        channels=tuple(env.observation_channels), cell_ij=env.grid.ij, shape=env.grid.shape
-    )
-    name = env.possible_agents[FOCAL]
-    return agents.make(
-        "threshold",
-        env.observation_space(name),
-        env.action_space(name),
-        seed=seed,
-        layout=layout,
-        **params,
-    )
+# The days tests/test_facts.py asserts the facts on (docs/model.md measures on more).
+TEST_SEEDS = range(10)  # facts 1, 2, 5 and 6
+SWEEP_SEEDS = range(10)  # fact 3: every constant ratio (all but 0.9 are far below 1.0)
+NEIGHBOUR_SEEDS = range(40)  # fact 3: 1.0 against 0.9 and 0.8, close, so 40 paired days
+THRESHOLD_SEEDS = range(20)  # fact 4
+SLOW_SWEEP_SEEDS = range(200)  # fact 3 over many days (marked slow)
 
 
 # --- fact 1: order types ----------------------------------------------------------------------
@@ -286,7 +64,7 @@ def make_threshold(profile: str | Profile = "beijing", seed: int | None = None, 
 def type_shares(profile: str | Profile = "beijing", seeds: Sequence[int] = range(10)) -> np.ndarray:
     """Realised shares of order types 1, 2, 3 over the days of ``seeds`` (orders arrive
     independently of the policies, so no policy is needed)."""
-    m = Market(_profile(profile))
+    m = Market(get_profile(profile))
     counts = np.zeros(3)
     for s in seeds:
         m.reset(int(s))
@@ -296,7 +74,7 @@ def type_shares(profile: str | Profile = "beijing", seeds: Sequence[int] = range
 
 def expected_type_shares(profile: str | Profile = "beijing") -> np.ndarray:
     """The profile's mean shares of order types 1, 2, 3."""
-    d = _profile(profile).demand.sum(axis=(0, 1))
+    d = get_profile(profile).demand.sum(axis=(0, 1))
     return d / d.sum()
 
 
@@ -311,7 +89,7 @@ def match_rate(
 ) -> np.ndarray:
     """Per seed, the focal platform's idle-driver match rate over the day (matched idle
     drivers / idle drivers, each summed over the intervals), by default always accepting."""
-    days = _run_seeds(profile, policy, seeds, rivals_ratio)
+    days = run_seeds(profile, policy, seeds, rivals_ratio)
     return np.array([d["match_rate"] for d in days])
 
 
@@ -326,7 +104,7 @@ def constant_ratio_sweep(
 ) -> np.ndarray:
     """Daily revenue of the focal platform, shape (len(ratios), len(seeds)): row k holds the
     days of constant ratio ``ratios[k]``, all rows on the same seeds (common random numbers)."""
-    prof = _profile(profile)
+    prof = get_profile(profile)
     m = Market(prof)
     out = np.zeros((len(ratios), len(seeds)))
     for k, r in enumerate(ratios):
@@ -352,10 +130,10 @@ def threshold_gain(
         ``Paired`` comparison threshold - always-accept (``relative`` is the gain in mean daily
         revenue); ``threshold_days``: the threshold rule's day records.
     """
-    prof = _profile(profile)
+    prof = get_profile(profile)
     agent = make_threshold(prof, **params)
-    thr_days = _run_seeds(prof, agent, seeds, rivals_ratio)
-    aa_days = _run_seeds(prof, 1.0, seeds, rivals_ratio)
+    thr_days = run_seeds(prof, agent, seeds, rivals_ratio)
+    aa_days = run_seeds(prof, 1.0, seeds, rivals_ratio)
     thr = np.array([d["revenue"] for d in thr_days])
     aa = np.array([d["revenue"] for d in aa_days])
     return {
@@ -380,7 +158,7 @@ def hourly(series: np.ndarray, interval_minutes: int = 15) -> np.ndarray:
 def hourly_shapes(profile: str | Profile = "beijing") -> dict[str, np.ndarray]:
     """The profile's mean orders per hour and type (24, 3) and mean online drivers per hour and
     platform (24, P) (the mean over the hour's intervals)."""
-    prof = _profile(profile)
+    prof = get_profile(profile)
     per_hour = 60 // prof.interval_minutes
     demand = hourly(prof.demand.sum(axis=1), prof.interval_minutes)
     supply = hourly(prof.supply.T, prof.interval_minutes) / per_hour
@@ -397,7 +175,7 @@ def peaks(profile: str | Profile = "beijing") -> dict[str, float]:
     peak relative to two hours before it), ``demand_per_driver_evening_vs_morning`` (orders per
     online driver at the evening peak over the same at the morning peak).
     """
-    prof = _profile(profile)
+    prof = get_profile(profile)
     T = prof.n_intervals
     per_hour = T / 24.0
     demand = prof.demand.sum(axis=(1, 2))
@@ -439,7 +217,7 @@ def idle_histogram(
         (P, K) counts: entry [p, k] is the number of cell-intervals (over the seeds' days and
         the hours' intervals) in which platform p held exactly k idle drivers.
     """
-    prof = _profile(profile)
+    prof = get_profile(profile)
     m = Market(prof)
     P, n = m.n_platforms, m.n_cells
     ratios = np.full((P, n), float(rivals_ratio))
@@ -516,7 +294,7 @@ def sparse_fleet(
         holds any, the share with exactly one: there its ratio acts as a 0-1 switch),
         ``mean_idle_per_cell``.
     """
-    prof = _profile(profile)
+    prof = get_profile(profile)
     if platform is None:
         platform = int(np.argmin(prof.supply.sum(axis=1)))
     d = density(idle_histogram(prof, seeds, rivals_ratio=rivals_ratio))[platform]
@@ -544,3 +322,70 @@ def platform_density(
 ) -> list[Density]:
     """Fact 6: per platform, how densely its idle drivers cover the cells from 6:00 to 22:00."""
     return density(idle_histogram(profile, seeds, hours, rivals_ratio))
+
+
+# --- where: the model page's maps -------------------------------------------------------------
+
+
+def per_cell_day(
+    profile: Profile,
+    seeds: Sequence[int],
+    policy: float = 1.0,
+    hours: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean per cell over seeds of orders, and of idle drivers of every platform (summed over
+    the intervals in ``hours`` [start, end), or the whole day), with the focal platform at the
+    constant ``policy``; each (n_cells,)."""
+    m = Market(profile)
+    n, P = m.n_cells, m.n_platforms
+    ratios = np.full((P, n), RIVALS_RATIO)
+    ratios[FOCAL] = policy
+    per_hour = 60 // profile.interval_minutes
+    orders = np.zeros(n)
+    idle = np.zeros(n)
+    for s in seeds:
+        m.reset(int(s))
+        while not m.done:
+            t = m.t
+            iv = m.step(ratios)
+            if hours is None or hours[0] <= t // per_hour < hours[1]:
+                orders += iv.orders.sum(axis=1)
+                idle += iv.idle.sum(axis=(0, 2))
+    return orders / len(seeds), idle / len(seeds)
+
+
+def ring_type_mix(profile: Profile) -> np.ndarray:
+    """(rings, 3) shares of order types 1, 2, 3 among each ring's expected orders of the day."""
+    ring = profile.grid.ring
+    per_cell = profile.demand.sum(axis=0)  # (n, 3)
+    mix = np.array([per_cell[ring == k].sum(axis=0) for k in range(int(ring.max()) + 1)])
+    return mix / mix.sum(axis=1, keepdims=True)
+
+
+def threshold_by_ring(
+    profile: Profile, threshold: dict[str, Any], hours: tuple[int, int]
+) -> dict[int, float]:
+    """The threshold rule's mean ratio per ring over the hours [start, end) of the days of
+    ``threshold`` (a ``threshold_gain`` result)."""
+    ratio_t = np.mean([d["ratio_t"] for d in threshold["threshold_days"]], axis=0)  # (T, n)
+    per_hour = 60 // profile.interval_minutes
+    hourly = ratio_t.reshape(24, per_hour, -1).mean(axis=1)  # (24, n)
+    ring = profile.grid.ring
+    part = hourly[hours[0] : hours[1]]
+    return {k: float(part[:, ring == k].mean()) for k in range(int(ring.max()) + 1)}
+
+
+def sparse_regime(profile: Profile, seeds: Sequence[int]) -> dict[str, Any]:
+    """A sparse profile (``beijing_sparse``): density, match rate and the threshold rule with
+    its defaults and with ``share=1``, on the same days."""
+    default = threshold_gain(seeds, profile)
+    share1 = threshold_gain(seeds, profile, share=1.0)
+    return {
+        "profile": profile,
+        "seeds": seeds,
+        "density": platform_density(profile, seeds),
+        "match_rate": match_rate(profile, seeds),
+        "default": default["paired"],
+        "share1": share1["paired"],
+        "share1_vs_default": paired(share1["threshold"], default["threshold"]),
+    }
