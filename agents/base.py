@@ -8,7 +8,6 @@ works on ``MarketEnv`` grid observations and on any flat Box observation.
 from __future__ import annotations
 
 import importlib
-import pickle
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
-from agents import checkpoint
+from agents import checkpoint, legacy
 from marketsim.schema import Config, ConfigError, unknown_message, validate
 
 
@@ -338,18 +337,7 @@ def load(path: str | Path, *, trusted: bool | None = None) -> Agent:
 
 
 def _load_legacy(path: Path) -> Agent:
-    """An agent of format 2 or before (pickles; only for trusted files)."""
+    """An agent of format 2 or before (pickles; only for trusted files: ``agents.legacy``)."""
     if path.is_dir():
-        loader = getattr(agent_class(_dir_kind(path)), "load_legacy_dir", None)
-        if loader is None:
-            raise checkpoint.CheckpointError(f"{path}: not an agent checkpoint")
-        return loader(path)
-    with open(path, "rb") as fh:
-        blob = pickle.load(fh)  # noqa: S301 (the caller trusts this file: see load)
-    if not isinstance(blob, dict) or "agent" not in blob:
-        raise checkpoint.CheckpointError(f"{path}: not an agent checkpoint")
-    return blob["agent"]
-
-
-def _dir_kind(path: Path) -> str:
-    return checkpoint.kind_of(path)
+        return legacy.load_legacy_dir(agent_class(checkpoint.kind_of(path)), path)
+    return legacy.load_legacy_file(path)

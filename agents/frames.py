@@ -1,6 +1,6 @@
 """The frame ring of a learner: each interval's observation stored once, shared by the
 overlapping L-frame histories that the replay buffer's transitions refer to by serial number
-(memory: ``agents.ddpg``'s docstring)."""
+(memory: docs/training.md, "How the learner is built")."""
 
 from __future__ import annotations
 

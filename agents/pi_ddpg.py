@@ -15,7 +15,8 @@ import torch
 from pydantic import Field
 
 from agents.base import register
-from agents.ddpg import DDPG, DDPGParams
+from agents.ddpg import DDPG
+from agents.ddpg_params import DDPGParams
 from agents.refiner import BOUNDS, refine, refine_steps
 from marketsim.schema import Choice, Integer, Number
 
@@ -57,7 +58,7 @@ class PiDDPG(DDPG):
         """K_refine for the running episode: min(i, K_max), i counted from 1 (Algorithm 3)."""
         return refine_steps(self.episode + 1, self.params["refine_steps_max"])
 
-    def _decision(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
+    def decision(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
         """The refined actions (B, n), with Q of the actor's (``q_actor``) and of the refined
         ones (``q_refined``), (B,)."""
         encoding = self.critic.encode(history)  # once per decision, reused by every step

@@ -3,10 +3,11 @@
 Each member is an ordinary ``DDPG`` or ``PiDDPG`` with its own seed, networks, optimiser
 state, replay buffer, frame ring, exploration noise and refiner steps. The population stacks
 the members' network parameters along a leading axis and runs each member's own code
-(``DDPG._decision`` when it acts, ``DDPG._losses`` when it learns) under ``torch.func.vmap``
-with ``torch.func.functional_call``, so one call does the arithmetic of all P members. What
-is not arithmetic on the networks stays with the members: scaling observations, the history,
-noise, storing transitions, sampling minibatches, priorities and statistics.
+(``decision`` when it acts, ``losses`` when it learns) under ``torch.func.vmap`` with
+``torch.func.functional_call``, so one call does the arithmetic of all P members. What is not
+arithmetic on the networks stays with the members, through the rest of the public pieces of
+one learner step (``agents.learner``): ``push_history``, ``record_decision`` and ``executed``
+around a decision; ``store``, ``sample_batch`` and ``after_update`` around an update.
 
 One Adam over the stacked parameters is P independent Adams: it is element-wise, and the loss
 it follows is the sum of the members' losses, whose gradient with respect to member k's
@@ -166,17 +167,17 @@ class Population:
     def act(self, observations: Sequence[np.ndarray], explore: bool = False) -> list[np.ndarray]:
         """Every member's ``act`` on its own observation, in one batched decision."""
         self._check_count(observations, "observations")
-        histories = [m._push_history(o) for m, o in zip(self.members, observations, strict=True)]
+        histories = [m.push_history(o) for m, o in zip(self.members, observations, strict=True)]
         history = torch.from_numpy(np.stack(histories))[:, None]  # (P, 1, L, ...)
         with torch.no_grad():
-            decision = self._call("_decision", history)
+            decision = self._call("decision", history)
         actions = decision.pop("action")[:, 0].numpy()
         q_values = {name: q[:, 0].tolist() for name, q in decision.items()}
         out = []
         for k, member in enumerate(self.members):
             if explore:
-                member._record({name: q[k] for name, q in q_values.items()})
-            out.append(member._executed(actions[k], explore))
+                member.record_decision({name: q[k] for name, q in q_values.items()})
+            out.append(member.executed(actions[k], explore))
         return out
 
     # --- learning -------------------------------------------------------------------------
@@ -189,7 +190,7 @@ class Population:
         ready = []
         for member, t in zip(self.members, transitions, strict=True):
             ready.append(
-                member._store(
+                member.store(
                     t["obs"],
                     t["action"],
                     t["reward"],
@@ -206,14 +207,14 @@ class Population:
         return self._update()
 
     def _update(self) -> list[dict[str, float]]:
-        """One update of every member (``DDPG._update``), batched."""
-        sampled = [member._sample_batch() for member in self.members]
+        """One update of every member (``Learner.update``), batched."""
+        sampled = [member.sample_batch() for member in self.members]
         batch = {key: torch.stack([b[key] for _, b in sampled]) for key in sampled[0][1]}
-        critic_loss, actor_loss, td = self._call("_losses", batch)
+        critic_loss, actor_loss, td = self._call("losses", batch)
         for net, loss in (("critic", critic_loss), ("actor", actor_loss)):
             leaves = [self.params[n] for n in self._groups[net]]
             # Summed over members: each member's slice gets its own loss's gradient. (As in
-            # DDPG._update: both gradients at the parameters as they are before either step;
+            # Learner.update: both gradients at the parameters as they are before either step;
             # allow_unused for a history of one frame.)
             grads = torch.autograd.grad(loss.sum(), leaves, allow_unused=True, retain_graph=True)
             for leaf, grad in zip(leaves, grads, strict=True):
@@ -223,7 +224,7 @@ class Population:
         self._soft_update()
         critic_loss, actor_loss, td = critic_loss.tolist(), actor_loss.tolist(), td.numpy()
         return [
-            member._after_update(indices, critic_loss[k], actor_loss[k], td[k])
+            member.after_update(indices, critic_loss[k], actor_loss[k], td[k])
             for k, (member, (indices, _)) in enumerate(zip(self.members, sampled, strict=True))
         ]
 

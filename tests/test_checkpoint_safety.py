@@ -244,11 +244,12 @@ def test_a_tournament_entrant_from_a_damaged_checkpoint_is_a_one_line_error(
 
 def test_no_unsafe_load_outside_the_trusted_path_for_old_checkpoints() -> None:
     """Every ``pickle.load``, ``torch.load`` and ``np.load`` of the project reads data only,
-    except in the two functions that load old checkpoints when the caller trusts them."""
+    except in the two functions that load old checkpoints when the caller trusts them
+    (``agents.legacy``)."""
     import ast
 
     root = Path(__file__).resolve().parents[1]
-    trusted = {"_load_legacy", "load_legacy_dir"}
+    trusted = {("agents/legacy.py", "load_legacy_file"), ("agents/legacy.py", "load_legacy_dir")}
     found = []
 
     class Calls(ast.NodeVisitor):
@@ -269,8 +270,8 @@ def test_no_unsafe_load_outside_the_trusted_path_for_old_checkpoints() -> None:
                     or (call == "torch.load" and words.get("weights_only") is not True)
                     or (call == "np.load" and words.get("allow_pickle") is not False)
                 )
-                if unsafe and self.within[-1] not in trusted:
-                    where = self.path.relative_to(root)
+                where = self.path.relative_to(root)
+                if unsafe and (where.as_posix(), self.within[-1]) not in trusted:
                     found.append(f"{where}:{node.lineno} {call} in {self.within[-1]}")
             self.generic_visit(node)
 

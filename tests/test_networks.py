@@ -1,4 +1,5 @@
-"""Tests of agents.networks: hex-masked convolutions, the ConvLSTM encoder, actor and critic."""
+"""Tests of agents.encoders and agents.networks: hex-masked convolutions, the ConvLSTM encoder,
+actor and critic."""
 
 from __future__ import annotations
 
@@ -8,17 +9,16 @@ import numpy as np
 import pytest
 import torch
 
+from agents.encoders import GridCells, HexConvLSTM
 from agents.networks import (
     Actor,
     Critic,
     GridEncoder,
     HexConv2d,
-    HexConvLSTM,
     MLPEncoder,
-    ObservationScaler,
-    _GridCells,
     init_parameters,
 )
+from agents.observations import ObservationScaler
 from marketsim.core.grid import HEX_KERNEL_MASK, NEIGHBOR_OFFSETS, HexGrid
 from marketsim.env import OBSERVATION_CHANNELS
 
@@ -96,7 +96,7 @@ def test_cell_conv_equals_the_masked_plane_convolution_with_gradients(grid: HexG
     # The networks' hex layer on per-cell values is the reference 3x3 convolution on planes
     # that are zero off the grid, read at the cells: in value, and in the gradients of the
     # input and of the weights (masked taps included: they get none).
-    cells = _GridCells(grid.ij, grid.shape)
+    cells = GridCells(grid.ij, grid.shape)
     conv = dense_hex_conv(3, 4)
     planes = on_grid(rand(5, 3, 7, 7, seed=1), grid).requires_grad_(True)
     reference = cells.from_planes(conv(planes))  # (4, n, 5)
@@ -141,7 +141,7 @@ def test_grid_encoder_equals_the_plane_conv_lstm(grid: HexGrid):
 
 def test_conv_lstm_information_travels_one_hex_ring_per_step(grid: HexGrid):
     """After L steps a change in the first frame reaches hex distance <= L, the last frame 1."""
-    cells = _GridCells(grid.ij, grid.shape)
+    cells = GridCells(grid.ij, grid.shape)
     lstm = HexConvLSTM(2, 3)
     init_parameters_for_test(lstm)
     frames = cells.from_planes(rand(1, 3, 2, 7, 7, seed=2))  # (C, n, L, B)
