@@ -31,7 +31,7 @@ focal: platform_1
 
 platforms:                    # one entry per platform; `default:` covers any platform not listed
   platform_1:
-    agent: pi_ddpg            # DDPG + the refiner (paper section 5); parameters in agents/ddpg.py
+    agent: pi_ddpg            # DDPG + the refiner (paper section 5); parameters in agents/ddpg_params.py
     learn: true               # explore and learn during the run: one update per interval
     params:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"

@@ -35,7 +35,7 @@ focal: platform_1
 platforms:
   platform_1:
     agent: pi_ddpg
-    learn: true               # the section 6.3 values are the defaults (agents/ddpg.py, agents/pi_ddpg.py)
+    learn: true               # the section 6.3 values are the defaults (agents/ddpg_params.py, agents/pi_ddpg.py)
     params:
       gamma: 0.5                # a short horizon learns this market; docs/training.md, "Discounting"
       # What makes the learner learn this market (docs/training.md, "Learners that learn");
