@@ -27,8 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from marketsim.lab.backends import available_cores
 from marketsim.lab.tournament import Tournament, run_tournament
-from marketsim.lab.tournament.backends import available_cores
 
 
 def tournament(horizon: int | None, train_episodes: int, seeds: int) -> Tournament:

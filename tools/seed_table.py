@@ -7,9 +7,11 @@
 
 Each seed s is one ordinary run, ``marketsim run SCENARIO --seed s --out OUT/seed-s --threads
 1``, then ``marketsim evaluate OUT/seed-s --episodes E`` (greedy, on E fresh days of that seed,
-beside always-accept, fixed 0.3 and threshold in the seat). ``--jobs`` runs side by side (2 on
-a 2-core machine, one torch thread each). A seed whose run folder already holds an evaluation
-of its last checkpoint is not run again; a cut run resumes from its newest checkpoint
+beside always-accept, fixed 0.3 and threshold in the seat), each a command of
+``marketsim.lab.backends`` with its output in ``OUT/seed-s.log``. ``--jobs`` runs side by side
+(2 on a 2-core machine, one torch thread each); the evaluations follow the runs. Ctrl-C (or
+SIGTERM) stops every running seed at its checkpoint. A seed whose run folder already holds an
+evaluation of its last checkpoint is not run again; a cut run resumes from its newest checkpoint
 (``marketsim run --resume``). ``marketsim run SCENARIO --seeds 0-4`` does the same in one
 process, its learners trained as one batched population, with a report over seeds; on a
 2-core machine two solo runs side by side, as here, are faster (``docs/performance.md``).
@@ -30,11 +32,8 @@ import argparse
 import json
 import shutil
 import statistics
-import subprocess
 import sys
-import time
-from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Hashable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +42,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 from marketsim.lab import configfile  # noqa: E402
+from marketsim.lab.backends import Command, CommandResult, run_tasks  # noqa: E402
+from marketsim.lab.cliargs import SigtermAsInterrupt  # noqa: E402
 from marketsim.lab.evaluation import read_evaluation  # noqa: E402
 from marketsim.lab.reports.over_seeds import seed_row  # noqa: E402
 from marketsim.lab.reports.over_seeds import seeds_table as table  # noqa: E402
@@ -63,30 +64,74 @@ def finished(run_dir: Path, episodes: int, eval_days: int) -> bool:
     )
 
 
-def run_seed(scenario: Path, seed: int, out: Path, episodes: int | None, eval_days: int) -> str:
-    """Train (or resume) and evaluate one seed; returns a line for the log."""
+def train_command(scenario: Path, seed: int, out: Path, episodes: int | None) -> Command:
+    """``marketsim run`` of one seed, or ``--resume`` if it has a checkpoint to go on from."""
     run_dir = seed_dir(out, seed)
-    log = out / f"seed-{seed}.log"
-    start = time.time()
     common = ["--threads", "1", "--no-progress"]
-    with open(log, "a", encoding="utf-8") as fh:
-        if (run_dir / CONFIG_FILE).exists() and (run_dir / "checkpoints").is_dir():
-            cmd = [*MARKETSIM, "run", "--out", str(run_dir), "--resume", *common]
-        else:
-            if run_dir.exists():
-                shutil.rmtree(run_dir)  # started but nothing to resume from
-            cmd = [*MARKETSIM, "run", str(scenario), "--seed", str(seed), "--out", str(run_dir)]
-            cmd += common
-        if episodes is not None:
-            cmd += ["--episodes", str(episodes)]
-        subprocess.run(cmd, check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
-        trained = load_scenario(run_dir / CONFIG_FILE).training.episodes
-        if not finished(run_dir, episodes or trained, eval_days):  # the run's own may do
-            evaluate = [*MARKETSIM, "evaluate", str(run_dir), "--episodes", str(eval_days)]
-            subprocess.run(
-                [*evaluate, *common], check=True, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT
+    if (run_dir / CONFIG_FILE).exists() and (run_dir / "checkpoints").is_dir():
+        cmd = [*MARKETSIM, "run", "--out", str(run_dir), "--resume", *common]
+    else:
+        if run_dir.exists():
+            shutil.rmtree(run_dir)  # started but nothing to resume from
+        cmd = [*MARKETSIM, "run", str(scenario), "--seed", str(seed), "--out", str(run_dir)]
+        cmd += common
+    if episodes is not None:
+        cmd += ["--episodes", str(episodes)]
+    return Command(seed, tuple(cmd), out / f"seed-{seed}.log", cwd=ROOT)
+
+
+def evaluate_command(seed: int, out: Path, eval_days: int) -> Command:
+    """``marketsim evaluate`` of one trained seed on ``eval_days`` days."""
+    evaluate = [*MARKETSIM, "evaluate", str(seed_dir(out, seed)), "--episodes", str(eval_days)]
+    return Command(
+        seed, (*evaluate, "--threads", "1", "--no-progress"), out / f"seed-{seed}.log", cwd=ROOT
+    )
+
+
+def run_seeds(scenario: Path, seeds: list[int], out: Path, args: argparse.Namespace) -> None:
+    """Train (or resume) the seeds, ``args.jobs`` side by side, then evaluate those whose run
+    did not already evaluate on ``args.eval_days`` days: commands of ``marketsim.lab.backends``,
+    so Ctrl-C or SIGTERM stops each run at its checkpoint."""
+    seconds = dict.fromkeys(seeds, 0.0)
+    to_evaluate: list[int] = []
+
+    def log(seed: int) -> Path:
+        return out / f"seed-{seed}.log"
+
+    def report(seed: int, verb: str, result: CommandResult) -> bool:
+        seconds[seed] += result.seconds
+        if result.returncode != 0:
+            print(
+                f"seed {seed}: marketsim {verb} failed (exit {result.returncode}; log {log(seed)})",
+                file=sys.stderr,
+                flush=True,
             )
-    return f"seed {seed}: trained and evaluated in {time.time() - start:.0f} s (log {log})"
+        return result.returncode == 0
+
+    def done(seed: int) -> None:
+        print(
+            f"seed {seed}: trained and evaluated in {seconds[seed]:.0f} s (log {log(seed)})",
+            flush=True,
+        )
+
+    def trained(seed: Hashable, result: CommandResult) -> None:
+        if not report(seed, "run", result):
+            return
+        run_dir = seed_dir(out, seed)
+        episodes = args.episodes or load_scenario(run_dir / CONFIG_FILE).training.episodes
+        if finished(run_dir, episodes, args.eval_days):  # the run's own evaluation may do
+            done(seed)
+        else:
+            to_evaluate.append(seed)
+
+    def evaluated(seed: Hashable, result: CommandResult) -> None:
+        if report(seed, "evaluate", result):
+            done(seed)
+
+    training = [train_command(scenario, s, out, args.episodes) for s in seeds]
+    run_tasks(training, trained, workers=args.jobs)
+    evaluations = [evaluate_command(s, out, args.eval_days) for s in sorted(to_evaluate)]
+    run_tasks(evaluations, evaluated, workers=args.jobs)
 
 
 def add_reference(rows: list[dict[str, Any]], profile: str) -> None:
@@ -138,15 +183,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     todo = [s for s in seeds if not finished(seed_dir(args.out, s), episodes, args.eval_days)]
     if todo and not args.table_only:
         print(f"running seeds {', '.join(map(str, todo))}, {args.jobs} at a time", flush=True)
-        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            futures = [
-                pool.submit(
-                    run_seed, args.scenario.resolve(), s, args.out, args.episodes, args.eval_days
-                )
-                for s in todo
-            ]
-            for future in futures:
-                print(future.result(), flush=True)
+        try:
+            with SigtermAsInterrupt():
+                run_seeds(args.scenario.resolve(), todo, args.out, args)
+        except KeyboardInterrupt:
+            print(
+                "interrupted: every running seed stopped at its checkpoint; rerun the same "
+                "command to continue",
+                file=sys.stderr,
+            )
+            return 130
     missing = [s for s in seeds if not finished(seed_dir(args.out, s), episodes, args.eval_days)]
     if missing:
         print(f"not finished: seeds {', '.join(map(str, missing))}", file=sys.stderr)

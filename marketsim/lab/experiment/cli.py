@@ -19,6 +19,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from marketsim.lab.backends import BackendError, available_cores, check_backend
 from marketsim.lab.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -29,7 +30,6 @@ from marketsim.lab.cliargs import (
 )
 from marketsim.lab.experiment.config import ExperimentError, load_experiment
 from marketsim.lab.experiment.run import EXPERIMENT_FILE, default_out_dir, run_experiment
-from marketsim.lab.tournament.backends import available_cores, import_ray
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -87,10 +87,10 @@ def run_cli(args: argparse.Namespace) -> int:
     Raises:
         ExperimentError: bad input or a failed variant; print it as one line, exit 2.
     """
-    if args.address is not None and args.backend != "ray":
-        raise ExperimentError("", "--address joins a Ray cluster: it needs --backend ray")
-    if args.backend == "ray":
-        import_ray()
+    try:  # before anything runs: --address without Ray, the one-line install hint
+        check_backend(args.backend, args.address)
+    except BackendError as err:
+        raise ExperimentError("", str(err)) from None
     try:
         experiment = load_experiment(args.file)
     except ExperimentError as err:

@@ -15,29 +15,28 @@
     OUT/report.md, *.png  the figures and the table of results (``experiment.report``)
 
 Each variant's run is ``marketsim run OUT/scenarios/<v>.yaml --seeds S --out OUT/runs/<v>``
-(or ``--resume`` once it has checkpoints), a subprocess of its own: a crash or a Ctrl-C costs
-at most the days since each run's last checkpoint, and rerunning the command continues every
-run from there (``marketsim run --resume``'s guarantee: the same bytes as an uninterrupted
-run). ``workers`` runs go at once on the local backend; on Ray each run is a task on the
-cluster's nodes, which must share the output folder's file system (one machine always does).
-A variant's results do not depend on the backend or the workers: each run is the same command.
+(or ``--resume`` once it has checkpoints), a command task of ``marketsim.lab.backends`` with
+its output in ``OUT/logs/<v>.log``: a crash or a Ctrl-C costs at most the days since each
+run's last checkpoint, and rerunning the command continues every run from there (``marketsim
+run --resume``'s guarantee: the same bytes as an uninterrupted run). ``workers`` runs go at
+once, as subprocesses here (local) or Ray tasks on the cluster's nodes, which must share the
+output folder's file system (one machine always does). A variant's results do not depend on
+the backend or the workers: each run is the same command.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
-import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from marketsim.files import LOCK_FILE, FolderInUse, folder_lock, write_text_atomic
+from marketsim.lab.backends import BackendError, Command, CommandResult, check_backend, run_tasks
 from marketsim.lab.checkpoints import list_checkpoints
 from marketsim.lab.configfile import differences
 from marketsim.lab.experiment.config import Budget, Experiment, ExperimentError
@@ -46,7 +45,6 @@ from marketsim.lab.refiner_gains import COLUMNS as GAIN_COLUMNS
 from marketsim.lab.refiner_gains import refiner_gains
 from marketsim.lab.rundir import SEEDS_FILE, seed_dir
 from marketsim.lab.runs import evaluated_checkpoint
-from marketsim.lab.tournament.backends import import_ray
 
 EXPERIMENT_FILE = "experiment.json"
 VERSION = 1
@@ -161,6 +159,10 @@ def run_experiment(
             what finished is in the results; rerunning continues.
     """
     chosen = experiment.budget(budget)
+    try:
+        check_backend(backend, address, workers)
+    except BackendError as err:
+        raise ExperimentError("", str(err)) from None
     out = Path(out_dir) if out_dir is not None else default_out_dir(experiment, budget)
     _check_empty_or_ours(out)
     try:
@@ -193,8 +195,7 @@ def _run_locked(
     say = print if progress else (lambda *a, **k: None)
     try:
         if todo:
-            play = _play_ray if backend == "ray" else _play_local
-            play(todo, workers=workers, address=address, say=say)
+            _train(todo, backend=backend, workers=workers, address=address, say=say)
         if experiment.refiner_gain is not None:
             _score_refiner(experiment, chosen, out, say)
     finally:
@@ -299,99 +300,57 @@ def _score_refiner(
     write_table(path, frame, GAIN_COLUMNS)
 
 
-# --------------------------------------------------------------------------- backends
+# --------------------------------------------------------------------------- the runs
 
 
-def _play_local(
-    runs: list[VariantRun], *, workers: int, address: str | None, say: Callable[..., None]
+def _train(
+    runs: list[VariantRun],
+    *,
+    backend: str,
+    workers: int,
+    address: str | None,
+    say: Callable[..., None],
 ) -> None:
-    """At most ``workers`` variant runs at once, each a subprocess; Ctrl-C stops them all
-    after their checkpoint."""
-    pending = list(runs)
-    running: dict[str, tuple[VariantRun, subprocess.Popen]] = {}
-    failed: list[tuple[VariantRun, int]] = []
-    try:
-        while pending or running:
-            while pending and len(running) < workers:
-                run = pending.pop(0)
-                running[run.variant] = (run, _start(run))
-                say(f"experiment: {run.variant}: started ({len(run.seeds)} seed(s))")
-            time.sleep(0.2)
-            for variant, (run, proc) in list(running.items()):
-                if proc.poll() is not None:
-                    del running[variant]
-                    if proc.returncode == 0:
-                        say(f"experiment: {variant}: done")
-                    else:
-                        failed.append((run, proc.returncode))
-    except KeyboardInterrupt:
-        for _, proc in running.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)  # each run checkpoints and stops
-        for _, proc in running.values():
-            proc.wait()
-        raise
+    """Every variant's run a command of ``marketsim.lab.backends``, at most ``workers`` at
+    once; a stop (Ctrl-C, SIGTERM) has each stop after its checkpoint."""
+    by_variant = {run.variant: run for run in runs}
+    failed: list[tuple[VariantRun, int | None, str]] = []  # (run, exit code, traceback)
+
+    def finished(variant: Hashable, result: CommandResult) -> None:
+        if result.returncode == 0:
+            say(f"experiment: {variant}: done")
+        else:
+            failed.append((by_variant[variant], result.returncode, ""))
+
+    def crashed(variant: Hashable, details: str) -> None:  # did not start, or its task died
+        failed.append((by_variant[variant], None, details))
+
+    seeds = len(runs[0].seeds)
+    say(f"experiment: training {', '.join(by_variant)} ({seeds} seed(s) each), {workers} at a time")
+    run_tasks(
+        [Command(run.variant, tuple(run.command()), run.log) for run in runs],
+        finished,
+        on_failure=crashed,
+        backend=backend,
+        workers=workers,
+        threads=runs[0].threads,
+        address=address,
+    )
     _raise_failures(failed)
 
 
-def _start(run: VariantRun) -> subprocess.Popen:
-    run.log.parent.mkdir(parents=True, exist_ok=True)
-    log = open(run.log, "a", encoding="utf-8")  # noqa: SIM115 (the child holds it open)
-    log.write(f"$ {' '.join(run.command())}\n")
-    log.flush()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    # A group of its own: a Ctrl-C at the terminal reaches the parent, which forwards it once.
-    proc = subprocess.Popen(
-        run.command(), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
-    )
-    log.close()
-    return proc
-
-
-def _raise_failures(failed: list[tuple[VariantRun, int]]) -> None:
+def _raise_failures(failed: list[tuple[VariantRun, int | None, str]]) -> None:
     if not failed:
         return
-    if any(code == 130 for _, code in failed):
+    if any(code == 130 for _, code, _ in failed):
         raise KeyboardInterrupt  # a run was stopped from outside: as a Ctrl-C
-    run, code = failed[0]
+    run, code, details = failed[0]
+    others = f" (and {len(failed) - 1} other variant(s))" if len(failed) > 1 else ""
+    if code is None:
+        last = details.strip().splitlines()[-1] if details.strip() else "no details"
+        raise ExperimentError("", f"variant {run.variant!r} could not run{others}: {last}")
     tail = run.log.read_text(encoding="utf-8").splitlines()[-LOG_TAIL:] if run.log.is_file() else []
     last = next((line for line in reversed(tail) if line.strip()), "")
-    others = f" (and {len(failed) - 1} other variant(s))" if len(failed) > 1 else ""
     raise ExperimentError(
         "", f"variant {run.variant!r} failed (exit {code}){others}: {last.strip()} (log: {run.log})"
     )
-
-
-def _play_ray(
-    runs: list[VariantRun], *, workers: int, address: str | None, say: Callable[..., None]
-) -> None:
-    """Each variant run a Ray task running the same command (the nodes share the folder)."""
-    ray = import_ray()
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=runs[0].threads)(_run_task)
-    futures = {remote.remote(run): run for run in runs}
-    failed = []
-    try:
-        for future in futures:
-            code = ray.get(future)
-            run = futures[future]
-            if code == 0:
-                say(f"experiment: {run.variant}: done")
-            else:
-                failed.append((run, code))
-    except KeyboardInterrupt:
-        for future in futures:
-            ray.cancel(future)  # KeyboardInterrupt in each task: its run checkpoints and stops
-        raise
-    _raise_failures(failed)
-
-
-def _run_task(run: VariantRun) -> int:
-    """A Ray task: one variant run, to the end (or to its checkpoint on cancellation)."""
-    proc = _start(run)
-    try:
-        return proc.wait()
-    except KeyboardInterrupt:
-        proc.send_signal(signal.SIGINT)
-        return proc.wait()

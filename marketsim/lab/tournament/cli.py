@@ -19,8 +19,9 @@ Wiring into ``marketsim/lab/cli.py``::
 Until then, ``python -m marketsim.lab.tournament FILE ...`` runs the same verb (``main``).
 
 Exit codes: 0 done; 1 some matches raised (their tracebacks are in ``DIR/failures/``; the
-rest are recorded and reported; rerunning retries them); 2 bad input (``TournamentError``,
-one line); 130 interrupted (finished matches are kept; rerun to continue).
+rest are recorded and reported; rerunning retries them); 2 bad input or DIR in use by
+another process (``TournamentError``, one line); 130 interrupted by Ctrl-C or SIGTERM
+(finished matches are kept; rerun to continue).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from marketsim.lab.backends import BackendError, available_cores, check_backend
 from marketsim.lab.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -39,7 +41,6 @@ from marketsim.lab.cliargs import (
     quote,
     run_verb,
 )
-from marketsim.lab.tournament.backends import available_cores, import_ray
 from marketsim.lab.tournament.config import TournamentError, load_tournament
 from marketsim.lab.tournament.play import default_out_dir, read_records, run_tournament
 
@@ -100,10 +101,10 @@ def run_cli(args: argparse.Namespace) -> int:
         TournamentError: bad input (invalid file, an output folder holding another
             tournament, Ray asked for but not installed); print it as one line, exit 2.
     """
-    if args.address is not None and args.backend != "ray":
-        raise TournamentError("", "--address joins a Ray cluster: it needs --backend ray")
-    if args.backend == "ray":
-        import_ray()  # before anything runs: the one-line install hint
+    try:  # before anything runs: --address without Ray, the one-line install hint
+        check_backend(args.backend, args.address)
+    except BackendError as err:
+        raise TournamentError("", str(err)) from None
     try:
         tournament = load_tournament(args.file)
     except TournamentError as err:

@@ -12,6 +12,13 @@ The folder (``docs/tournaments.md``):
 - ``results.csv``: one row per evaluation day, every recorded match, sorted by the file's
   order (entrant, seat, background, seed, day); rebuilt from the records at the end.
 - ``report.md``, ``report.html`` and the PNG figures (``marketsim.lab.tournament.report``).
+- ``.marketsim.lock``: held while a process plays into the folder (``files.folder_lock``); a
+  second process on the folder is refused at once, as on run and experiment folders.
+
+Each match is one task of ``marketsim.lab.backends`` (a local process pool or Ray), handed back
+the moment it finishes. Results do not depend on the backend, the number of workers or the
+completion order: a match's record is a function of the match alone, and ``results.csv`` is
+written sorted.
 """
 
 from __future__ import annotations
@@ -19,7 +26,8 @@ from __future__ import annotations
 import csv
 import io
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -27,9 +35,9 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from marketsim.files import csv_cells, write_text_atomic
+from marketsim.files import FolderInUse, csv_cells, folder_lock, write_text_atomic
+from marketsim.lab.backends import BackendError, Call, check_backend, run_tasks
 from marketsim.lab.configfile import differences
-from marketsim.lab.tournament.backends import run_matches
 from marketsim.lab.tournament.config import (
     Match,
     Tournament,
@@ -42,6 +50,7 @@ from marketsim.lab.tournament.matches import (
     RESULTS_FILE,
     TOURNAMENT_FILE,
     MatchRecord,
+    play_match,
     read_records,
     sorted_rows,
     write_record,
@@ -49,6 +58,16 @@ from marketsim.lab.tournament.matches import (
 
 FAILURES_DIR = "failures"
 DEFAULT_OUT = Path("runs") / "tournaments"
+# Imported once by the local fork server, so each worker forked from it starts in ~0.1 s
+# instead of importing torch and the model itself (several seconds each, per pool).
+PRELOAD = (
+    "marketsim.lab.tournament.matches",
+    "marketsim.lab.evaluation",
+    "marketsim.lab.runner",
+    "marketsim.env",
+    "agents.ddpg",
+    "agents.pi_ddpg",
+)
 
 
 @dataclass
@@ -105,13 +124,38 @@ def run_tournament(
             raises stops the tournament with the record kept).
 
     Raises:
-        TournamentError: invalid tournament, or ``out_dir`` holds a different tournament.
+        TournamentError: invalid tournament or backend, ``out_dir`` holds a different
+            tournament, or another process is playing into ``out_dir``.
         KeyboardInterrupt: Ctrl-C; the finished matches are recorded and ``results.csv``
             holds them.
     """
     if not isinstance(tournament, Tournament):
         tournament = load_tournament(tournament)
+    try:
+        check_backend(backend, address, workers)
+    except BackendError as err:
+        raise TournamentError("", str(err)) from None
     out = Path(out_dir) if out_dir is not None else default_out_dir(tournament)
+    if out.exists() and not out.is_dir():
+        raise TournamentError("", f"{out} exists and is not a folder")
+    with ExitStack() as held:
+        try:
+            held.enter_context(folder_lock(out))  # one process per tournament folder
+        except FolderInUse as err:
+            raise TournamentError("", str(err)) from None
+        return _run_locked(tournament, out, backend, workers, address, progress, report, on_record)
+
+
+def _run_locked(
+    tournament: Tournament,
+    out: Path,
+    backend: str,
+    workers: int | None,
+    address: str | None,
+    progress: bool,
+    report: bool,
+    on_record: Callable[[MatchRecord], None] | None,
+) -> TournamentOutcome:
     prepare_out_dir(out, tournament)
 
     records = read_records(out, tournament)
@@ -128,7 +172,7 @@ def run_tournament(
         dynamic_ncols=True,
     )
 
-    def recorded(record: MatchRecord) -> None:
+    def recorded(_: Hashable, record: MatchRecord) -> None:
         write_record(out, record)
         _clear_failure(out, record.match)
         records[record.match] = record
@@ -148,14 +192,15 @@ def run_tournament(
         )
 
     try:
-        run_matches(
-            tournament,
-            pending,
+        run_tasks(
+            [Call(m, play_match, (tournament, m)) for m in pending],
             recorded,
+            on_failure=failed,
             backend=backend,
             workers=workers,
+            threads=tournament.threads,
             address=address,
-            on_failure=failed,
+            preload=PRELOAD,
         )
     except BaseException:
         bar.close()
