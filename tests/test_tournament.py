@@ -194,6 +194,46 @@ def test_a_folder_with_another_tournament_is_refused(reference_run: Path) -> Non
     assert results_text(reference_run) == before  # nothing touched
 
 
+def test_a_second_process_on_a_folder_in_use_is_refused_at_once(tmp_path: Path) -> None:
+    path = tmp_path / "cup.yaml"
+    path.write_text(yaml.safe_dump(tiny()))
+    out = tmp_path / "out"
+    # Another process holds the folder, as a tournament playing into it does.
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_LOCK, str(out)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        second = subprocess.run(
+            [sys.executable, "-m", "marketsim", "tournament", str(path), "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert second.returncode == 2, second.stderr
+        (line,) = second.stderr.strip().splitlines()
+        assert line.startswith(f"marketsim: error: {out} is in use by another marketsim process")
+        assert f"(pid {holder.pid})" in line
+        with pytest.raises(TournamentError, match="in use by another marketsim process"):
+            run_tournament(Tournament.from_dict(tiny()), out, progress=False)
+        assert sorted(p.name for p in out.iterdir()) == [".marketsim.lock"]  # nothing written
+    finally:
+        holder.communicate("", timeout=60)  # releases the lock
+
+
+HOLD_LOCK = """
+import sys
+from pathlib import Path
+from marketsim.files import folder_lock
+with folder_lock(Path(sys.argv[1])):
+    print("held", flush=True)
+    sys.stdin.read()
+"""
+
+
 # --------------------------------------------------------------------------- report
 
 
