@@ -474,8 +474,9 @@ def _fmt(value: float) -> str:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
-    tmp_path: Path,
+    tmp_path: Path, sig: str
 ) -> None:
     import os
     import signal
@@ -501,7 +502,7 @@ def test_ctrl_c_on_the_command_keeps_finished_matches_and_the_rerun_completes(
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(out.glob(f"{MATCHES_DIR}/*.json"))) < 2:
         time.sleep(0.05)
-    os.kill(process.pid, signal.SIGINT)
+    os.kill(process.pid, getattr(signal, sig))  # SIGTERM stops it as Ctrl-C does
     start = time.monotonic()
     _, stderr = process.communicate(timeout=600)
     # The matches in flight are abandoned, not finished: the command stops at once.

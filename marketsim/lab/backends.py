@@ -185,11 +185,15 @@ def run_tasks(
         preload: modules the local fork server imports once for every worker (calls only).
 
     Raises:
-        BackendError: as ``check_backend``.
+        BackendError: as ``check_backend``, or ``threads`` not an integer >= 1.
+        TypeError: a list mixing calls and commands.
+        ValueError: two tasks with one key.
         TaskFailed: a task raised and ``on_failure`` is None.
         KeyboardInterrupt: a stop, once the tasks in flight are stopped.
     """
     check_backend(backend, address, workers)
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise BackendError(f"threads must be an integer >= 1, got {threads!r}")
     kinds = {type(task) for task in tasks}
     if not kinds <= {Call, Command} or len(kinds) > 1:
         raise TypeError("tasks must be all Call or all Command")
