@@ -43,8 +43,9 @@ sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
 from marketsim.lab import configfile  # noqa: E402
+from marketsim.lab.engine import Lineup  # noqa: E402
 from marketsim.lab.evaluation import BASELINE  # noqa: E402
-from marketsim.lab.rollout import play_greedy_day  # noqa: E402
+from marketsim.lab.evaluation import evaluate as evaluate_seat  # noqa: E402
 from marketsim.lab.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
 from marketsim.lab.single import SingleAgentMarketEnv  # noqa: E402
 from marketsim.lab.stats import paired_difference, t_quantile  # noqa: E402
@@ -53,7 +54,7 @@ ALGOS = ("sac", "td3")
 
 
 class _SB3Seat:
-    """An SB3 model in the shape of a marketsim agent, for ``play_greedy_day``."""
+    """An SB3 model in the shape of a marketsim agent, for ``evaluation.evaluate``."""
 
     kind = "sb3"
 
@@ -93,14 +94,12 @@ def evaluate(model: Any, scenario: Any, seat: str, seed: int, days: int) -> dict
     baseline = agents.make(
         BASELINE, env.observation_space(seat), env.action_space(seat), layout=agent_layout(env)
     )
-    rivals = single.background
-    k = env.possible_agents.index(seat)
-    mine, base = [], []
-    for day in range(days):
-        env_seed = evaluation_seed(seed, day)
-        for agent, out in ((_SB3Seat(model), mine), (baseline, base)):
-            rows = play_greedy_day(env, {**rivals, seat: agent}, env_seed, scenario.focal)
-            out.append(rows[k]["revenue"])
+    background = Lineup(env, dict(single.background), scenario.focal)
+    env_seeds = [evaluation_seed(seed, day) for day in range(days)]
+    mine, base = (
+        [row["revenue"] for row in evaluate_seat(agent, seat, background, env_seeds)]
+        for agent in (_SB3Seat(model), baseline)
+    )
     diff = paired_difference(mine, base)
     level = statistics.fmean(base)
     return {

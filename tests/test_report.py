@@ -14,12 +14,12 @@ from matplotlib.collections import PolyCollection
 from marketsim import plots
 from marketsim.core.grid import HexGrid
 from marketsim.files import csv_cells, read_table
+from marketsim.lab.daystats import DayStats
 from marketsim.lab.evaluation import EVALUATION_COLUMNS
 from marketsim.lab.reports.run import write_report
 from marketsim.lab.rundir import (
     DAY_COLUMNS,
     METRIC_COLUMNS,
-    DayLog,
     MetricsWriter,
     platform_metrics,
     read_metrics,
@@ -223,10 +223,10 @@ def test_tables_read_back_exactly_with_one_rule_for_an_empty_cell(tmp_path: Path
 
 
 def test_the_day_figures_are_named_once(run_dir: Path) -> None:
-    """``DAY_COLUMNS`` is the one list of a day's figures: ``DayLog.day_rows`` makes exactly
+    """``DAY_COLUMNS`` is the one list of a day's figures: ``DayStats.day_rows`` makes exactly
     those, metrics.csv and evaluation.csv carry them, and results.csv prefixes them."""
     env = make_env(scenario({"agent": "threshold"}, horizon=3))
-    log = DayLog(list(env.possible_agents), 3, len(env.grid.cells), "platform_1")
+    log = DayStats(list(env.possible_agents), 3, len(env.grid.cells), "platform_1")
     env.reset(seed=1)
     for _ in range(3):
         actions = {p: np.ones(len(env.grid.cells), dtype=np.float32) for p in env.agents}

@@ -28,7 +28,7 @@ from marketsim.lab.checkpoints import (
     write_checkpoint,
 )
 from marketsim.lab.rundir import REFERENCE_COLUMN
-from marketsim.lab.runner import StopRequests
+from marketsim.lab.signals import StopRequests
 from marketsim.lab.runs import run_scenario
 from marketsim.lab.scenario import load_scenario
 

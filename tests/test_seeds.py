@@ -1,4 +1,4 @@
-"""Runs over several seeds (``marketsim run SCENARIO --seeds``, ``marketsim.lab.seeds``): one run
+"""Runs over several seeds (``marketsim run SCENARIO --seeds``, ``marketsim.lab.seed_runs``): one run
 folder per seed, learners trained as populations, a report over seeds; SIGKILL and resume
 give the uninterrupted result byte for byte."""
 

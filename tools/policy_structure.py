@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
 from marketsim.lab.checkpoints import newest_checkpoint  # noqa: E402
+from marketsim.lab.engine import Lineup, play_day  # noqa: E402
 from marketsim.lab.rundir import CONFIG_FILE  # noqa: E402
 from marketsim.lab.scenario import evaluation_seed, load_scenario, make_env  # noqa: E402
 
@@ -48,14 +49,13 @@ def greedy_ratios(run_dir: Path, platform: str | None, days: int) -> tuple[np.nd
     players = {p: agents.load(checkpoint.path / p) for p in env.possible_agents}
     k = env.possible_agents.index(seat)
     total = np.zeros((env.horizon, env.grid.n_cells))
+    lineup = Lineup(env, players, seat)
+
+    def add(actions: list[dict[str, np.ndarray]]) -> None:
+        total[env.t] += actions[0][env.possible_agents[k]]  # env.t: the interval about to play
+
     for day in range(days):
-        obs, _ = env.reset(seed=evaluation_seed(ROOT_SEED, day))
-        for agent in players.values():
-            agent.begin_episode()
-        while env.agents:
-            actions = {p: players[p].act(obs[p], explore=False) for p in env.agents}
-            total[env.t] += actions[env.possible_agents[k]]
-            obs, *_ = env.step(actions)
+        play_day(lineup, [evaluation_seed(ROOT_SEED, day)], after_act=add)
     return total / days, env
 
 

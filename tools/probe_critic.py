@@ -104,6 +104,8 @@ def probe(
         states: decision times per day, evenly spread over the day.
         delta: the ratio's change.
     """
+    from marketsim.lab.engine import Lineup, play_day  # as probe_run's imports: after sys.path
+
     names = list(env.possible_agents)
     focal = names.index(platform)
     learner = lineup[platform]
@@ -111,22 +113,23 @@ def probe(
     times = set(np.linspace(0, horizon - 1, states + 2)[1:-1].round().astype(int).tolist())
     critic, effect = [], []
     probed = 0
+    probed_lineup = Lineup(env, lineup, platform)
+
+    def look(played: list[dict[str, np.ndarray]]) -> None:
+        nonlocal probed
+        actions = played[0]
+        if env.market.t not in times:
+            return
+        ratios = np.clip(np.array([actions[a] for a in names], dtype=np.float64), 0, 1)
+        idle = env.market.idle_counts()[focal].sum(axis=1)
+        cells = np.flatnonzero(idle > 0)
+        _, grad = learner.critic_gradient(actions[platform])
+        critic.append(np.asarray(grad, dtype=np.float64).ravel()[cells])
+        effect.append(true_effects(env.market, ratios, focal, cells, delta))
+        probed += 1
+
     for seed in days:
-        obs, _ = env.reset(seed=int(seed))
-        for agent in lineup.values():
-            agent.begin_episode()
-        while env.agents:
-            t = env.market.t
-            actions = {a: lineup[a].act(obs[a], explore=False) for a in names}
-            if t in times:
-                ratios = np.clip(np.array([actions[a] for a in names], dtype=np.float64), 0, 1)
-                idle = env.market.idle_counts()[focal].sum(axis=1)
-                cells = np.flatnonzero(idle > 0)
-                _, grad = learner.critic_gradient(actions[platform])
-                critic.append(np.asarray(grad, dtype=np.float64).ravel()[cells])
-                effect.append(true_effects(env.market, ratios, focal, cells, delta))
-                probed += 1
-            obs, *_ = env.step(actions)
+        play_day(probed_lineup, [int(seed)], after_act=look)
         for agent in lineup.values():
             agent.end_episode()
     return Probe(np.concatenate(critic), np.concatenate(effect), probed)

@@ -32,6 +32,7 @@ from pathlib import Path
 from marketsim.calibration import cli as calibration_cli
 from marketsim.calibration import synthlogs
 from marketsim.calibration.logs import CalibrationError
+from marketsim.lab import verbs
 from marketsim.lab.cliargs import (
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -44,14 +45,14 @@ from marketsim.lab.cliargs import (
     quote,
 )
 from marketsim.lab.configfile import parse_seeds
-from marketsim.lab.evaluation import EvaluationError, evaluate_run
+from marketsim.lab.evaluation import EvaluationError
 from marketsim.lab.experiment.cli import add_cli as add_experiment_cli
 from marketsim.lab.experiment.config import ExperimentError
-from marketsim.lab.rundir import ResumeError, is_seeds_dir
-from marketsim.lab.runner import RunDirError, RunInterrupted, check_run_dir
-from marketsim.lab.runs import resume_run, run_scenario
+from marketsim.lab.rundir import ResumeError
+from marketsim.lab.runner import RunDirError
 from marketsim.lab.scenario import ScenarioError, load_scenario
-from marketsim.lab.seeds import check_seeds_dir, evaluate_seeds, resume_seeds, run_seeds
+from marketsim.lab.seed_runs import SeedsOutcome
+from marketsim.lab.signals import RunInterrupted
 from marketsim.lab.tournament.cli import add_cli as add_tournament_cli
 from marketsim.lab.tournament.config import TournamentError
 
@@ -206,26 +207,24 @@ def _run(args: argparse.Namespace) -> int:
         fail("--seed and --seeds exclude each other: --seeds gives every seed")
     if args.out is not None:
         try:  # before loading anything: refuse an occupied folder at once
-            check = check_seeds_dir if args.seeds is not None else check_run_dir
-            check(args.out)
+            verbs.check_out_dir(args.out, args.seeds)
         except RunDirError as err:
             fail(f"{err} (to continue it: marketsim run --out {quote(args.out)} --resume)")
     try:
         scenario = load_scenario(args.scenario, args.settings)
     except ScenarioError as err:
         fail(f"{args.scenario}: {err}" if err.field else str(err))
-    common = dict(
-        episodes=args.episodes,
-        out_dir=args.out,
-        progress=not args.no_progress,
-        checkpoint_every=args.checkpoint_every,
-        threads=args.threads,
-    )
     try:
-        if args.seeds is not None:
-            run_dir = run_seeds(scenario, args.seeds, **common).out_dir
-        else:
-            run_dir = run_scenario(scenario, seed=args.seed, **common)
+        run_dir = verbs.start(
+            scenario,
+            seeds=args.seeds,
+            seed=args.seed,
+            episodes=args.episodes,
+            out_dir=args.out,
+            progress=not args.no_progress,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
+        )
     except (RunDirError, ScenarioError, ValueError) as err:
         fail(str(err))
     except RunInterrupted as stop:
@@ -234,56 +233,18 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _resume_seeds(args: argparse.Namespace) -> int:
-    if args.scenario is not None or args.seeds is not None or args.seed is not None:
-        fail(
-            f"{args.out} is a run over seeds: resume it with --out DIR --resume alone "
-            "(its seeds and scenario are recorded)"
-        )
-    try:
-        outcome = resume_seeds(
-            args.out,
-            episodes=args.episodes,
-            checkpoint_every=args.checkpoint_every,
-            threads=args.threads,
-            progress=not args.no_progress,
-        )
-    except ScenarioError as err:
-        fail(str(err))
-    except (ResumeError, ValueError) as err:
-        fail(str(err))
-    except RunInterrupted as stop:
-        return _interrupted(stop)
-    if outcome.was_complete:
-        print(
-            f"{outcome.out_dir} is complete: {outcome.episodes} episode(s) on each of "
-            f"{len(outcome.seeds)} seeds, checkpointed and evaluated; nothing to resume"
-        )
-        return EXIT_OK
-    print(
-        f"resumed {len(outcome.seeds)} seeds from their checkpoint after episode "
-        f"{outcome.resumed_from}: played {outcome.played} episode(s) each, "
-        f"{outcome.episodes} in all"
-    )
-    print(f"report: {outcome.out_dir / 'report.md'}")
-    return EXIT_OK
-
-
 def _resume(args: argparse.Namespace) -> int:
     if args.out is None:
         fail("--resume needs --out DIR, the run folder to continue")
     if args.settings:
         fail("--set changes a new run's scenario; a resumed run keeps its config.yaml")
-    if is_seeds_dir(args.out):
-        return _resume_seeds(args)
-    if args.seeds is not None:
-        fail(f"{args.out} is a single run, not a run over seeds: drop --seeds to resume it")
     try:
-        outcome = resume_run(
+        outcome = verbs.resume(
             args.out,
             scenario=args.scenario,
-            episodes=args.episodes,
+            seeds=args.seeds,
             seed=args.seed,
+            episodes=args.episodes,
             checkpoint_every=args.checkpoint_every,
             threads=args.threads,
             progress=not args.no_progress,
@@ -295,6 +256,20 @@ def _resume(args: argparse.Namespace) -> int:
         fail(str(err))
     except RunInterrupted as stop:
         return _interrupted(stop)
+    if isinstance(outcome, SeedsOutcome):
+        if outcome.was_complete:
+            print(
+                f"{outcome.out_dir} is complete: {outcome.episodes} episode(s) on each of "
+                f"{len(outcome.seeds)} seeds, checkpointed and evaluated; nothing to resume"
+            )
+            return EXIT_OK
+        print(
+            f"resumed {len(outcome.seeds)} seeds from their checkpoint after episode "
+            f"{outcome.resumed_from}: played {outcome.played} episode(s) each, "
+            f"{outcome.episodes} in all"
+        )
+        print(f"report: {outcome.out_dir / 'report.md'}")
+        return EXIT_OK
     if outcome.was_complete:
         print(
             f"{outcome.run_dir} is complete: {outcome.episodes} of {outcome.episodes} "
@@ -312,28 +287,8 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    if is_seeds_dir(args.run_dir):
-        if args.seed is not None:
-            fail("--seed does not apply to a run over seeds: each seed evaluates on its own days")
-        try:
-            report = evaluate_seeds(
-                args.run_dir,
-                episodes=args.episodes,
-                progress=not args.no_progress,
-                threads=args.threads,
-            )
-        except ScenarioError as err:
-            fail(str(err))
-        except (EvaluationError, ResumeError, ValueError) as err:
-            fail(str(err))
-        except KeyboardInterrupt:
-            print("marketsim: evaluation interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
-        print(f"report: {report}")
-        return EXIT_OK
-
     try:
-        path = evaluate_run(
+        done = verbs.evaluate(
             args.run_dir,
             episodes=args.episodes,
             seed=args.seed,
@@ -342,16 +297,18 @@ def _evaluate(args: argparse.Namespace) -> int:
         )
     except ScenarioError as err:
         fail(f"{args.run_dir / 'config.yaml'}: {err}" if err.field else str(err))
-    except (EvaluationError, ValueError) as err:
+    except (EvaluationError, ResumeError, ValueError) as err:
         fail(str(err))
     except KeyboardInterrupt:
-        print("marketsim: evaluation interrupted; nothing was written", file=sys.stderr)
+        print(
+            "marketsim: evaluation interrupted; a run's evaluation.csv is written only once "
+            "all its days are played",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
-    from marketsim.lab.reports.run import write_report  # matplotlib: only when a report is written
-
-    report = write_report(args.run_dir)
-    print(f"evaluation: {path}")
-    print(f"report: {report}")
+    if done.evaluation is not None:
+        print(f"evaluation: {done.evaluation}")
+    print(f"report: {done.report}")
     return EXIT_OK
 
 

@@ -19,6 +19,11 @@ difference (common random numbers; ``marketsim.lab.stats``).
 
 ``evaluation.csv`` has one row per day, seat and policy; the columns are documented in
 ``docs/outputs.md`` (``EVALUATION_COLUMNS``).
+
+Both this and a tournament's evaluation days (``marketsim.lab.tournament.matches``) are
+``evaluate(focal, seat, background, env_seeds)``: the one way to play a focal policy in a seat
+against a background (Melting Pot's evaluator), greedy days of ``engine.play_day``, one row
+per day (``DAY_RESULT_COLUMNS``).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,8 +41,9 @@ from tqdm import tqdm
 import agents
 from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomic
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
-from marketsim.lab.rollout import play_greedy_day, set_torch_threads
-from marketsim.lab.rundir import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
+from marketsim.lab.daystats import DAY_COLUMNS
+from marketsim.lab.engine import ActHook, Lineup, play_day, set_torch_threads
+from marketsim.lab.rundir import CONFIG_FILE, EVALUATION_FILE
 from marketsim.lab.scenario import (
     agent_layout,
     evaluation_seed,
@@ -69,8 +76,62 @@ EVALUATION_COLUMNS = (
 )
 
 
+# One row of ``evaluate`` per day: the day, its env seed, the seat's figures of the day
+# (``DAY_COLUMNS``: revenue, matches, match rate, share, and the market's orders, service rate
+# and Gini, which every platform's figures hold alike), the market's revenue (all platforms,
+# fare units) and the background's (the mean over the other seats).
+DAY_RESULT_COLUMNS = ("day", "env_seed", *DAY_COLUMNS, "market_revenue", "background_revenue")
+
+
 class EvaluationError(ValueError):
     """A run folder cannot be evaluated (not a run, or no checkpoint)."""
+
+
+def evaluate(
+    focal: Any,
+    seat: str,
+    background: Lineup,
+    env_seeds: Sequence[int],
+    *,
+    after_act: ActHook | None = None,
+    on_day: Callable[[], Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Play ``focal`` in ``seat`` against ``background`` on greedy days.
+
+    Args:
+        focal: the agent evaluated.
+        seat: the platform whose seat it takes.
+        background: the env and the agents of the other seats (the seat's own is not played).
+        env_seeds: one day per seed (``evaluation_seed(seed, d)`` for day d: never a training
+            day, and the same for every policy: paired differences).
+        after_act: ``engine.play_day``'s hook, at each interval before the step.
+        on_day: called after each day (a progress bar).
+
+    Returns:
+        One row per day, in order, with the columns ``DAY_RESULT_COLUMNS``.
+    """
+    platforms = list(background.env.possible_agents)
+    k = platforms.index(seat)
+    lineup = Lineup(background.env, {**background.agents, seat: focal}, background.focal)
+    rows = []
+    for day, env_seed in enumerate(env_seeds):
+        (stats,) = play_day(lineup, [env_seed], after_act=after_act)
+        day_rows = stats.day_rows()
+        others = [r for j, r in enumerate(day_rows) if j != k]
+        rows.append(
+            {
+                "day": day,
+                "env_seed": env_seed,
+                **{c: day_rows[k][c] for c in DAY_COLUMNS},
+                "market_revenue": float(sum(r["revenue"] for r in day_rows)),
+                "background_revenue": float(
+                    sum(r["revenue"] for r in others) / max(len(others), 1)
+                ),
+            }
+        )
+        if on_day is not None:
+            on_day()
+    return rows
 
 
 def evaluate_run(
@@ -147,29 +208,30 @@ def _evaluate_locked(
         ]
         policies[seat] = [own, *rules]
 
-    rows: list[dict[str, Any]] = []
+    background = Lineup(env, lineup, scenario.focal)
+    env_seeds = [evaluation_seed(root, day) for day in range(days)]
+    played: dict[tuple[str, str], list[dict[str, Any]]] = {}
     total = days * sum(len(v) for v in policies.values())
     with tqdm(total=total, desc="evaluation", unit="day", disable=not progress) as bar:
-        for day in range(days):
-            env_seed = evaluation_seed(root, day)
-            for seat in seats:
-                for label, agent in policies[seat]:
-                    players = {**lineup, seat: agent}
-                    day_rows = play_greedy_day(env, players, env_seed, scenario.focal)
-                    mine = day_rows[platforms.index(seat)]
-                    rows.append(
-                        {
-                            "seat": seat,
-                            "policy": label,
-                            "agent": agent.kind,
-                            "day": day,
-                            "env_seed": env_seed,
-                            "checkpoint_episodes": checkpoint.episodes,
-                            **{k: mine[k] for k in DAY_COLUMNS},
-                            "market_revenue": float(sum(r["revenue"] for r in day_rows)),
-                        }
-                    )
-                    bar.update()
+        for seat in seats:
+            for label, agent in policies[seat]:
+                played[seat, label] = evaluate(
+                    agent, seat, background, env_seeds, on_day=bar.update
+                )
+    rows = [
+        {
+            "seat": seat,
+            "policy": label,
+            "agent": agent.kind,
+            "day": day,
+            "env_seed": env_seeds[day],
+            "checkpoint_episodes": checkpoint.episodes,
+            **{k: played[seat, label][day][k] for k in (*DAY_COLUMNS, "market_revenue")},
+        }
+        for day in range(days)
+        for seat in seats
+        for label, agent in policies[seat]
+    ]
 
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=EVALUATION_COLUMNS, lineterminator="\n")

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from marketsim.lab.checkpoints import intact, list_checkpoints
-from marketsim.lab.rollout import play_greedy_day, set_torch_threads
+from marketsim.lab.engine import Lineup, play_day, set_torch_threads
 from marketsim.lab.rundir import CONFIG_FILE
 from marketsim.lab.scenario import evaluation_seed, load_checked, load_scenario, make_env
 
@@ -107,10 +107,12 @@ def refiner_gains(
         for day in range(days):
             scored: list[list[tuple[float, float]]] = []
 
-            def score(learner: Any = learner, scored: list = scored) -> None:
+            def score(_: Any, learner: Any = learner, scored: list = scored) -> None:
                 scored.append(learner.refinement_at(steps))
 
-            play_greedy_day(env, lineup, evaluation_seed(root, day), scenario.focal, score)
+            play_day(
+                Lineup(env, lineup, scenario.focal), [evaluation_seed(root, day)], after_act=score
+            )
             for interval, per_k in enumerate(scored):
                 for k, (q_actor, q_refined) in zip(steps, per_k, strict=True):
                     rows.append(

@@ -1,10 +1,13 @@
 """Start a run, or resume one: the verbs behind ``marketsim run`` and ``marketsim run
---resume``, each a ``marketsim.lab.runner.Runner`` driven through its episodes, then the greedy
-evaluation and the report.
+--resume``, each a ``marketsim.lab.runner.Runner`` (one lineup, or one per seed, through the
+one day loop of ``marketsim.lab.engine``) driven through its episodes, then the greedy
+evaluation and the reports.
 
 ``run_scenario`` plays a scenario into a new run folder; ``resume_run`` continues one from its
 newest intact checkpoint (a damaged one is skipped with a warning, ``docs/training.md``), so
-its results equal an uninterrupted run's.
+its results equal an uninterrupted run's. ``play`` and ``conclude`` (the training, then the
+evaluations and reports) are those of every run, over seeds too (``marketsim.lab.seed_runs``);
+``marketsim.lab.verbs`` is the one place that tells a run folder from a seeds folder.
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ from marketsim.files import folder_lock
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR, list_checkpoints, newest_intact_checkpoint
 from marketsim.lab.configfile import differences
 from marketsim.lab.evaluation import evaluate_run, read_evaluation
+from marketsim.lab.reports.over_seeds import write_seeds_report
 from marketsim.lab.rundir import CONFIG_FILE, REPORT_FILE, ResumeError, write_config
-from marketsim.lab.runner import RunInterrupted, Runner
+from marketsim.lab.runner import Runner
 from marketsim.lab.scenario import Scenario, load_scenario
+from marketsim.lab.signals import RunInterrupted
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,8 +94,8 @@ def run_scenario(
     with folder_lock(run_dir):  # a second process on the same folder stops at once
         runner = Runner(scenario, run_dir, progress=progress, threads=threads)
         runner.prepare()
-        _train(runner, scenario.training.episodes, report=report)
-        _conclude(runner, report=report, evaluate=evaluate)
+        play(runner, scenario.training.episodes, report=report)
+        conclude(runner, report=report, evaluate=evaluate)
     return run_dir
 
 
@@ -204,9 +209,9 @@ def _resume_locked(
         write_config(run_dir, scenario)
 
     runner = Runner(scenario, run_dir, progress=progress, threads=threads)
-    runner.restore(checkpoint)
-    _train(runner, total - checkpoint.episodes, report=report)
-    did_evaluate = _conclude(runner, report=report, evaluate=evaluate)
+    runner.restore([checkpoint])
+    play(runner, total - checkpoint.episodes, report=report)
+    did_evaluate = conclude(runner, report=report, evaluate=evaluate)
     return ResumeOutcome(
         run_dir, checkpoint.episodes, total, total - checkpoint.episodes, did_evaluate, False
     )
@@ -236,39 +241,53 @@ def with_overrides(
     return scenario.model_copy(update={"training": training})
 
 
-def _train(runner: Runner, episodes: int, *, report: bool) -> None:
+def play(runner: Runner, episodes: int, *, report: bool) -> None:
+    """``runner.run(episodes)``; on an interruption, the reports of what was played."""
     try:
         runner.run(episodes)
     except RunInterrupted:
         if report and runner.episodes_done:
-            _report(runner.run_dir)
+            write_reports(runner)
         raise
 
 
-def _conclude(runner: Runner, *, report: bool, evaluate: bool) -> bool:
-    """The end of a run: the greedy evaluation (learning runs), then the report.
+def conclude(runner: Runner, *, report: bool, evaluate: bool) -> bool:
+    """The end of a run: each run folder's greedy evaluation (learning runs; one already
+    made of the newest checkpoint is kept), then the reports.
 
     Returns:
-        Whether the evaluation ran.
+        Whether an evaluation ran.
     """
     scenario = runner.scenario
     days = scenario.evaluation.episodes
     evaluated = False
     if evaluate and scenario.learners and days > 0:
-        try:
-            # From the checkpoint just written, into fresh agents: the training lineup's state
-            # (e.g. a learner's statistics) is left as it is.
-            evaluate_run(runner.run_dir, episodes=days, progress=runner.progress)
-        except KeyboardInterrupt:
-            if report:
-                _report(runner.run_dir)
-            raise RunInterrupted(
-                runner.run_dir, runner.episodes_done, runner.last_checkpoint, "evaluation"
-            ) from None
-        evaluated = True
+        for run_dir in runner.run_dirs:
+            if evaluated_checkpoint(run_dir) == runner.last_checkpoint:
+                continue
+            try:
+                # From the checkpoint just written, into fresh agents: the training lineup's
+                # state (e.g. a learner's statistics) is left as it is.
+                evaluate_run(run_dir, episodes=days, progress=runner.progress)
+            except KeyboardInterrupt:
+                if report:
+                    write_reports(runner)
+                raise RunInterrupted(
+                    runner.out_dir, runner.episodes_done, runner.last_checkpoint, "evaluation"
+                ) from None
+            evaluated = True
     if report:
-        _report(runner.run_dir)
+        write_reports(runner)
     return evaluated
+
+
+def write_reports(runner: Runner) -> None:
+    """Each run folder's report (of those with an episode), and a seeds folder's."""
+    for run_dir, folder in zip(runner.run_dirs, runner.folders, strict=True):
+        if folder.episodes_done:
+            _report(run_dir)
+    if runner.seeds is not None:
+        write_seeds_report(runner.out_dir)
 
 
 def scenario_differences(a: Scenario, b: Scenario) -> list[tuple[str, Any, Any]]:

@@ -10,54 +10,35 @@ answering what the learners did to each other and to the market over training:
   ``actions/<platform>.npy``, the rules' from their parameters;
 - the market's service rate per episode against the all-0.3 market on the same seeds.
 
-The all-0.3 days are played here, one rule-based day per training episode with the run's
-market and ``episode_seed(seed, e)`` (about 0.1 s a day on the full day), so nothing has to
-be added to the run folder. ``marketsim.lab.reports.run.write_report`` includes the section
-for every run with two or more learning platforms.
+The all-0.3 days are played by the run itself, one rule-based day per training episode on its
+episode seed (``training.References``), into ``metrics.csv``'s ``ALL_FIXED_COLUMNS``; this
+section only reads them. ``marketsim.lab.reports.run.write_report`` includes the section for
+every run with two or more learning platforms.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-import agents
 from marketsim import plots
 from marketsim.lab.reports import formatting as fmt
-from marketsim.lab.rollout import play_greedy_day
-from marketsim.lab.rundir import CONFIG_FILE, read_actions, read_config, read_metrics
-from marketsim.lab.scenario import agent_layout, episode_seed, load_scenario, make_env
+from marketsim.lab.rundir import (
+    ALL_FIXED_COLUMNS,
+    ALL_FIXED_RATIO,
+    read_actions,
+    read_config,
+    read_metrics,
+)
 from marketsim.lab.stats import smooth, smoothing_window
 
-BASELINE_RATIO = 0.3
+BASELINE_RATIO = ALL_FIXED_RATIO
 REVENUE_PNG = "multi_learner_revenue.png"
 ACTION_PNG = "multi_learner_action.png"
-
-
-def baseline_days(run_dir: str | Path, episodes: Sequence[int]) -> dict[int, list[dict[str, Any]]]:
-    """Per episode, the day rows (``DayLog.day_rows``, platforms in order) of the all-0.3
-    market on that episode's seed."""
-    scenario = load_scenario(Path(run_dir) / CONFIG_FILE)
-    env = make_env(scenario)
-    players = {
-        p: agents.make(
-            "fixed_ratio",
-            env.observation_space(p),
-            env.action_space(p),
-            layout=agent_layout(env),
-            ratio=BASELINE_RATIO,
-        )
-        for p in env.possible_agents
-    }
-    return {
-        e: play_greedy_day(env, players, episode_seed(scenario.seed, e), scenario.focal)
-        for e in episodes
-    }
 
 
 def multi_learner_section(run_dir: str | Path) -> str:
@@ -76,12 +57,11 @@ def multi_learner_section(run_dir: str | Path) -> str:
     if not episodes:
         return "\n".join([*lines, "No training episode finished yet."]) + "\n"
 
-    base = baseline_days(run_dir, episodes)
-    index = {p: k for k, p in enumerate(platforms)}
+    base_revenue, base_service_rate = ALL_FIXED_COLUMNS
     revenue = {p: _series(metrics, p, "revenue", episodes) for p in platforms}
-    baseline = {p: np.array([base[e][index[p]]["revenue"] for e in episodes]) for p in platforms}
+    baseline = {p: _series(metrics, p, base_revenue, episodes) for p in platforms}
     service = _series(metrics, platforms[0], "service_rate", episodes)
-    base_service = np.array([base[e][0]["service_rate"] for e in episodes])
+    base_service = _series(metrics, platforms[0], base_service_rate, episodes)
     action = {
         p: _mean_action(run_dir, config["platforms"][p], p, len(episodes), read_actions)
         for p in platforms

@@ -36,10 +36,10 @@ from marketsim.lab.rundir import (
     ACTIONS_DIR,
     CONFIG_FILE,
     EVALUATION_FILE,
-    METRIC_COLUMNS,
     METRICS_FILE,
     REFERENCE_COLUMN,
     REPORT_FILE,
+    RUNNER_COLUMNS,
     TRACES_FILE,
     platform_metrics,
     read_actions,
@@ -504,7 +504,7 @@ def _refiner_gains(metrics: pd.DataFrame, platform: str) -> np.ndarray:
 
 def _stat_columns(metrics: pd.DataFrame) -> list[str]:
     """Numeric columns agents added beyond the documented ones (not all empty)."""
-    runner_columns = {*METRIC_COLUMNS, REFERENCE_COLUMN}
+    runner_columns = set(RUNNER_COLUMNS)
     return [
         key
         for key in metrics.columns

@@ -12,10 +12,11 @@ None depends on the entrant, so every entrant of a seed is evaluated on the same
 the same order arrivals (common random numbers): the difference of two entrants' revenue on
 one (seat, background, seed, day) is a paired difference.
 
-Training reuses ``marketsim.lab.runner.Runner.play_episode`` (explore, one update per interval,
-and the always-accept reference day), in a scratch folder that is deleted afterwards: a
-match's lasting output is its record. Evaluation is ``marketsim.lab.evaluation.play_greedy_day``
-with every agent greedy, the trained entrant as training left it.
+Training is ``marketsim.lab.training.Trainer.play_episode`` (explore, one update per interval,
+and the always-accept reference day) on a lineup in memory: no folder is written, a match's
+lasting output is its record. Evaluation is ``marketsim.lab.evaluation.evaluate``: the entrant
+in its seat against the background, greedy days of ``marketsim.lab.engine.play_day``, the
+trained entrant as training left it.
 
 A record (``MatchRecord``) holds one row per evaluation day (``RESULT_COLUMNS``, documented in
 ``docs/tournaments.md``) and, for a learning entrant, one row per training day
@@ -26,7 +27,6 @@ fsynced; ``read_records`` reads back the finished matches.
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -34,11 +34,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from marketsim.files import read_table, write_atomic
-from marketsim.lab.rollout import play_greedy_day
-from marketsim.lab.rundir import AVERAGED, ORDER_TYPES, REFERENCE_COLUMN, SUMMED
-from marketsim.lab.runner import Runner
-from marketsim.lab.scenario import agent_seed, build_agent, evaluation_seed, make_env
+from marketsim.lab.daystats import AVERAGED, ORDER_TYPES, SUMMED
+from marketsim.lab.engine import Group, Lineup, build_lineup, set_torch_threads
+from marketsim.lab.evaluation import evaluate
+from marketsim.lab.rundir import REFERENCE_COLUMN
+from marketsim.lab.scenario import evaluation_seed, make_env
 from marketsim.lab.tournament.config import Match, Tournament
+from marketsim.lab.training import Trainer
 
 if TYPE_CHECKING:  # the play path does without pandas; only the report reads results back
     import pandas as pd
@@ -134,85 +136,66 @@ def play_match(tournament: Tournament, match: Match) -> MatchRecord:
     if entrant.learns:
         players, training = _train(scenario, match.seat, tournament.threads)
     else:
-        env = make_env(scenario)
-        players = {
-            p: build_agent(env, p, scenario.platforms[p], agent_seed(match.seed, k))
-            for k, p in enumerate(env.possible_agents)
-        }
+        players = build_lineup(scenario).agents
 
-    env = make_env(scenario)
-    platforms = list(env.possible_agents)
-    seat = platforms.index(match.seat)
-    background = tournament.backgrounds[match.background]
-    rows = []
-    for day in range(tournament.eval_episodes):
-        env_seed = evaluation_seed(match.seed, day)
-        day_rows = play_greedy_day(env, players, env_seed, match.seat)
-        rows.append(
-            {
-                "entrant": match.entrant,
-                "seat": match.seat,
-                "background": match.background,
-                "seed": match.seed,
-                "episode": day,
-                "env_seed": env_seed,
-                "agent": entrant.spec.agent,
-                "background_agent": background.agent,
-                "train_episodes": entrant.train_episodes,
-                **_market_row(day_rows, seat),
-            }
-        )
+    background = Lineup(make_env(scenario), players, match.seat)
+    env_seeds = [evaluation_seed(match.seed, day) for day in range(tournament.eval_episodes)]
+    days = evaluate(players[match.seat], match.seat, background, env_seeds)
+    rows = [
+        {
+            "entrant": match.entrant,
+            "seat": match.seat,
+            "background": match.background,
+            "seed": match.seed,
+            "episode": day["day"],
+            "env_seed": day["env_seed"],
+            "agent": entrant.spec.agent,
+            "background_agent": tournament.backgrounds[match.background].agent,
+            "train_episodes": entrant.train_episodes,
+            **_market_row(day),
+        }
+        for day in days
+    ]
     return MatchRecord(match, rows, training, time.perf_counter() - start)
 
 
-def _market_row(day_rows: list[dict[str, Any]], seat: int) -> dict[str, Any]:
-    """The focal platform's and the market's figures of one day (``DayLog.day_rows``)."""
-    mine = day_rows[seat]
-    others = [r for k, r in enumerate(day_rows) if k != seat]
-    first = day_rows[0]  # market-wide columns are the same in every platform's row
-    row: dict[str, Any] = {f"focal_{c}": mine[c] for c in FOCAL_COLUMNS}
-    row["background_revenue"] = float(sum(r["revenue"] for r in others) / max(len(others), 1))
-    row["market_revenue"] = float(sum(r["revenue"] for r in day_rows))
+def _market_row(day: dict[str, Any]) -> dict[str, Any]:
+    """The focal platform's and the market's figures of one day (``evaluate``'s row)."""
+    row: dict[str, Any] = {f"focal_{c}": day[c] for c in FOCAL_COLUMNS}
+    row["background_revenue"] = day["background_revenue"]
+    row["market_revenue"] = day["market_revenue"]
+    for j in ORDER_TYPES:  # market-wide columns are the same in every platform's figures
+        row[f"market_orders_{j}"] = day[f"orders_{j}"]
     for j in ORDER_TYPES:
-        row[f"market_orders_{j}"] = first[f"orders_{j}"]
-    for j in ORDER_TYPES:
-        row[f"market_served_{j}"] = first[f"served_{j}"]
-    row["market_service_rate"] = first["service_rate"]
-    row["market_gini"] = first["gini"]
+        row[f"market_served_{j}"] = day[f"served_{j}"]
+    row["market_service_rate"] = day["service_rate"]
+    row["market_gini"] = day["gini"]
     return row
 
 
 def _train(scenario: Any, seat: str, threads: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Train the seat's learner for ``scenario.training.episodes`` days; returns the trained
-    lineup and one training row per day."""
+    """Train the seat's learner for ``scenario.training.episodes`` days, in memory; returns
+    the trained lineup's agents and one training row per day."""
+    set_torch_threads(scenario, threads)
+    lineup = build_lineup(scenario)
+    trainer = Trainer(Group([lineup]), [scenario])
+    k = list(lineup.env.possible_agents).index(seat)
     training = []
-    with tempfile.TemporaryDirectory(prefix="marketsim-match-") as scratch:
-        runner = Runner(
-            scenario,
-            Path(scratch) / "run",
-            progress=False,
-            threads=threads,
-            checkpoint_every=0,
-            handle_signals=False,
+    for episode in range(scenario.training.episodes):
+        (result,) = trainer.play_episode(episode)
+        mine = result.rows[k]
+        training.append(
+            {
+                "episode": episode,
+                "env_seed": result.env_seed,
+                "revenue": mine["revenue"],
+                "always_accept_revenue": mine[REFERENCE_COLUMN],
+                "mean_action": float(result.actions[seat].mean()),
+                "market_revenue": float(sum(r["revenue"] for r in result.rows)),
+                "market_service_rate": mine["service_rate"],
+            }
         )
-        runner.prepare()
-        platforms = list(runner.env.possible_agents)
-        k = platforms.index(seat)
-        for episode in range(scenario.training.episodes):
-            result = runner.play_episode(episode)
-            mine = result.rows[k]
-            training.append(
-                {
-                    "episode": episode,
-                    "env_seed": result.env_seed,
-                    "revenue": mine["revenue"],
-                    "always_accept_revenue": mine[REFERENCE_COLUMN],
-                    "mean_action": float(result.actions[seat].mean()),
-                    "market_revenue": float(sum(r["revenue"] for r in result.rows)),
-                    "market_service_rate": mine["service_rate"],
-                }
-            )
-        return dict(runner.agents), training
+    return lineup.agents, training
 
 
 # --------------------------------------------------------------------------- records
