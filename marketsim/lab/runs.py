@@ -282,9 +282,9 @@ def conclude(runner: Runner, *, report: bool, evaluate: bool) -> bool:
 
 
 def write_reports(runner: Runner) -> None:
-    """Each run folder's report (of those with an episode), and a seeds folder's."""
+    """The run's report; over seeds, each seed's (of those with an episode) and the seeds'."""
     for run_dir, folder in zip(runner.run_dirs, runner.folders, strict=True):
-        if folder.episodes_done:
+        if folder.episodes_done or runner.seeds is None:
             _report(run_dir)
     if runner.seeds is not None:
         write_seeds_report(runner.out_dir)
