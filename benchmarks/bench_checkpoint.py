@@ -19,27 +19,23 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 import agents
 from marketsim import MarketEnv
+from marketsim.lab.engine import Lineup, play_day
 
 
 def filled_learner(days: int) -> agents.Agent:
     env = MarketEnv()
     agent = agents.make("ddpg", env=env, platform="platform_1", seed=0, learning_starts=10**9)
+    players = {
+        p: agents.make("fixed_ratio", env=env, platform=p, ratio=0.3) for p in env.possible_agents
+    }
+    players["platform_1"] = agent
+    lineup = Lineup(env, players, "platform_1", learners=("platform_1",))
     for day in range(days):
-        obs, _ = env.reset(seed=day)
-        agent.begin_episode()
-        o, done = obs["platform_1"], False
-        while not done:
-            actions = {p: np.full(37, 0.3, np.float32) for p in env.possible_agents}
-            actions["platform_1"] = agent.act(o, explore=True)
-            nxt, rew, term, trunc, _ = env.step(actions)
-            p = "platform_1"
-            agent.observe(o, actions[p], rew[p], nxt[p], term[p], trunc[p])
-            o, done = nxt[p], term[p] or trunc[p]
+        play_day(lineup, [day], learn=True)  # explores and stores; no update before the budget
         agent.end_episode()
     return agent
 
