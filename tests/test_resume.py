@@ -28,9 +28,9 @@ from marketsim.lab.checkpoints import (
     write_checkpoint,
 )
 from marketsim.lab.rundir import REFERENCE_COLUMN
-from marketsim.lab.signals import StopRequests
 from marketsim.lab.runs import run_scenario
 from marketsim.lab.scenario import load_scenario
+from marketsim.lab.signals import StopRequests
 
 ROOT = Path(__file__).parents[1]
 EPISODES = 8  # the full run

@@ -1,6 +1,6 @@
-"""Runs over several seeds (``marketsim run SCENARIO --seeds``, ``marketsim.lab.seed_runs``): one run
-folder per seed, learners trained as populations, a report over seeds; SIGKILL and resume
-give the uninterrupted result byte for byte."""
+"""Runs over several seeds (``marketsim run SCENARIO --seeds``, ``marketsim.lab.seed_runs``):
+one run folder per seed, learners trained as populations, a report over seeds; SIGKILL and
+resume give the uninterrupted result byte for byte."""
 
 from __future__ import annotations
 

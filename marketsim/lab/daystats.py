@@ -41,6 +41,7 @@ DAY_COLUMNS = (
     "gini",
 )
 
+
 class DayStats:
     """The per-interval figures of one episode, and the day totals made from them.
 
