@@ -44,8 +44,10 @@ sys.path.insert(0, str(ROOT))
 import agents  # noqa: E402
 from marketsim.lab import configfile  # noqa: E402
 from marketsim.lab.evaluation import BASELINE  # noqa: E402
+from marketsim.lab.lineup import agent_layout  # noqa: E402
 from marketsim.lab.rollout import play_greedy_day  # noqa: E402
-from marketsim.lab.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
+from marketsim.lab.scenario import load_scenario  # noqa: E402
+from marketsim.lab.seeding import evaluation_seed  # noqa: E402
 from marketsim.lab.single import SingleAgentMarketEnv  # noqa: E402
 from marketsim.lab.stats import paired_difference, t_quantile  # noqa: E402
 

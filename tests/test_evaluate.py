@@ -22,7 +22,8 @@ from marketsim.lab.evaluation import (
 )
 from marketsim.lab.rundir import read_metrics
 from marketsim.lab.runs import run_scenario
-from marketsim.lab.scenario import Scenario, evaluation_seed
+from marketsim.lab.scenario import Scenario
+from marketsim.lab.seeding import evaluation_seed
 from marketsim.lab.stats import paired_difference, t_cdf, t_quantile
 
 ROOT = Path(__file__).parents[1]

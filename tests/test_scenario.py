@@ -11,15 +11,9 @@ import yaml
 
 import agents
 from marketsim import profiles
-from marketsim.lab.scenario import (
-    Scenario,
-    ScenarioError,
-    agent_seed,
-    build_agent,
-    episode_seed,
-    load_scenario,
-    make_env,
-)
+from marketsim.lab.lineup import build_agent
+from marketsim.lab.scenario import Scenario, ScenarioError, load_scenario, make_env
+from marketsim.lab.seeding import agent_seed, episode_seed
 
 SCENARIOS = sorted((Path(__file__).parents[1] / "scenarios").glob("*.yaml"))
 
@@ -396,3 +390,68 @@ def test_a_float_in_exponent_form_is_a_number_and_settings_apply_before_validati
     with pytest.raises(ScenarioError) as caught:
         load_scenario(path, ["platforms.platform_1.params.actor_lr=fast"])
     assert caught.value.field == "platforms.platform_1.params.actor_lr"
+
+
+# --------------------------------------------------------------------------- with_
+
+
+@pytest.mark.parametrize(
+    ("changes", "path", "words"),
+    [
+        ({"training.episodes": -1}, "training.episodes", "must be >= 0, got -1"),
+        ({"training.episodes": True}, "training.episodes", "must be an integer, got a boolean"),
+        ({"training.episodez": 3}, "training.episodez", "did you mean 'episodes'"),
+        ({"seed": -2}, "seed", "must be >= 0, got -2"),
+        ({"evaluation.episodes": "5"}, "evaluation.episodes", "must be an integer"),
+        ({"platforms.platform_2.params.ratio": 1.5}, "platforms.platform_2.params.ratio", "[0, 1]"),
+        ({"platforms.platform_9": {"agent": "always_accept"}}, "platforms.platform_9", "unknown"),
+        ({"focal": "platform_9"}, "focal", "unknown platform 'platform_9'"),
+        ({"seed.value": 1}, "seed", "is not a section"),
+    ],
+)
+def test_a_bad_change_is_refused_with_its_path(changes: dict, path: str, words: str) -> None:
+    scenario = Scenario.from_dict(valid())
+    with pytest.raises(ScenarioError) as caught:
+        scenario.with_(changes)
+    assert caught.value.field == path
+    assert words in str(caught.value) and "\n" not in str(caught.value)
+    assert str(caught.value).startswith(f"{path}: ")
+
+
+def test_a_change_equals_the_file_edited_by_hand(tmp_path: Path) -> None:
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(valid()))
+    scenario = load_scenario(path)
+    changes = {
+        "training.episodes": 7,
+        "platforms.platform_2.params.ratio": 0.8,
+        "platforms.platform_3": {"agent": "threshold"},
+        "evaluation.episodes": 0,
+    }
+    edited = copy.deepcopy(valid())
+    edited["training"]["episodes"] = 7
+    edited["platforms"]["platform_2"] = {"agent": "fixed_ratio", "params": {"ratio": 0.8}}
+    edited["platforms"]["platform_3"] = {"agent": "threshold"}
+    edited["evaluation"]["episodes"] = 0
+    path.write_text(yaml.safe_dump(edited))
+    by_hand = load_scenario(path)
+    changed_copy = scenario.with_(changes, seed=4)
+    assert changed_copy != by_hand  # the seed differs
+    assert changed_copy == by_hand.with_(seed=4)
+    assert changed_copy.with_(seed=0) == by_hand
+    assert changed_copy.source == path
+    # The original is left as it is, and no change is the scenario itself.
+    assert (
+        scenario.training.episodes == 2 and scenario.platforms["platform_2"].params["ratio"] == 0.3
+    )
+    assert scenario.with_() is scenario
+
+
+def test_a_change_is_validated_as_the_file_is_against_the_market(tmp_path: Path) -> None:
+    """What only the market can show (the spaces an agent is built on, the profile's day) is
+    checked too: ``with_`` validates the whole scenario again, not the one field."""
+    scenario = Scenario.from_dict(valid())
+    with pytest.raises(ScenarioError) as caught:
+        scenario.with_({"market.horizon": 97})
+    assert caught.value.field == "market.horizon" and "the profile's day" in str(caught.value)
+    assert scenario.with_({"market.horizon": 96}).market.horizon == 96

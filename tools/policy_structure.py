@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT))
 import agents  # noqa: E402
 from marketsim.lab.checkpoints import newest_checkpoint  # noqa: E402
 from marketsim.lab.rundir import CONFIG_FILE  # noqa: E402
-from marketsim.lab.scenario import evaluation_seed, load_scenario, make_env  # noqa: E402
+from marketsim.lab.scenario import load_scenario, make_env  # noqa: E402
+from marketsim.lab.seeding import evaluation_seed  # noqa: E402
 
 ROOT_SEED = 7000
 BLOCKS = {"7-9 h": (7, 9), "11-14 h": (11, 14), "17-20 h": (17, 20), "1-5 h": (1, 5)}

@@ -35,15 +35,11 @@ from tqdm import tqdm
 import agents
 from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomic
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
+from marketsim.lab.lineup import agent_layout, load_checked
 from marketsim.lab.rollout import play_greedy_day, set_torch_threads
 from marketsim.lab.rundir import CONFIG_FILE, DAY_COLUMNS, EVALUATION_FILE
-from marketsim.lab.scenario import (
-    agent_layout,
-    evaluation_seed,
-    load_checked,
-    load_scenario,
-    make_env,
-)
+from marketsim.lab.scenario import load_scenario, make_env
+from marketsim.lab.seeding import evaluation_seed
 from marketsim.lab.stats import PairedDifference, paired_difference
 
 if TYPE_CHECKING:

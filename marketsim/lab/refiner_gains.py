@@ -32,9 +32,11 @@ import numpy as np
 import pandas as pd
 
 from marketsim.lab.checkpoints import intact, list_checkpoints
+from marketsim.lab.lineup import load_checked
 from marketsim.lab.rollout import play_greedy_day, set_torch_threads
 from marketsim.lab.rundir import CONFIG_FILE
-from marketsim.lab.scenario import evaluation_seed, load_checked, load_scenario, make_env
+from marketsim.lab.scenario import load_scenario, make_env
+from marketsim.lab.seeding import evaluation_seed
 
 COLUMNS = ("episode", "steps", "day", "interval", "q_actor", "q_refined", "gain")
 

@@ -66,6 +66,7 @@ from marketsim.lab.checkpoints import (
     prune,
     write_checkpoint,
 )
+from marketsim.lab.lineup import build_agent, load_checked
 from marketsim.lab.rollout import set_torch_threads
 from marketsim.lab.rundir import (
     ACTIONS_DIR,
@@ -81,14 +82,8 @@ from marketsim.lab.rundir import (
     TraceAccumulator,
     write_config,
 )
-from marketsim.lab.scenario import (
-    Scenario,
-    agent_seed,
-    build_agent,
-    episode_seed,
-    load_checked,
-    make_env,
-)
+from marketsim.lab.scenario import Scenario, make_env
+from marketsim.lab.seeding import agent_seed, episode_seed
 
 RUNNER_ARRAYS = "runner.npz"  # in a checkpoint: the running sums of traces.npz
 RUNNER_STATE_VERSION = 1

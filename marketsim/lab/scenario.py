@@ -22,29 +22,28 @@ working directory of the run. The schema, with every default and range, is in
 ``docs/scenarios.md``, whose tables are generated from these models
 (``python -m marketsim.lab.docs_tables``).
 
-Length (about 600 lines): the scenario's models with the documentation of every key (the
-docs' tables are generated from it), the checks that need the market, and the seeds of a
-run; one job, validating what a run is given.
+A changed copy is ``scenario.with_({"training.episodes": 3})``: dotted keys as ``marketsim
+run --set`` takes them, validated as the file is. Building the env and the agents of a
+scenario is ``marketsim.lab.lineup``'s job; the seeds of a run are ``marketsim.lab.seeding``'s.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping as MappingOf
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 from pydantic import Field, PrivateAttr, ValidationInfo
 
 import agents
-from agents import ObservationLayout
-from agents.checkpoint import CheckpointError
 from marketsim.core import profiles
 from marketsim.core.fares import BILLING_CHOICES
 from marketsim.core.integrator import MATCHERS
 from marketsim.env import MarketEnv
-from marketsim.lab.configfile import ScenarioError, apply_settings, read_yaml
+from marketsim.lab.configfile import ScenarioError, apply_settings, read_yaml, set_keys
+from marketsim.lab.lineup import DEFAULT_ENTRY, build_env, env_kwargs, resolve_lineup
 from marketsim.schema import (
     Choice,
     Config,
@@ -63,7 +62,6 @@ from marketsim.schema import (
 
 DEFAULT_PROFILE = "beijing"
 DEFAULT_MATCHING = "priority"
-DEFAULT_ENTRY = "default"  # the ``platforms`` entry applied to every platform not listed
 
 
 # --------------------------------------------------------------------------- configuration
@@ -269,7 +267,8 @@ class OutputConfig(Config):
 
 class Scenario(Config):
     """A validated scenario. Build it with ``load_scenario`` or ``Scenario.from_dict``; change
-    a copy with ``scenario.model_copy(update={...})``.
+    a copy with ``scenario.with_({"training.episodes": 3})``, which validates the change as
+    the file is (``model_copy(update=...)`` would not).
 
     Attributes:
         name: scenario name (the file stem unless given); names the run folder.
@@ -338,9 +337,8 @@ class Scenario(Config):
             raise ConfigError("name", f"must not contain path separators, got {name!r}")
         # The market fixes the platforms and the spaces every agent is checked against.
         env = build_env(scenario.market)
-        possible = tuple(env.possible_agents)
-        platforms = _lineup(scenario.platforms, possible, env, scenario.seed)
-        focal = scenario.focal or possible[0]
+        platforms = resolve_lineup(scenario.platforms, env, scenario.seed)
+        focal = scenario.focal or env.possible_agents[0]
         if focal not in platforms:
             raise ConfigError("focal", unknown_message(focal, list(platforms), "platform"))
         return settle(scenario, name=name, platforms=platforms, focal=focal)
@@ -372,6 +370,33 @@ class Scenario(Config):
     def to_yaml(self) -> str:
         """``to_dict`` as YAML text."""
         return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=False)
+
+    def with_(self, changes: MappingOf[str, Any] | None = None, /, **keys: Any) -> Scenario:
+        """A copy with each dotted key set to its value, validated as a file is.
+
+        The keys are those of ``marketsim run --set`` (``"training.episodes"``,
+        ``"platforms.platform_1.params.actor_lr"``), set in the resolved scenario
+        (``to_dict``, what a run's ``config.yaml`` holds) before the whole is validated again:
+        the copy is what loading that file edited by hand gives. So a parameter is checked by
+        its platform's kind's model, with the platform's other parameters as resolved; to
+        change a platform's kind, set its whole entry (``{"platforms.platform_2": {"agent":
+        "ddpg", "learn": True}}``). Relative paths in the values are relative to the folder of
+        ``source``, as in the file.
+
+        Args:
+            changes: dotted key -> value (``{"training.episodes": 3, "seed": 1}``).
+            **keys: more of them, for keys that are Python names (``seed=1``).
+
+        Raises:
+            ScenarioError: the dotted path of the first bad field (``training.episodes: must be
+                >= 0, got -1``), or a key that runs through a value that is not a section.
+        """
+        pairs = [*(changes or {}).items(), *keys.items()]
+        if not pairs:
+            return self
+        data = set_keys(self.to_dict(), pairs, ScenarioError)
+        base = None if self.source is None else self.source.parent
+        return Scenario.from_dict(data, base_dir=base, name=self.name, source=self.source)
 
     @classmethod
     def from_dict(
@@ -434,85 +459,9 @@ def make_env(scenario_or_path: Scenario | str | Path, **overrides: Any) -> Marke
         if isinstance(scenario_or_path, Scenario)
         else load_scenario(scenario_or_path)
     )
-    kwargs = _env_kwargs(scenario.market)
+    kwargs = env_kwargs(scenario.market)
     kwargs.update(overrides)
     return MarketEnv(**kwargs)
-
-
-def agent_seed(root_seed: int, platform_index: int) -> int:
-    """Seed of the agent of the ``platform_index``-th platform (0-based) in a run.
-
-    Derived with ``np.random.SeedSequence(root_seed, spawn_key=(1, platform_index))`` so every
-    platform's generators are independent of the others' and of the env's (spawn key 0).
-    """
-    seq = np.random.SeedSequence(root_seed, spawn_key=(1, platform_index))
-    return int(seq.generate_state(1, dtype=np.uint32)[0])
-
-
-def episode_seed(root_seed: int, episode: int) -> int:
-    """Env seed of episode ``episode`` (0-based) in a run: ``SeedSequence(root_seed,
-    spawn_key=(0, episode))``. Two runs with one root seed face the same order arrivals in
-    episode e whatever their policies (common random numbers)."""
-    seq = np.random.SeedSequence(root_seed, spawn_key=(0, episode))
-    return int(seq.generate_state(1, dtype=np.uint32)[0])
-
-
-def evaluation_seed(root_seed: int, day: int) -> int:
-    """Env seed of evaluation day ``day`` (0-based): ``SeedSequence(root_seed,
-    spawn_key=(2, day))``. Spawn key 2 keeps evaluation days apart from the training episodes
-    (key 0) and the agents' streams (key 1), so a policy is never scored on a day it trained on;
-    every policy evaluated with one root seed faces the same days (common random numbers)."""
-    seq = np.random.SeedSequence(root_seed, spawn_key=(2, day))
-    return int(seq.generate_state(1, dtype=np.uint32)[0])
-
-
-def agent_layout(env: Any) -> Any:
-    """The ``agents.ObservationLayout`` of a ``MarketEnv``'s grid observations."""
-    return ObservationLayout.of_env(env)
-
-
-def build_agent(
-    env: Any, platform: str, cfg: PlatformConfig, seed: int | None
-) -> Any:  # -> agents.Agent
-    """The agent of ``platform`` as configured: restored from ``cfg.checkpoint`` if given
-    (``load_checked``), otherwise ``agents.make(cfg.agent, ..., seed=seed, layout=...,
-    **cfg.params)``."""
-    if cfg.checkpoint is not None:
-        try:
-            return load_checked(cfg.checkpoint, cfg.agent, env, platform)
-        except ValueError as err:
-            raise ScenarioError(f"platforms.{platform}.checkpoint", str(err)) from None
-    return agents.make(
-        cfg.agent,
-        env.observation_space(platform),
-        env.action_space(platform),
-        seed=seed,
-        layout=agent_layout(env),
-        **cfg.params,
-    )
-
-
-def load_checked(path: str | Path, kind: str, env: Any, platform: str) -> Any:
-    """``agents.load(path)``, checked against what will use it: the agent ``kind`` and the
-    platform's observation and action shapes in ``env``.
-
-    Raises:
-        agents.checkpoint.CheckpointError: one line naming the file: damaged, not a
-            checkpoint, an old format not trusted, another kind, or other shapes.
-    """
-    agent = agents.load(path)
-    if agent.kind != kind:
-        raise CheckpointError(f"{path}: holds a {agent.kind!r} agent, expected {kind!r}")
-    for what, mine, theirs in (
-        ("observation", agent.observation_space, env.observation_space(platform)),
-        ("action", agent.action_space, env.action_space(platform)),
-    ):
-        if tuple(mine.shape) != tuple(theirs.shape):
-            raise CheckpointError(
-                f"{path}: made for {what}s of shape {tuple(mine.shape)}, {platform} has "
-                f"{tuple(theirs.shape)}"
-            )
-    return agent
 
 
 # --------------------------------------------------------------------------- resolving
@@ -538,69 +487,3 @@ def _resolve_profile(profile: str, base_dir: Path) -> str:
     except profiles.ProfileError as err:
         raise ConfigError("profile", str(err)) from None
     return str(path)
-
-
-def _env_kwargs(market: MarketConfig) -> dict[str, Any]:
-    """``MarketEnv`` keyword arguments of a market config."""
-    profile = profiles.get(market.profile)  # built-ins are cached; files are read each time
-    overrides = market.fares.overrides()
-    return {
-        "profile": profile,
-        "horizon": market.horizon,
-        "matching": market.matching,
-        "fares": profile.fares.replace(**overrides) if overrides else None,
-        "patience": market.patience,
-    }
-
-
-def build_env(market: MarketConfig) -> Any:
-    """The market's env; every value it takes was checked by ``MarketConfig``, so what it
-    still rejects (fares the profile's own make impossible, say) concerns the market as a
-    whole."""
-    try:
-        return MarketEnv(**_env_kwargs(market))
-    except (ValueError, TypeError) as err:
-        raise ConfigError("market", str(err)) from None
-
-
-def _lineup(
-    given: dict[str, PlatformConfig], possible: tuple[str, ...], env: Any, seed: int
-) -> dict[str, PlatformConfig]:
-    """Every platform of the market with its policy (``default`` for those not listed), each
-    agent built once against the market's spaces."""
-    for key in given:
-        if key not in possible and key != DEFAULT_ENTRY:
-            raise ConfigError(
-                f"platforms.{key}",
-                unknown_message(key, possible, "platform") + f", or {DEFAULT_ENTRY!r} for the rest",
-            )
-    missing = [p for p in possible if p not in given]
-    if missing and DEFAULT_ENTRY not in given:
-        raise ConfigError(
-            "platforms",
-            f"no agent for {', '.join(missing)}; list them or add a {DEFAULT_ENTRY!r} entry",
-        )
-    platforms: dict[str, PlatformConfig] = {}
-    for index, platform in enumerate(possible):
-        key = platform if platform in given else DEFAULT_ENTRY
-        cfg = given[key]
-        check_agent(cfg, f"platforms.{key}", platform, env, agent_seed(seed, index))
-        platforms[platform] = cfg
-    return platforms
-
-
-def check_agent(cfg: PlatformConfig, path: str, platform: str, env: Any, seed: int) -> None:
-    """Build the agent once, so what only the market's spaces can show fails at load."""
-    try:
-        if cfg.checkpoint is not None:  # restored, not built: integrity, kind and shapes
-            load_checked(cfg.checkpoint, cfg.agent, env, platform)
-            return
-        build_agent(env, platform, cfg, seed)
-    except agents.ParamsError as err:
-        raise ConfigError(
-            f"{path}.params.{err.field}" if err.field else path, err.problem
-        ) from None
-    except (ValueError, TypeError, KeyError) as err:
-        message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
-        where = f"{path}.checkpoint" if cfg.checkpoint is not None else path
-        raise ConfigError(where, message) from None

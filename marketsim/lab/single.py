@@ -14,7 +14,9 @@ import gymnasium as gym
 import numpy as np
 
 from marketsim.env import MarketEnv
-from marketsim.lab.scenario import Scenario, agent_seed, build_agent, load_scenario, make_env
+from marketsim.lab.lineup import build_agent
+from marketsim.lab.scenario import Scenario, load_scenario, make_env
+from marketsim.lab.seeding import agent_seed
 
 
 class SingleAgentMarketEnv(gym.Env):

@@ -28,10 +28,12 @@ import pandas as pd
 
 import agents
 from marketsim import plots
+from marketsim.lab.lineup import agent_layout
 from marketsim.lab.reports import formatting as fmt
 from marketsim.lab.rollout import play_greedy_day
 from marketsim.lab.rundir import CONFIG_FILE, read_actions, read_config, read_metrics
-from marketsim.lab.scenario import agent_layout, episode_seed, load_scenario, make_env
+from marketsim.lab.scenario import load_scenario, make_env
+from marketsim.lab.seeding import episode_seed
 from marketsim.lab.stats import smooth, smoothing_window
 
 BASELINE_RATIO = 0.3

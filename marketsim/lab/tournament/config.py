@@ -44,14 +44,13 @@ from pydantic import Field, ValidationInfo
 
 import agents
 from marketsim.lab.configfile import read_yaml
+from marketsim.lab.lineup import build_env, check_agent
 from marketsim.lab.scenario import (
     EvaluationConfig,
     MarketConfig,
     PlatformConfig,
     Scenario,
     TrainingConfig,
-    build_env,
-    check_agent,
 )
 from marketsim.schema import (
     Config,

@@ -34,10 +34,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from marketsim.files import read_table, write_atomic
+from marketsim.lab.lineup import build_agent
 from marketsim.lab.rollout import play_greedy_day
 from marketsim.lab.rundir import AVERAGED, ORDER_TYPES, REFERENCE_COLUMN, SUMMED
 from marketsim.lab.runner import Runner
-from marketsim.lab.scenario import agent_seed, build_agent, evaluation_seed, make_env
+from marketsim.lab.scenario import make_env
+from marketsim.lab.seeding import agent_seed, evaluation_seed
 from marketsim.lab.tournament.config import Match, Tournament
 
 if TYPE_CHECKING:  # the play path does without pandas; only the report reads results back

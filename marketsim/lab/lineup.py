@@ -1,0 +1,169 @@
+"""Building what a scenario describes: the env of its market and the agent of each platform.
+
+``marketsim.lab.scenario`` validates a scenario with these (every agent is built once against
+the market's real spaces, so what only the spaces can show fails at load); runs, evaluations
+and tournaments build their lineups with them. They take any market and platform spec with
+the fields of ``scenario.MarketConfig`` and ``scenario.PlatformConfig`` (``MarketSpec``,
+``AgentSpec``), so this module sits below the models that use it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import agents
+from agents import ObservationLayout
+from agents.checkpoint import CheckpointError
+from marketsim.core import profiles
+from marketsim.env import MarketEnv
+from marketsim.lab.configfile import ScenarioError
+from marketsim.lab.seeding import agent_seed
+from marketsim.schema import ConfigError, unknown_message
+
+DEFAULT_ENTRY = "default"  # the ``platforms`` entry applied to every platform not listed
+
+
+class MarketSpec(Protocol):
+    """A validated market section (``scenario.MarketConfig``)."""
+
+    profile: str
+    horizon: int | None
+    matching: str
+    patience: int
+    fares: Any  # has ``overrides()``: the fare fields set
+
+
+class AgentSpec(Protocol):
+    """A validated platform entry (``scenario.PlatformConfig``)."""
+
+    agent: str
+    params: dict[str, Any]
+    checkpoint: str | None
+
+
+def env_kwargs(market: MarketSpec) -> dict[str, Any]:
+    """``MarketEnv`` keyword arguments of a market section."""
+    profile = profiles.get(market.profile)  # built-ins are cached; files are read each time
+    overrides = market.fares.overrides()
+    return {
+        "profile": profile,
+        "horizon": market.horizon,
+        "matching": market.matching,
+        "fares": profile.fares.replace(**overrides) if overrides else None,
+        "patience": market.patience,
+    }
+
+
+def build_env(market: MarketSpec) -> MarketEnv:
+    """The market's env; every value it takes was checked by ``MarketConfig``, so what it
+    still rejects (fares the profile's own make impossible, say) concerns the market as a
+    whole.
+
+    Raises:
+        ConfigError: under ``market``.
+    """
+    try:
+        return MarketEnv(**env_kwargs(market))
+    except (ValueError, TypeError) as err:
+        raise ConfigError("market", str(err)) from None
+
+
+def agent_layout(env: Any) -> Any:
+    """The ``agents.ObservationLayout`` of a ``MarketEnv``'s grid observations."""
+    return ObservationLayout.of_env(env)
+
+
+def build_agent(env: Any, platform: str, cfg: AgentSpec, seed: int | None) -> Any:
+    """The agent (an ``agents.Agent``) of ``platform`` as configured: restored from
+    ``cfg.checkpoint`` if given (``load_checked``), otherwise ``agents.make(cfg.agent, ...,
+    seed=seed, layout=..., **cfg.params)``."""
+    if cfg.checkpoint is not None:
+        try:
+            return load_checked(cfg.checkpoint, cfg.agent, env, platform)
+        except ValueError as err:
+            raise ScenarioError(f"platforms.{platform}.checkpoint", str(err)) from None
+    return agents.make(
+        cfg.agent,
+        env.observation_space(platform),
+        env.action_space(platform),
+        seed=seed,
+        layout=agent_layout(env),
+        **cfg.params,
+    )
+
+
+def load_checked(path: str | Path, kind: str, env: Any, platform: str) -> Any:
+    """``agents.load(path)``, checked against what will use it: the agent ``kind`` and the
+    platform's observation and action shapes in ``env``.
+
+    Raises:
+        agents.checkpoint.CheckpointError: one line naming the file: damaged, not a
+            checkpoint, an old format not trusted, another kind, or other shapes.
+    """
+    agent = agents.load(path)
+    if agent.kind != kind:
+        raise CheckpointError(f"{path}: holds a {agent.kind!r} agent, expected {kind!r}")
+    for what, mine, theirs in (
+        ("observation", agent.observation_space, env.observation_space(platform)),
+        ("action", agent.action_space, env.action_space(platform)),
+    ):
+        if tuple(mine.shape) != tuple(theirs.shape):
+            raise CheckpointError(
+                f"{path}: made for {what}s of shape {tuple(mine.shape)}, {platform} has "
+                f"{tuple(theirs.shape)}"
+            )
+    return agent
+
+
+def resolve_lineup(given: dict[str, Any], env: Any, seed: int) -> dict[str, Any]:
+    """Every platform of the market (``env.possible_agents``, in its order) with its entry of
+    ``given`` (``DEFAULT_ENTRY`` for those not listed), each agent built once against the
+    market's spaces with the seed a run gives it.
+
+    Raises:
+        ConfigError: a platform the market does not have, one without an entry, or an agent
+            that cannot be built (under ``platforms.<entry>``).
+    """
+    possible = tuple(env.possible_agents)
+    for key in given:
+        if key not in possible and key != DEFAULT_ENTRY:
+            raise ConfigError(
+                f"platforms.{key}",
+                unknown_message(key, possible, "platform") + f", or {DEFAULT_ENTRY!r} for the rest",
+            )
+    missing = [p for p in possible if p not in given]
+    if missing and DEFAULT_ENTRY not in given:
+        raise ConfigError(
+            "platforms",
+            f"no agent for {', '.join(missing)}; list them or add a {DEFAULT_ENTRY!r} entry",
+        )
+    platforms: dict[str, Any] = {}
+    for index, platform in enumerate(possible):
+        key = platform if platform in given else DEFAULT_ENTRY
+        cfg = given[key]
+        check_agent(cfg, f"platforms.{key}", platform, env, agent_seed(seed, index))
+        platforms[platform] = cfg
+    return platforms
+
+
+def check_agent(cfg: AgentSpec, path: str, platform: str, env: Any, seed: int) -> None:
+    """Build the agent once, so what only the market's spaces can show fails at load.
+
+    Raises:
+        ConfigError: under ``path`` (``path.params.<name>`` for a bad parameter,
+            ``path.checkpoint`` for a checkpoint that does not fit).
+    """
+    try:
+        if cfg.checkpoint is not None:  # restored, not built: integrity, kind and shapes
+            load_checked(cfg.checkpoint, cfg.agent, env, platform)
+            return
+        build_agent(env, platform, cfg, seed)
+    except agents.ParamsError as err:
+        raise ConfigError(
+            f"{path}.params.{err.field}" if err.field else path, err.problem
+        ) from None
+    except (ValueError, TypeError, KeyError) as err:
+        message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+        where = f"{path}.checkpoint" if cfg.checkpoint is not None else path
+        raise ConfigError(where, message) from None
