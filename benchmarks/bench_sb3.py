@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
-from marketsim.lab import configfile  # noqa: E402
+from marketsim import schema  # noqa: E402
 from marketsim.lab.evaluation import BASELINE  # noqa: E402
 from marketsim.lab.lineup import agent_layout  # noqa: E402
 from marketsim.lab.rollout import play_greedy_day  # noqa: E402
@@ -72,7 +72,7 @@ class _SB3Seat:
 
 def parse_seeds(text: str) -> list[int]:
     try:
-        return configfile.parse_seeds(text)
+        return schema.parse_seeds(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 

@@ -358,14 +358,14 @@ def test_a_learner_preset_resolves_to_its_values_and_keeps_its_name() -> None:
     [("0-4", [0, 1, 2, 3, 4]), ("0,3,7", [0, 3, 7]), ("0-2,9", [0, 1, 2, 9]), ("5", [5])],
 )
 def test_seed_lists_read_ranges_and_lists(text: str, seeds: list[int]) -> None:
-    from marketsim.lab.configfile import parse_seeds
+    from marketsim.schema import parse_seeds
 
     assert parse_seeds(text) == seeds
 
 
 @pytest.mark.parametrize("text", ["", "a", "3-1", "-1", "0,0", "0-2,1"])
 def test_bad_seed_lists_are_value_errors(text: str) -> None:
-    from marketsim.lab.configfile import parse_seeds
+    from marketsim.schema import parse_seeds
 
     with pytest.raises(ValueError, match="seed"):
         parse_seeds(text)

@@ -11,7 +11,7 @@ import agents
 from marketsim.core.fares import Fares
 from marketsim.lab import docs_tables
 from marketsim.lab.scenario import FaresConfig
-from marketsim.schema import Config, ConfigError, Integer, Number, validate
+from marketsim.schema import Config, ConfigError, Integer, Name, Number, Seeds, validate
 
 
 class Inner(Config):
@@ -41,6 +41,58 @@ class Outer(Config):
 def test_errors_name_the_path_and_word_the_rule(data, path: str, problem: str) -> None:
     with pytest.raises(ConfigError) as caught:
         validate(Outer, data, prefix="")
+    assert caught.value.field == path
+    assert problem in caught.value.problem
+
+
+class Named(Config):
+    name: Name(optional=True) = None
+    seeds: Seeds() = [0]
+    by_name: dict[Name(), int] = {}
+
+
+@pytest.mark.parametrize(
+    ("data", "seeds"),
+    [
+        ({"seeds": "0-2,9"}, [0, 1, 2, 9]),
+        ({"seeds": "5"}, [5]),
+        ({"seeds": [3, 1]}, [3, 1]),
+        ({"name": "lr_1e-4.b", "by_name": {"A-1": 2}}, [0]),
+    ],
+)
+def test_seed_lists_and_names_read_one_way(data, seeds: list[int]) -> None:
+    assert validate(Named, data).seeds == seeds
+
+
+@pytest.mark.parametrize(
+    ("data", "path", "problem"),
+    [
+        (
+            {"seeds": "0-x"},
+            "seeds",
+            "must be a list of seeds or a text like 0-4 or 0,3,7, got '0-x'",
+        ),
+        ({"seeds": "3-1"}, "seeds", "ranges low-high, got '3-1'"),
+        ({"seeds": "0-2,1"}, "seeds", "seed 1 is given twice in '0-2,1'"),
+        ({"seeds": []}, "seeds", "must list at least one seed"),
+        (
+            {"seeds": 3},
+            "seeds",
+            "must be a list of seeds or a text like 0-4 or 0,3,7, got an integer (3)",
+        ),
+        ({"seeds": [0, True]}, "seeds[1]", "must be an integer, got a boolean (true)"),
+        ({"seeds": [0, -1]}, "seeds[1]", "must be >= 0, got -1"),
+        ({"seeds": [2, 0, 2]}, "seeds[2]", "duplicate seed 2"),
+        ({"name": ".."}, "name", "must be a name of letters, digits, '_', '.', '-'"),
+        ({"name": "-x"}, "name", "(a letter or digit first), got '-x'"),
+        ({"name": "a b"}, "name", "got 'a b'"),
+        ({"name": 3}, "name", "got an integer (3)"),
+        ({"by_name": {"a/b": 1}}, "by_name.a/b", "must be a name of letters"),
+    ],
+)
+def test_a_bad_seed_list_or_name_is_one_rule_worded_one_way(data, path: str, problem: str) -> None:
+    with pytest.raises(ConfigError) as caught:
+        validate(Named, data)
     assert caught.value.field == path
     assert problem in caught.value.problem
 

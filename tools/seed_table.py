@@ -42,13 +42,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from marketsim.lab import configfile  # noqa: E402
 from marketsim.lab.evaluation import read_evaluation  # noqa: E402
 from marketsim.lab.reports.over_seeds import seed_row  # noqa: E402
 from marketsim.lab.reports.over_seeds import seeds_table as table  # noqa: E402
 from marketsim.lab.rundir import CONFIG_FILE, seed_dir  # noqa: E402
 from marketsim.lab.scenario import load_scenario  # noqa: E402
 from marketsim.lab.stats import paired_difference  # noqa: E402
+from marketsim.schema import parse_seeds  # noqa: E402
 
 MARKETSIM = [sys.executable, "-m", "marketsim"]
 
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--table-only", action="store_true", help="run nothing, tabulate")
     args = parser.parse_args(argv)
     try:
-        seeds = configfile.parse_seeds(args.seeds)
+        seeds = parse_seeds(args.seeds)
     except ValueError as err:
         parser.error(str(err))
     if args.jobs < 1 or args.eval_days < 1:

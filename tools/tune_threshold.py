@@ -27,9 +27,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from marketsim import schema  # noqa: E402
 from marketsim.core.profiles import Profile  # noqa: E402
 from marketsim.core.profiles import get as get_profile  # noqa: E402
-from marketsim.lab import configfile, facts  # noqa: E402
+from marketsim.lab import facts  # noqa: E402
 
 SHARES = (0.2, 0.3, 0.4, 0.5, 0.6, 0.75, 1.0)
 FLOORS = (0.0, 0.25, 0.5)
@@ -133,7 +134,7 @@ def report(result: Sweep, shares: Sequence[float], floors: Sequence[float]) -> s
 def parse_seeds(text: str) -> list[int]:
     """``"0-4"`` or ``"0,3,7"`` as a list of seeds, at least two (a paired comparison)."""
     try:
-        seeds = configfile.parse_seeds(text)
+        seeds = schema.parse_seeds(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
     if len(seeds) < 2:

@@ -1,74 +1,97 @@
 """``marketsim calibrate`` on the command line: its flags, and running a verb on its own
-(``python -m marketsim.calibration.cli``)."""
+(``python -m marketsim.calibration.cli``).
+
+The flags of the options are ``CalibrationOptions``' fields (each field's ``flag``, help and
+default come from the model); argparse only reads their text as an integer, a number or a
+``LAT,LNG`` pair, and the model checks the values, so a rule is written once
+(``marketsim.calibration.options``).
+"""
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from marketsim.calibration.logs import (
-    CalibrationError,
-    parse_zone,
-)
-from marketsim.calibration.options import (
-    DEFAULT_COVERAGE,
-    DEFAULT_OD_SMOOTHING,
-    DEFAULT_RESOLUTION,
-    DEFAULT_SNAPSHOT_MINUTES,
-    CalibrationOptions,
-)
+from marketsim.calibration.logs import CalibrationError
+from marketsim.calibration.options import CalibrationOptions, check_zone
 from marketsim.calibration.run import calibrate
 from marketsim.calibration.summary import check_out, summary_paths, summary_text, write_outputs
-from marketsim.lab.cliargs import integer, run_verb
+from marketsim.lab.cliargs import run_verb
+from marketsim.schema import ConfigError, field_default
 
 
-def _interval(text: str) -> int:
-    value = integer(1, 1440)(text)
-    if 1440 % value:
-        raise argparse.ArgumentTypeError(f"must divide a day (1440 minutes), got {text!r}")
-    return value
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
 
 
 def _latlng(text: str) -> tuple[float, float]:
     try:
         lat, lng = (float(x) for x in text.split(","))
     except ValueError:
-        lat = lng = math.nan
-    if not (-90 <= lat <= 90 and -180 <= lng <= 180):
-        raise argparse.ArgumentTypeError(f"must be LAT,LNG in degrees, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be LAT,LNG in degrees, got {text!r}") from None
     return lat, lng
 
 
-def _share(text: str) -> float:
+def zone_name(text: str) -> str:
+    """An argparse type: an IANA time zone name, by the options' rule (``synth-logs``)."""
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text!r}")
-    return value
+        return check_zone(text)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(err.problem) from None
 
 
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (value >= 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return value
+# Each option's field -> how its flag's text is read (its checks are the model's).
+OPTION_TYPES: dict[str, Callable[[str], Any]] = {
+    "resolution": _integer,
+    "center": _latlng,
+    "radius": _integer,
+    "cells_file": str,  # or "auto": the default, None
+    "coverage": _number,
+    "interval_minutes": _integer,
+    "snapshot_minutes": _integer,
+    "timezone": str,
+    "od_smoothing": _number,
+    "trip_per_distance": _number,
+    "name": str,
+    "description": str,
+    "strict": bool,
+}
 
 
-def _zone_name(text: str) -> str:
-    try:
-        parse_zone(text)
-    except CalibrationError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-    return text
+def _flag(field: str) -> tuple[str, str | None]:
+    """An option's flag and metavar (``--interval``, ``MINUTES``)."""
+    extra = CalibrationOptions.model_fields[field].json_schema_extra
+    flag, _, metavar = str(extra["flag"]).partition(" ")  # type: ignore[index]
+    return flag, metavar or None
+
+
+def _dest(field: str) -> str:
+    return _flag(field)[0].removeprefix("--").replace("-", "_")
+
+
+def _add_option(parser: Any, field: str) -> None:
+    info = CalibrationOptions.model_fields[field]
+    flag, metavar = _flag(field)
+    shown = field_default(info).replace("`", "")
+    text = f"{info.description} (default: {shown})".replace("`", "")
+    if OPTION_TYPES[field] is bool:
+        parser.add_argument(flag, action="store_true", help=info.description)
+        return
+    default = None if field == "name" else info.default  # None: the --out file's stem
+    parser.add_argument(flag, type=OPTION_TYPES[field], default=default, metavar=metavar, help=text)
 
 
 def add_cli(subparsers: Any) -> argparse.ArgumentParser:
@@ -89,67 +112,9 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--orders", type=Path, required=True, metavar="FILE", help="orders CSV")
     parser.add_argument("--drivers", type=Path, required=True, metavar="FILE", help="drivers CSV")
     parser.add_argument("--out", type=Path, required=True, metavar="PROFILE", help="output .npz")
-    parser.add_argument(
-        "--resolution",
-        type=integer(0, 15),
-        metavar="R",
-        help=f"H3 resolution (default {DEFAULT_RESOLUTION}, or that of the --cells file)",
-    )
     area = parser.add_mutually_exclusive_group()
-    area.add_argument(
-        "--center", type=_latlng, metavar="LAT,LNG", help="centre of a disk area (with --radius)"
-    )
-    area.add_argument(
-        "--cells",
-        metavar="auto|FILE",
-        help="'auto' (default): the connected cells around the densest one holding --coverage "
-        "of the order origins; or a file of H3 cells, one per line",
-    )
-    parser.add_argument(
-        "--radius", type=integer(0), metavar="K", help="disk radius in grid steps (with --center)"
-    )
-    parser.add_argument(
-        "--coverage",
-        type=_share,
-        default=DEFAULT_COVERAGE,
-        metavar="SHARE",
-        help=f"share of order origins an auto area covers (default {DEFAULT_COVERAGE})",
-    )
-    parser.add_argument(
-        "--interval", type=_interval, default=15, metavar="MINUTES", help="interval (default 15)"
-    )
-    parser.add_argument(
-        "--snapshot-minutes",
-        type=integer(1, 1440),
-        default=DEFAULT_SNAPSHOT_MINUTES,
-        metavar="M",
-        help=f"period of the driver snapshots (default {DEFAULT_SNAPSHOT_MINUTES})",
-    )
-    parser.add_argument(
-        "--timezone",
-        type=_zone_name,
-        metavar="TZ",
-        help="IANA time zone of the intervals (default: each timestamp's own offset, or UTC)",
-    )
-    parser.add_argument(
-        "--od-smoothing",
-        type=_non_negative,
-        default=DEFAULT_OD_SMOOTHING,
-        metavar="ALPHA",
-        help=f"pseudo-orders per OD row toward the distance-decay prior "
-        f"(default {DEFAULT_OD_SMOOTHING:g})",
-    )
-    parser.add_argument(
-        "--trip-per-distance",
-        type=_non_negative,
-        metavar="X",
-        help="intervals of driving per grid step (default: estimated from dropoff_at, else 0.7)",
-    )
-    parser.add_argument("--name", metavar="NAME", help="profile name (default: the file stem)")
-    parser.add_argument(
-        "--description", default="", metavar="TEXT", help="provenance, kept in the profile"
-    )
-    parser.add_argument("--strict", action="store_true", help="any bad row is an error")
+    for field in OPTION_TYPES:
+        _add_option(area if field in ("center", "cells_file") else parser, field)
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
     parser.add_argument("--quiet", action="store_true", help="do not print the summary")
     parser.set_defaults(handler=run_cli)
@@ -157,28 +122,16 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def options_from_args(args: argparse.Namespace) -> CalibrationOptions:
-    """The ``CalibrationOptions`` of parsed ``calibrate`` flags."""
-    if args.radius is not None and args.center is None:
-        raise CalibrationError("argument --radius: needs --center LAT,LNG")
-    if args.center is not None and args.radius is None:
-        raise CalibrationError("argument --center: needs --radius K")
-    cells = None if args.cells in (None, "auto") else Path(args.cells)  # None: auto
-    name = args.name or summary_paths(args.out)[0].name[: -len(".summary.json")]
-    return CalibrationOptions(
-        resolution=args.resolution,
-        center=args.center,
-        radius=args.radius,
-        cells_file=cells,
-        coverage=args.coverage,
-        interval_minutes=args.interval,
-        snapshot_minutes=args.snapshot_minutes,
-        timezone=args.timezone,
-        od_smoothing=args.od_smoothing,
-        trip_per_distance=args.trip_per_distance,
-        strict=args.strict,
-        name=name,
-        description=args.description,
-    )
+    """The ``CalibrationOptions`` of parsed ``calibrate`` flags.
+
+    Raises:
+        CalibrationError: a bad option, naming its flag.
+    """
+    given = {field: getattr(args, _dest(field)) for field in OPTION_TYPES}
+    cells = given["cells_file"]
+    given["cells_file"] = None if cells in (None, "auto") else Path(cells)
+    given["name"] = given["name"] or summary_paths(args.out)[0].name[: -len(".summary.json")]
+    return CalibrationOptions(**given)
 
 
 def run_cli(args: argparse.Namespace) -> int:

@@ -38,7 +38,7 @@ from typing import Any
 import h3
 import numpy as np
 
-from marketsim.calibration.cli import _zone_name
+from marketsim.calibration.cli import zone_name
 from marketsim.calibration.logs import DRIVER_COLUMNS, ORDER_COLUMNS, CalibrationError, parse_zone
 from marketsim.core.demand import draw_day
 from marketsim.core.fleet import offline_probability
@@ -391,7 +391,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         help=f"first day (default {DEFAULT_START.isoformat()})",
     )
     parser.add_argument(
-        "--timezone", type=_zone_name, default="UTC", metavar="TZ", help="zone (default UTC)"
+        "--timezone", type=zone_name, default="UTC", metavar="TZ", help="zone (default UTC)"
     )
     parser.add_argument(
         "--snapshot-minutes", type=integer(1, 1440), default=5, metavar="M", help="(default 5)"

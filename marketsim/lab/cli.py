@@ -43,7 +43,6 @@ from marketsim.lab.cliargs import (
     positive,
     quote,
 )
-from marketsim.lab.configfile import parse_seeds
 from marketsim.lab.evaluation import EvaluationError, evaluate_run
 from marketsim.lab.experiment.cli import add_cli as add_experiment_cli
 from marketsim.lab.experiment.config import ExperimentError
@@ -54,6 +53,7 @@ from marketsim.lab.scenario import ScenarioError, load_scenario
 from marketsim.lab.seeds import check_seeds_dir, evaluate_seeds, resume_seeds, run_seeds
 from marketsim.lab.tournament.cli import add_cli as add_tournament_cli
 from marketsim.lab.tournament.config import TournamentError
+from marketsim.schema import parse_seeds
 
 
 def _seeds(text: str) -> list[int]:

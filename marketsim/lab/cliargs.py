@@ -1,7 +1,9 @@
 """What every ``marketsim`` verb's parser shares: one-line errors, exit codes, argument types,
 and running one verb on its own (``python -m marketsim.calibration.cli``, ...).
 
-No dependencies beyond the standard library, so every room's CLI may use it.
+The standard library, and from the project only ``agents.checkpoint``'s name of the variable
+that ``--trust-checkpoints`` sets (``TRUST_VARIABLE``): light enough for every room's CLI
+(``calibrate`` and ``synth-logs`` too) to use it without loading torch or the harness.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """Reading configuration files: the strict YAML loader that scenario files
-(``marketsim.lab.scenario``) and tournament files (``marketsim.lab.tournament.config``) share, the
-seed lists of the CLI, and the difference of two resolved configs. Their validation is the
-models' (``marketsim.schema``), which word every bad field ``<dotted path>: <problem>``.
+(``marketsim.lab.scenario``), tournament and experiment files share, dotted ``KEY=VALUE``
+settings (``marketsim run --set``, ``Scenario.with_``, an experiment's variants), and the
+difference of two resolved configs. Their validation is the models' (``marketsim.schema``),
+which word every bad field ``<dotted path>: <problem>``; a seed list's rule is
+``schema.check_seeds``.
 """
 
 from __future__ import annotations
@@ -108,28 +110,6 @@ def set_keys(
             node = node[part]
         node[parts[-1]] = copy.deepcopy(value)
     return out
-
-
-def parse_seeds(text: str) -> list[int]:
-    """A list of seeds written ``"0-4"``, ``"0,3,7"`` or both (``"0-2,9"``), in that order.
-
-    Raises:
-        ValueError: not in that form, a seed below 0, a range running backwards, or a seed
-            given twice.
-    """
-    seeds: list[int] = []
-    for part in str(text).split(","):
-        first, dash, last = part.strip().partition("-")
-        try:
-            lo, hi = int(first), int(last) if dash else int(first)
-        except ValueError:
-            raise ValueError(f"seeds must read like 0-4 or 0,3,7, got {text!r}") from None
-        if lo < 0 or hi < lo:
-            raise ValueError(f"seeds must be integers >= 0 with ranges low-high, got {text!r}")
-        seeds.extend(range(lo, hi + 1))
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"a seed is given twice in {text!r}")
-    return seeds
 
 
 def read_yaml(path: Path, what: str, error: type[ConfigError] = ScenarioError) -> Any:

@@ -1,10 +1,13 @@
-"""The key tables of ``docs/scenarios.md`` and ``docs/tournaments.md``, generated from the
-models that validate those files, so what the docs say is what is checked.
+"""The key tables of ``docs/scenarios.md``, ``docs/tournaments.md`` and
+``docs/reproduction.md`` (experiment files), and the table of ``marketsim calibrate``'s options
+in ``docs/calibration.md``, generated from the models that validate them, so what the docs say
+is what is checked.
 
 A table sits between ``<!-- BEGIN generated: NAME -->`` and ``<!-- END generated: NAME -->``;
 everything else in the docs is written by hand. ``python -m marketsim.lab.docs_tables`` rewrites
-the tables in place; ``--check`` only says whether they are current (``tests/test_docs.py``
-runs it).
+the tables in place; ``--check`` only says whether they are current
+(``tests/test_schema.py::test_the_docs_tables_are_generated_from_the_models`` fails while one
+is stale).
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import agents
+from marketsim.calibration.options import CalibrationOptions
 from marketsim.lab import scenario
+from marketsim.lab.experiment import config as experiment
 from marketsim.lab.tournament import config as tournament
 from marketsim.schema import Config, field_default, field_meaning, field_type, markdown_table
 
@@ -50,6 +55,20 @@ def params_table(kinds: tuple[str, ...] | None = None) -> str:
     return "\n".join(rows)
 
 
+def flags_table(model: type[Config]) -> str:
+    """A command's options: flag, the model's field (the Python API's keyword), type, default,
+    range and meaning; each field's ``json_schema_extra`` gives its ``flag``."""
+    rows = ["| flag | option | type | default | range / meaning |", "|---|---|---|---|---|"]
+    for name, info in model.model_fields.items():
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        kind = field_type(info).removesuffix(" or null")  # a flag not given is the default
+        flag = str(extra["flag"]).replace("|", "\\|")  # a `|` in a cell ends it in Markdown
+        rows.append(
+            f"| `{flag}` | `{name}` | {kind} | {field_default(info)} | {field_meaning(info)} |"
+        )
+    return "\n".join(rows)
+
+
 def _parent(model: type[Config]) -> type[Config]:
     return next(b for b in model.__mro__[1:] if issubclass(b, Config) and b.model_fields)
 
@@ -76,8 +95,12 @@ TABLES: dict[str, Callable[[], str]] = {
     "tournament.entrant": lambda: markdown_table(
         tournament.EntrantConfig, names=["train_episodes"]
     ),
+    "experiment": lambda: markdown_table(experiment.ExperimentFile),
+    "experiment.budget": lambda: markdown_table(experiment.BudgetConfig),
+    "experiment.refiner_gain": lambda: markdown_table(experiment.RefinerGainConfig),
+    "calibration.options": lambda: flags_table(CalibrationOptions),
 }
-FILES = ("scenarios.md", "tournaments.md")
+FILES = ("scenarios.md", "tournaments.md", "reproduction.md", "calibration.md")
 
 
 def render(text: str) -> str:

@@ -30,14 +30,13 @@ learners batched as populations), so variant ``a`` and ``b`` meet the same days 
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pydantic import Field, ValidationInfo
 
-from marketsim.lab.configfile import parse_seeds, read_yaml, set_keys
+from marketsim.lab.configfile import read_yaml, set_keys
 from marketsim.lab.scenario import Scenario, ScenarioError
 from marketsim.schema import (
     Config,
@@ -45,7 +44,9 @@ from marketsim.schema import (
     Integer,
     Integers,
     Mapping,
+    Name,
     Rule,
+    Seeds,
     Text,
     rule_type,
     type_name,
@@ -53,32 +54,12 @@ from marketsim.schema import (
     validate,
 )
 
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.-]+$")
 THREADS_DEFAULT = 1
 
 
 class ExperimentError(ConfigError):
     """An invalid experiment file or output folder; ``str(err)`` is ``"<dotted path>:
     <problem>"``, printed by the CLI as one line (exit code 2)."""
-
-
-def _seeds(value: Any) -> list[int]:
-    """Seeds as a list (``[0, 1, 2]``) or as ``run --seeds`` writes them (``"0-4"``)."""
-    if isinstance(value, str):
-        try:
-            return parse_seeds(value)
-        except ValueError as err:
-            raise ConfigError("", str(err)) from None
-    if not isinstance(value, list) or not value:
-        raise ConfigError("", f"must be a non-empty list of seeds or '0-4', got {value!r}")
-    seeds: list[int] = []
-    for k, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, int) or item < 0:
-            raise ConfigError(f"[{k}]", f"must be an integer >= 0, got {type_name(item)}")
-        if item in seeds:
-            raise ConfigError(f"[{k}]", f"duplicate seed {item}")
-        seeds.append(item)
-    return seeds
 
 
 def _pairs(value: Any) -> list[tuple[str, str]]:
@@ -95,14 +76,13 @@ def _pairs(value: Any) -> list[tuple[str, str]]:
     return out
 
 
-Seeds = rule_type(Rule("list of integers or '0-4'", "each >= 0, distinct", _seeds), list[int])
 Pairs = rule_type(Rule("list of [a, b] pairs", "variant names", _pairs), list)
 
 
 class BudgetConfig(Config):
     """How much of an experiment to run."""
 
-    seeds: Seeds = Field(description="seeds every variant is trained on")
+    seeds: Seeds() = Field(description="seeds every variant is trained on")
     episodes: Integer(1) = Field(description="training episodes (days) of each seed's run")
     evaluation: Integer(0, optional=True) = Field(
         None,
@@ -135,16 +115,17 @@ class RefinerGainConfig(Config):
 class ExperimentFile(Config):
     """An experiment file's keys (the schema above); ``Experiment`` is what it resolves to."""
 
-    name: Text(optional=True) = Field(
+    name: Name(optional=True) = Field(
         None,
-        description="names the default output folder; letters, digits, `_`, `.`, `-`",
+        description="names the default output folder",
         json_schema_extra={"shown": "the file's stem"},
     )
     scenario: Text() = Field(description="the base scenario file, relative to this file")
-    variants: dict[str, Mapping()] = Field(
-        description="name -> the scenario keys it changes (dotted paths, as `run --set`)"
+    variants: dict[Name(), Mapping()] = Field(
+        description="name -> the scenario keys it changes (dotted paths, as `run --set`); "
+        "variants' and budgets' names are written as `name` is"
     )
-    budgets: dict[str, BudgetConfig] = Field(description="name -> seeds and episodes")
+    budgets: dict[Name(), BudgetConfig] = Field(description="name -> seeds and episodes (below)")
     compare: Pairs = Field(
         default_factory=list, description="variant pairs [a, b]: a's per-episode gain over b"
     )
@@ -157,15 +138,10 @@ class ExperimentFile(Config):
 
     @classmethod
     def _resolve(cls, parsed: Any, info: ValidationInfo, given: Any) -> Any:
-        if parsed.name is not None and not NAME_PATTERN.match(parsed.name):
-            raise ConfigError("name", f"letters, digits, '_', '.', '-' only, got {parsed.name!r}")
         if not parsed.variants:
             raise ConfigError("variants", "must name at least one variant")
         if not parsed.budgets:
             raise ConfigError("budgets", "must name at least one budget (quick, paper, ...)")
-        for name in (*parsed.variants, *parsed.budgets):
-            if not NAME_PATTERN.match(name):
-                raise ConfigError(name, "a name of letters, digits, '_', '.', '-' only")
         for k, pair in enumerate(parsed.compare):
             for j, name in enumerate(pair):
                 if name not in parsed.variants:

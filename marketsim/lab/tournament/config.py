@@ -33,7 +33,6 @@ order (entrants, then seats, backgrounds, seeds).
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,9 +55,11 @@ from marketsim.schema import (
     Config,
     ConfigError,
     Integer,
+    Name,
     Rule,
+    Seeds,
     Text,
-    check_integer,
+    check_name,
     check_text,
     rule_type,
     settle,
@@ -67,8 +68,8 @@ from marketsim.schema import (
     validate,
 )
 
-# Characters of entrant and background names: they name files (matches/<key>.json).
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+# Entrant and background names name files (matches/<key>.json): ``schema.check_name``'s rule,
+# and no KEY_SEPARATOR inside.
 KEY_SEPARATOR = "__"  # between the parts of a match key; forbidden inside names
 REFERENCE_DEFAULT = "always"  # the reference entrant if one has this name
 REFERENCE_KIND = "always_accept"  # else the first entrant of this kind, else the first
@@ -302,14 +303,6 @@ Seats = rule_type(
     Rule("list of strings", "", _distinct("platform", check_text, "{!r} is listed twice")),
     list[str],
 )
-Seeds = rule_type(
-    Rule(
-        "list of integers",
-        "each >= 0, distinct",
-        _distinct("seed", lambda v: check_integer(v, minimum=0), "duplicate seed {}"),
-    ),
-    list[int],
-)
 Backgrounds = rule_type(Rule("mapping or list", "", _backgrounds), Any)
 
 
@@ -363,23 +356,24 @@ class EntrantConfig(PlatformConfig):
 class TournamentFile(Config):
     """A tournament file's keys (the schema above); ``Tournament`` is what it resolves to."""
 
-    name: Text(optional=True) = Field(
+    name: Name(optional=True) = Field(
         None,
-        description="names the default output folder; letters, digits, `_`, `.`, `-`",
+        description="names the default output folder",
         json_schema_extra={"shown": "the file's stem"},
     )
     market: MarketConfig = Field(
         default_factory=MarketConfig, description="the scenario's market section"
     )
-    entrants: dict[str, EntrantConfig] = Field(
-        description="name -> agent spec, as a scenario platform, plus `train_episodes`"
+    entrants: dict[Name(), EntrantConfig] = Field(
+        description="name -> agent spec, as a scenario platform, plus `train_episodes`. "
+        f"Entrants' and backgrounds' names are written as `name` is, without `{KEY_SEPARATOR}`"
     )
     seats: Seats = Field(description="the platforms the focal entrant takes in turn")
     backgrounds: Backgrounds = Field(
         description="what the other platforms play: name -> a spec (no `learn`), or the name "
         "of a non-learning entrant; or a list of entrant names"
     )
-    seeds: Seeds = Field(description="tournament seeds: training and evaluation days")
+    seeds: Seeds() = Field(description="tournament seeds: training and evaluation days")
     eval_episodes: Integer(1) = Field(
         EVAL_EPISODES_DEFAULT, description="greedy evaluation days per match"
     )
@@ -394,8 +388,6 @@ class TournamentFile(Config):
 
     @classmethod
     def _resolve(cls, parsed: Any, info: ValidationInfo, given: Any) -> Any:
-        if parsed.name is not None and not NAME_PATTERN.match(parsed.name):
-            raise ConfigError("name", f"letters, digits, '_', '.', '-' only, got {parsed.name!r}")
         env = build_env(parsed.market)
         possible = tuple(env.possible_agents)
         for k, seat in enumerate(parsed.seats):
@@ -467,10 +459,14 @@ def _tournament(parsed: TournamentFile, default_name: str | None, source: Any) -
 
 
 def _check_name(name: str, path: str) -> None:
-    if not NAME_PATTERN.match(name) or KEY_SEPARATOR in name:
+    """An entrant's or a background's name: ``schema.check_name``, and no ``KEY_SEPARATOR``."""
+    try:
+        check_name(name)
+    except ConfigError as err:
+        raise ConfigError(path, err.problem) from None
+    if KEY_SEPARATOR in name:
         raise ConfigError(
-            path,
-            f"names may hold letters, digits, '_', '.', '-' (not '{KEY_SEPARATOR}'), got {name!r}",
+            path, f"must not hold {KEY_SEPARATOR!r} (it joins a match key's parts), got {name!r}"
         )
 
 

@@ -1,50 +1,19 @@
-"""Typed configuration models: the one way a scenario, a tournament or an agent's parameters
-are validated.
-
-Every configurable thing declares a ``Config`` model (pydantic v2) next to its code: the
-scenario's sections in ``marketsim.lab.scenario``, the tournament's in
-``marketsim.lab.tournament.config``, each agent's parameters as its class's ``Params``
-(``agents.rules``, ``agents.ddpg``, ``agents.pi_ddpg``). A model is strict and closed:
-
-- unknown keys are an error naming the closest known key (``unknown key 'rato'; did you mean
-  'ratio'?``), at every level;
-- each field's type and range is one rule (``Integer``, ``Number``, ``Flag``, ``Text``,
-  ``Choice``, ``Integers``): ``true`` is not an integer, ``"3"`` is not a number, a number's
-  interval is written once and worded the same everywhere (``must lie in [0, 1], got 1.5``);
-- ``validate(Model, data)`` turns pydantic's errors into one ``ConfigError`` whose text is
-  ``"<dotted path>: <problem>"`` (``platforms.platform_2.params.ratio: must lie in [0, 1],
-  got 1.5``), the first error in the order of the fields.
-
-A validator that knows a finer path raises ``ConfigError(field, problem)`` with ``field``
-relative to the model it validates; ``validate`` prefixes the model's own place. The tables of
-``docs/scenarios.md`` are generated from the models (``markdown_table``), so the documented
-keys, defaults and ranges are the validated ones.
-
-This module imports pydantic and the standard library only: the agents and the harness both
-build on it.
+"""The rules of the fields: the check of each type and range, and how a problem is worded
+(``ConfigError``, ``type_name``, ``unknown_message``). ``marketsim.schema`` re-exports them.
 """
 
 from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from numbers import Integral, Real
 from pathlib import Path
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, Any
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    ModelWrapValidatorHandler,
-    PlainValidator,
-    ValidationError,
-    ValidationInfo,
-    model_validator,
-)
-from pydantic.fields import FieldInfo
-from pydantic_core import PydanticUndefined
+from pydantic import PlainValidator
 
 
 class ConfigError(ValueError):
@@ -143,11 +112,19 @@ def check_integer(value: Any, minimum: int | None = None, maximum: int | None = 
     if isinstance(value, bool) or not isinstance(value, Integral):
         raise ConfigError("", f"must be an integer, got {type_name(value)}")
     value = int(value)
-    if minimum is not None and value < minimum:
-        raise ConfigError("", f"must be >= {minimum}, got {value}")
-    if maximum is not None and value > maximum:
-        raise ConfigError("", f"must be <= {maximum}, got {value}")
+    below = minimum is not None and value < minimum
+    above = maximum is not None and value > maximum
+    if below or above:
+        raise ConfigError("", f"must {_integer_range(minimum, maximum)}, got {value}")
     return value
+
+
+def _integer_range(minimum: int | None, maximum: int | None) -> str:
+    """``lie in [1, 255]``, ``be >= 1``, ``be <= 9``: an integer's range, worded as a
+    number's."""
+    if minimum is not None and maximum is not None:
+        return f"lie in [{minimum}, {maximum}]"
+    return f"be >= {minimum}" if minimum is not None else f"be <= {maximum}"
 
 
 def _interval_text(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -210,12 +187,9 @@ def Integer(  # noqa: N802 (a type, written like one)
     minimum: int | None = None, maximum: int | None = None, *, optional: bool = False
 ) -> Any:
     """An integer field, ``>= minimum`` and ``<= maximum`` where given; ``optional``: or null."""
-    parts = [f">= {minimum}" if minimum is not None else "", f"<= {maximum}" if maximum else ""]
-    rule = Rule(
-        "integer",
-        " and ".join(p for p in parts if p),
-        lambda v: check_integer(v, minimum, maximum),
-    )
+    bounded = minimum is not None or maximum is not None
+    scope = _integer_range(minimum, maximum).split(" ", 1)[1] if bounded else ""
+    rule = Rule("integer", scope, lambda v: check_integer(v, minimum, maximum))
     return rule_type(rule, int, optional)
 
 
@@ -242,9 +216,15 @@ def Flag() -> Any:  # noqa: N802
     return rule_type(Rule("boolean", "", check_flag), bool, False)
 
 
-def Text(*, optional: bool = False) -> Any:  # noqa: N802
-    """A non-empty string field; ``optional``: or null."""
-    return rule_type(Rule("string", "", check_text), str, optional)
+def Text(*, optional: bool = False, empty: bool = False) -> Any:  # noqa: N802
+    """A non-empty string field (``empty``: or the empty string); ``optional``: or null."""
+
+    def check(value: Any) -> str:
+        if empty and value == "":
+            return value
+        return check_text(value)
+
+    return rule_type(Rule("string", "", check), str, optional)
 
 
 def Choice(options: Sequence[str], *, optional: bool = False) -> Any:  # noqa: N802
@@ -307,178 +287,80 @@ def _at_least(minimum: int | None) -> str:
     return "" if minimum is None else f" >= {minimum}"
 
 
-# --------------------------------------------------------------------------- models
+SEEDS_FORM = "a list of seeds or a text like 0-4 or 0,3,7"
 
 
-class Config(BaseModel):
-    """Base of every configuration model: frozen, strict, closed.
+def parse_seeds(text: str) -> list[int]:
+    """Seeds written ``"0-4"``, ``"0,3,7"`` or both (``"0-2,9"``), in that order: the text
+    form of ``check_seeds`` (``marketsim run --seeds``, an experiment's ``seeds: 0-4``).
 
-    A mapping is expected; keys must be strings and known fields (near misses suggested).
-    ``null`` for a section (a key written with nothing after it) is an empty mapping.
-    Subclasses declare fields with the rules above and ``Field(default, description=...)``;
-    ``json_schema_extra={"shown": "..."}`` gives the docs' default column a word instead of
-    the value (``"the file's stem"``).
+    Raises:
+        ConfigError: (a ``ValueError``, with an empty ``field``) not in that form, a seed
+            below 0, a range running backwards, or a seed given twice.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-    # Keys accepted besides the fields (a subclass's before-validator consumes them).
-    EXTRA_KEYS: ClassVar[tuple[str, ...]] = ()
-
-    @model_validator(mode="before")
-    @classmethod
-    def _closed_mapping(cls, data: Any) -> Any:
-        if isinstance(data, cls):
-            return data
-        if data is None:
-            return {}
-        if not isinstance(data, dict):
-            raise ConfigError("", f"must be a mapping, got {type_name(data)}")
-        known = tuple(cls.model_fields) + cls.EXTRA_KEYS
-        for key in data:
-            if not isinstance(key, str):
-                raise ConfigError(str(key), f"keys must be strings, got {type_name(key)}")
-            if key not in known:
-                raise ConfigError(key, unknown_message(key, known, "key"))
-        return cls._prepare(data)
-
-    @classmethod
-    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
-        """Hook: the checked mapping, rewritten before the fields are validated."""
-        return data
-
-    @model_validator(mode="wrap")
-    @classmethod
-    def _resolved(cls, data: Any, handler: ModelWrapValidatorHandler, info: ValidationInfo) -> Any:
-        model = handler(data)
-        if isinstance(data, cls):  # already validated (a default, or a model passed in)
-            return model
-        return cls._resolve(model, info, data)
-
-    @classmethod
-    def _resolve(cls, model: Any, info: ValidationInfo, given: Any) -> Any:
-        """Hook: checks across fields and against the validation context (``validate``'s
-        ``context``) once the fields are valid; may ``settle`` resolved values. ``given``
-        is the raw data."""
-        return model
-
-    @classmethod
-    def defaults(cls) -> dict[str, Any]:
-        """Each field's default (``PydanticUndefined`` for a required one)."""
-        return {name: default_of(info) for name, info in cls.model_fields.items()}
+    seeds: list[int] = []
+    for part in str(text).split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo, hi = int(first), int(last) if dash else int(first)
+        except ValueError:
+            raise ConfigError("", f"must be {SEEDS_FORM}, got {text!r}") from None
+        if lo < 0 or hi < lo:
+            raise ConfigError("", f"seeds must be integers >= 0, ranges low-high, got {text!r}")
+        seeds.extend(range(lo, hi + 1))
+    twice = next((s for k, s in enumerate(seeds) if s in seeds[:k]), None)
+    if twice is not None:
+        raise ConfigError("", f"seed {twice} is given twice in {text!r}")
+    return seeds
 
 
-def settle(model: BaseModel, **values: Any) -> BaseModel:
-    """Set resolved fields on a model its own validator is finishing (a frozen model refuses
-    attribute assignment; nobody holds the instance yet). Returns the model."""
-    for name, value in values.items():
-        if name not in type(model).model_fields:
-            raise AttributeError(f"{type(model).__name__} has no field {name!r}")
-        model.__dict__[name] = value
-    return model
+def check_seeds(value: Any) -> list[int]:
+    """Root seeds: a non-empty list of distinct integers >= 0, or their text form
+    (``parse_seeds``). A bad item is named by its index (``[2]: duplicate seed 0``)."""
+    if isinstance(value, str):
+        return parse_seeds(value)
+    if not isinstance(value, list | tuple):
+        raise ConfigError("", f"must be {SEEDS_FORM}, got {type_name(value)}")
+    if not value:
+        raise ConfigError("", "must list at least one seed")
+    seeds: list[int] = []
+    for k, item in enumerate(value):
+        try:
+            seed = check_integer(item, minimum=0)
+        except ConfigError as err:
+            raise ConfigError(f"[{k}]", err.problem) from None
+        if seed in seeds:
+            raise ConfigError(f"[{k}]", f"duplicate seed {seed}")
+        seeds.append(seed)
+    return seeds
 
 
-def default_of(info: FieldInfo) -> Any:
-    """A field's default value (its factory called), or ``PydanticUndefined``."""
-    if info.default_factory is not None:
-        return info.default_factory()  # type: ignore[call-arg]
-    return info.default
+def Seeds() -> Any:  # noqa: N802
+    """Root seeds (``check_seeds``): a list, or a text like ``0-4``."""
+    return rule_type(
+        Rule("list of integers or `0-4`", "each >= 0, distinct", check_seeds), list[int], False
+    )
 
 
-def validate(
-    model: type[Config],
-    data: Any,
-    *,
-    error: Callable[[str, str], Exception] = ConfigError,
-    context: dict[str, Any] | None = None,
-    prefix: str = "",
-) -> Any:
-    """``model`` validated from ``data``; the first problem raised as ``error(path, problem)``.
-
-    Args:
-        model: the model class.
-        data: the parsed data (a mapping, or an instance of the model).
-        error: the exception class (``ScenarioError``, ``TournamentError``, ...).
-        context: passed to the model's validators (``ValidationInfo.context``).
-        prefix: the dotted path of ``data`` in a larger file, put before every error's path.
-    """
-    try:
-        return model.model_validate(data, context=context)
-    except ValidationError as err:
-        path, problem = explain(err)
-        raise error(join_path(prefix, path), problem) from None
+NAME_RULE = "letters, digits, `_`, `.`, `-` (a letter or digit first)"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
-def explain(err: ValidationError) -> tuple[str, str]:
-    """The dotted path and the problem of a validation error's first entry."""
-    first = err.errors(include_url=False)[0]
-    path = ""
-    for part in first["loc"]:
-        if part == "[key]":
-            continue
-        path = join_path(path, f"[{part}]" if isinstance(part, int) else str(part))
-    cause = (first.get("ctx") or {}).get("error")
-    if isinstance(cause, ConfigError):
-        return join_path(path, cause.field), cause.problem
-    if first["type"] == "missing":
-        return path, "missing"
-    if first["type"] == "extra_forbidden":
-        return path, "unknown key"
-    return path, str(first["msg"])
-
-
-# --------------------------------------------------------------------------- docs
-
-
-def rule_of(info: FieldInfo) -> Rule | None:
-    """The ``Rule`` a field was declared with, if any."""
-    return next((m for m in info.metadata if isinstance(m, Rule)), None)
-
-
-def markdown_table(model: type[Config], *, names: Sequence[str] | None = None) -> str:
-    """The docs' table of a model's keys: key, type, default, range and meaning."""
-    rows = ["| key | type | default | range / meaning |", "|---|---|---|---|"]
-    for name in names or model.model_fields:
-        info = model.model_fields[name]
-        rows.append(
-            f"| `{name}` | {field_type(info)} | {field_default(info)} | {field_meaning(info)} |"
+def check_name(value: Any) -> str:
+    """A name that is also a file or folder name (an experiment's variants, a tournament's
+    entrants): letters, digits, ``_``, ``.``, ``-``, beginning with a letter or digit (so
+    never ``.``, ``..`` or an option's ``-x``)."""
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        shown = repr(value) if isinstance(value, str) else type_name(value)
+        raise ConfigError(
+            "",
+            f"must be a name of letters, digits, '_', '.', '-' (a letter or digit first), "
+            f"got {shown}",
         )
-    return "\n".join(rows)
+    return value
 
 
-def field_type(info: FieldInfo) -> str:
-    """A field's type as the docs write it."""
-    rule = rule_of(info)
-    if rule is not None:
-        return rule.type_text
-    extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
-    return str(extra.get("type", "mapping"))
-
-
-def field_default(info: FieldInfo) -> str:
-    """A field's default as the docs write it (``**required**`` if there is none)."""
-    extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
-    if "shown" in extra:
-        return str(extra["shown"])
-    default = default_of(info)
-    if default is PydanticUndefined:
-        return "**required**"
-    if default is None:
-        return "`null`"
-    if isinstance(default, bool):
-        return f"`{str(default).lower()}`"
-    if isinstance(default, tuple | list):
-        return "`[" + ", ".join(str(v) for v in default) + "]`"
-    if isinstance(default, BaseModel):
-        return "all defaults"
-    return f"`{default}`"
-
-
-def field_meaning(info: FieldInfo) -> str:
-    """A field's range and description, as one table cell."""
-    rule = rule_of(info)
-    scope = rule.range_text.removeprefix("in ") if rule else ""
-    text = info.description or ""
-    if scope:
-        text = f"{scope}: {text}" if text else scope
-    return text.replace("\n", " ").replace("|", "\\|")
+def Name(*, optional: bool = False) -> Any:  # noqa: N802
+    """A name field (``check_name``); as a mapping's key type it checks the keys
+    (``dict[Name(), ...]``); ``optional``: or null."""
+    return rule_type(Rule("string", NAME_RULE, check_name), str, optional)
