@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import warnings
@@ -33,7 +34,7 @@ from marketsim.calibration import (
     summary_text,
     write_outputs,
 )
-from marketsim.calibration.cli import add_cli
+from marketsim.calibration.cli import add_cli, options_from_args
 from marketsim.calibration.cli import main as calibrate_main
 from marketsim.calibration.logs import read_drivers, read_orders
 from marketsim.core.profiles import ProfileError, synthetic_profile
@@ -516,7 +517,12 @@ def test_cli_calibrates_and_reports_errors_on_one_line(
         ("--out", "x.npz", "--center", "north"): "must be LAT,LNG",
         ("--out", "x.npz", "--timezone", "Mars/Olympus"): "unknown time zone",
         ("--out", "x.npz", "--resolution", "16"): "--resolution: must lie in [0, 15], got 16",
-        ("--out", "x.npz", "--snapshot-minutes", "4"): "--snapshot-minutes: must divide the interval (15), got 4",
+        (
+            "--out",
+            "x.npz",
+            "--snapshot-minutes",
+            "4",
+        ): "--snapshot-minutes: must divide the interval (15), got 4",
         ("--out", "x.npz", "--coverage", "0"): "--coverage: must lie in (0, 1], got 0.0",
         ("--out", "x.csv"): "must name a .npz file",
         ("--out", "x.npz", "--strict"): "orders.csv line 3",
@@ -531,6 +537,53 @@ def test_cli_calibrates_and_reports_errors_on_one_line(
         assert len(lines) == 1 and lines[0].startswith("marketsim: error: "), lines
         assert words in lines[0], (extra, lines[0])
     assert not (tmp_path / "x.npz").exists()  # failed runs write nothing
+
+
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        ({"interval_minutes": 7}, "--interval: must divide a day (1440 minutes), got 7"),
+        ({"resolution": 16}, "--resolution: must lie in [0, 15], got 16"),
+        ({"resolution": True}, "--resolution: must be an integer, got a boolean (true)"),
+        ({"center": (1.0, 2.0)}, "--center: needs --radius K"),
+        ({"radius": 1}, "--radius: needs --center LAT,LNG"),
+        ({"center": (91.0, 2.0), "radius": 1}, "--center: must be LAT,LNG in degrees"),
+        ({"snapshot_minutes": 4}, "--snapshot-minutes: must divide the interval (15), got 4"),
+        ({"coverage": 1.5}, "--coverage: must lie in (0, 1], got 1.5"),
+        ({"od_smoothing": -1}, "--od-smoothing: must be >= 0, got -1.0"),
+        ({"trip_per_distance": math.inf}, "--trip-per-distance: must be finite"),
+        ({"timezone": "Mars/Olympus"}, "--timezone: unknown time zone 'Mars/Olympus'"),
+        ({"resolutoin": 6}, "unknown key 'resolutoin'; did you mean 'resolution'?"),
+    ],
+)
+def test_the_options_model_holds_the_rules_and_names_the_flag(options, words: str) -> None:
+    """The Python API and the CLI share one check per option (the model's)."""
+    with pytest.raises(CalibrationError) as caught:
+        CalibrationOptions(**options)
+    assert words in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_the_cli_flags_are_the_options_models_fields() -> None:
+    parser = argparse.ArgumentParser(prog="marketsim")
+    add_cli(parser.add_subparsers(dest="command"))
+    plain = parser.parse_args(["calibrate", "--orders", "o", "--drivers", "d", "--out", "p.npz"])
+    assert options_from_args(plain) == CalibrationOptions(name="p")  # the model's defaults
+    given = parser.parse_args(
+        ["calibrate", "--orders", "o", "--drivers", "d", "--out", "p.npz", "--interval", "30"]
+        + ["--snapshot-minutes", "10", "--center", "39.9,116.4", "--radius", "2", "--strict"]
+        + ["--od-smoothing", "0", "--timezone", "UTC", "--description", "from 2024"]
+    )
+    assert options_from_args(given) == CalibrationOptions(
+        name="p",
+        interval_minutes=30,
+        snapshot_minutes=10,
+        center=(39.9, 116.4),
+        radius=2,
+        strict=True,
+        od_smoothing=0.0,
+        timezone="UTC",
+        description="from 2024",
+    )
 
 
 def test_add_cli_registers_a_verb_with_a_handler(tmp_path: Path) -> None:

@@ -302,6 +302,23 @@ def test_ranking_pairs_days_and_counts_wins() -> None:
         (lambda d: d["market"].update(horizon=0), "market.horizon", ">= 1"),
         (lambda d: d.update(reference="nobody"), "reference", "unknown entrant 'nobody'"),
         (lambda d: d.pop("seeds"), "seeds", "missing"),
+        (lambda d: d.update(seeds="0-x"), "seeds", "a text like 0-4 or 0,3,7, got '0-x'"),
+        (lambda d: d.update(name=".."), "name", "(a letter or digit first), got '..'"),
+        (
+            lambda d: d["entrants"].update({"a b": {"agent": "always_accept"}}),
+            "entrants.a b",
+            "must be a name of letters, digits",
+        ),
+        (
+            lambda d: d["entrants"].update({"a__b": {"agent": "always_accept"}}),
+            "entrants.a__b",
+            "must not hold '__'",
+        ),
+        (
+            lambda d: d["backgrounds"].update({"-x": {"agent": "always_accept"}}),
+            "backgrounds.-x",
+            "a letter or digit first",
+        ),
     ],
 )
 def test_invalid_tournaments_name_the_field(change: Any, path: str, words: str) -> None:
@@ -311,6 +328,12 @@ def test_invalid_tournaments_name_the_field(change: Any, path: str, words: str) 
         Tournament.from_dict(data)
     assert caught.value.field == path
     assert words in str(caught.value)
+
+
+def test_seeds_are_read_as_an_experiment_or_run_reads_them() -> None:
+    """One rule for a seed list (``schema.Seeds``): ``0-2`` is the list [0, 1, 2]."""
+    assert Tournament.from_dict(tiny(seeds="0-1,5")).seeds == (0, 1, 5)
+    assert Tournament.from_dict(tiny(seeds="0-1")) == Tournament.from_dict(tiny(seeds=[0, 1]))
 
 
 def test_file_errors_and_defaults(tmp_path: Path) -> None:
