@@ -70,7 +70,7 @@ def test_seed_lists_and_names_read_one_way(data, seeds: list[int]) -> None:
         (
             {"seeds": "0-x"},
             "seeds",
-            "must be a list of seeds or a text like 0-4 or 0,3,7, got '0-x'",
+            "seeds must read like 0-4 or 0,3,7, got '0-x'",
         ),
         ({"seeds": "3-1"}, "seeds", "ranges low-high, got '3-1'"),
         ({"seeds": "0-2,1"}, "seeds", "seed 1 is given twice in '0-2,1'"),

@@ -302,7 +302,7 @@ def test_ranking_pairs_days_and_counts_wins() -> None:
         (lambda d: d["market"].update(horizon=0), "market.horizon", ">= 1"),
         (lambda d: d.update(reference="nobody"), "reference", "unknown entrant 'nobody'"),
         (lambda d: d.pop("seeds"), "seeds", "missing"),
-        (lambda d: d.update(seeds="0-x"), "seeds", "a text like 0-4 or 0,3,7, got '0-x'"),
+        (lambda d: d.update(seeds="0-x"), "seeds", "seeds must read like 0-4 or 0,3,7, got '0-x'"),
         (lambda d: d.update(name=".."), "name", "(a letter or digit first), got '..'"),
         (
             lambda d: d["entrants"].update({"a b": {"agent": "always_accept"}}),

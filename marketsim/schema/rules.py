@@ -304,7 +304,7 @@ def parse_seeds(text: str) -> list[int]:
         try:
             lo, hi = int(first), int(last) if dash else int(first)
         except ValueError:
-            raise ConfigError("", f"must be {SEEDS_FORM}, got {text!r}") from None
+            raise ConfigError("", f"seeds must read like 0-4 or 0,3,7, got {text!r}") from None
         if lo < 0 or hi < lo:
             raise ConfigError("", f"seeds must be integers >= 0, ranges low-high, got {text!r}")
         seeds.extend(range(lo, hi + 1))
