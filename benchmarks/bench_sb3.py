@@ -42,11 +42,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
-from marketsim.lab import configfile  # noqa: E402
+from marketsim import schema  # noqa: E402
 from marketsim.lab.engine import Lineup  # noqa: E402
 from marketsim.lab.evaluation import BASELINE  # noqa: E402
 from marketsim.lab.evaluation import evaluate as evaluate_seat  # noqa: E402
-from marketsim.lab.scenario import agent_layout, evaluation_seed, load_scenario  # noqa: E402
+from marketsim.lab.lineup import agent_layout  # noqa: E402
+from marketsim.lab.scenario import load_scenario  # noqa: E402
+from marketsim.lab.seeding import evaluation_seed  # noqa: E402
 from marketsim.lab.single import SingleAgentMarketEnv  # noqa: E402
 from marketsim.lab.stats import paired_difference, t_quantile  # noqa: E402
 
@@ -71,7 +73,7 @@ class _SB3Seat:
 
 def parse_seeds(text: str) -> list[int]:
     try:
-        return configfile.parse_seeds(text)
+        return schema.parse_seeds(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 

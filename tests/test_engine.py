@@ -14,7 +14,8 @@ import pytest
 from marketsim.lab.daystats import DAY_COLUMNS
 from marketsim.lab.engine import Group, Lineup, build_lineup, play_day
 from marketsim.lab.evaluation import DAY_RESULT_COLUMNS, evaluate
-from marketsim.lab.scenario import Scenario, evaluation_seed
+from marketsim.lab.scenario import Scenario
+from marketsim.lab.seeding import evaluation_seed
 
 RULES = {"default": {"agent": "fixed_ratio", "params": {"ratio": 0.3}}}
 

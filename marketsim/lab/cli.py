@@ -44,7 +44,6 @@ from marketsim.lab.cliargs import (
     positive,
     quote,
 )
-from marketsim.lab.configfile import parse_seeds
 from marketsim.lab.evaluation import EvaluationError
 from marketsim.lab.experiment.cli import add_cli as add_experiment_cli
 from marketsim.lab.experiment.config import ExperimentError
@@ -55,6 +54,7 @@ from marketsim.lab.seed_runs import SeedsOutcome
 from marketsim.lab.signals import RunInterrupted
 from marketsim.lab.tournament.cli import add_cli as add_tournament_cli
 from marketsim.lab.tournament.config import TournamentError
+from marketsim.schema import parse_seeds
 
 
 def _seeds(text: str) -> list[int]:

@@ -33,7 +33,9 @@ import numpy as np
 
 import agents
 from marketsim.lab.daystats import DayStats
-from marketsim.lab.scenario import Scenario, agent_seed, build_agent, make_env
+from marketsim.lab.lineup import build_agent
+from marketsim.lab.scenario import Scenario, make_env
+from marketsim.lab.seeding import agent_seed
 
 # torch threads unless --threads says otherwise. One, not the core count: a training interval
 # is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: 3.3 against

@@ -43,14 +43,10 @@ from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomi
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
 from marketsim.lab.daystats import DAY_COLUMNS
 from marketsim.lab.engine import ActHook, Lineup, play_day, set_torch_threads
+from marketsim.lab.lineup import agent_layout, load_checked
 from marketsim.lab.rundir import CONFIG_FILE, EVALUATION_FILE
-from marketsim.lab.scenario import (
-    agent_layout,
-    evaluation_seed,
-    load_checked,
-    load_scenario,
-    make_env,
-)
+from marketsim.lab.scenario import load_scenario, make_env
+from marketsim.lab.seeding import evaluation_seed
 from marketsim.lab.stats import PairedDifference, paired_difference
 
 if TYPE_CHECKING:

@@ -45,6 +45,7 @@ import numpy as np
 from marketsim.files import write_text_atomic
 from marketsim.lab.checkpoints import Checkpoint, due, prune, write_checkpoint
 from marketsim.lab.engine import Group, Lineup, build_lineup, set_torch_threads
+from marketsim.lab.lineup import load_checked
 from marketsim.lab.rundir import (
     ACTIONS_DIR,
     METRIC_COLUMNS,
@@ -60,7 +61,7 @@ from marketsim.lab.rundir import (
     seed_dir,
     write_config,
 )
-from marketsim.lab.scenario import Scenario, load_checked, make_env
+from marketsim.lab.scenario import Scenario, make_env
 from marketsim.lab.signals import RunInterrupted, StopRequests
 from marketsim.lab.training import (
     EpisodeResult,

@@ -29,20 +29,15 @@ from tqdm import tqdm
 
 import agents
 from marketsim.lab.engine import Group, Lineup, play_day
+from marketsim.lab.lineup import agent_layout, build_agent
 from marketsim.lab.rundir import (
     ALL_FIXED_COLUMNS,
     ALL_FIXED_RATIO,
     REFERENCE_COLUMN,
     RUNNER_COLUMNS,
 )
-from marketsim.lab.scenario import (
-    Scenario,
-    agent_layout,
-    agent_seed,
-    build_agent,
-    episode_seed,
-    make_env,
-)
+from marketsim.lab.scenario import Scenario, make_env
+from marketsim.lab.seeding import agent_seed, episode_seed
 from marketsim.lab.signals import StopRequests
 
 REFERENCE_AGENT = "always_accept"

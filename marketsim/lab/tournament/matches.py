@@ -38,7 +38,8 @@ from marketsim.lab.daystats import AVERAGED, ORDER_TYPES, SUMMED
 from marketsim.lab.engine import Group, Lineup, build_lineup, set_torch_threads
 from marketsim.lab.evaluation import evaluate
 from marketsim.lab.rundir import REFERENCE_COLUMN
-from marketsim.lab.scenario import evaluation_seed, make_env
+from marketsim.lab.scenario import make_env
+from marketsim.lab.seeding import evaluation_seed
 from marketsim.lab.tournament.config import Match, Tournament
 from marketsim.lab.training import Trainer
 
