@@ -41,7 +41,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from marketsim import schema  # noqa: E402
 from marketsim.lab.backends import Command, CommandResult, run_tasks  # noqa: E402
 from marketsim.lab.cliargs import SigtermAsInterrupt  # noqa: E402
 from marketsim.lab.evaluation import read_evaluation  # noqa: E402

@@ -36,6 +36,7 @@ from marketsim.lab.daystats import DayStats
 from marketsim.lab.lineup import build_agent
 from marketsim.lab.scenario import Scenario, make_env
 from marketsim.lab.seeding import agent_seed
+from marketsim.schema import ConfigError, check_integer
 
 # torch threads unless --threads says otherwise. One, not the core count: a training interval
 # is small, so a second thread gains ~1.35x on an idle 2-core machine (pi-DDPG: 3.3 against
@@ -64,10 +65,10 @@ def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | N
     )
     if not uses_torch:
         return None
-    if threads is None:
-        threads = DEFAULT_THREADS
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    try:
+        threads = DEFAULT_THREADS if threads is None else check_integer(threads, minimum=1)
+    except ConfigError as err:
+        raise ConfigError("threads", err.problem) from None
     import torch  # only runs with learners set torch's threads
 
     torch.set_num_threads(threads)

@@ -172,12 +172,13 @@ def _evaluate_locked(
     problem = intact(checkpoint)
     if problem is not None:
         raise EvaluationError(f"the newest checkpoint is damaged: {problem}")
-    days = scenario.evaluation.episodes if episodes is None else episodes
-    if isinstance(days, bool) or not isinstance(days, int) or days < 1:
-        raise ValueError(f"evaluation episodes must be an integer >= 1, got {days!r}")
-    root = scenario.seed if seed is None else seed
-    if isinstance(root, bool) or not isinstance(root, int) or root < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {root!r}")
+    changes = {"evaluation.episodes": episodes, "seed": seed}
+    scenario = scenario.with_({key: value for key, value in changes.items() if value is not None})
+    days, root = scenario.evaluation.episodes, scenario.seed
+    if days < 1:  # a scenario may skip its evaluation (0); this verb needs a day
+        raise EvaluationError(
+            f"evaluation.episodes is 0 in {run_dir / CONFIG_FILE}; give --episodes N (>= 1)"
+        )
     set_torch_threads(scenario, threads if threads is not None else checkpoint.state.get("threads"))
 
     env = make_env(scenario)

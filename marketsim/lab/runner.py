@@ -249,23 +249,21 @@ class Runner:
     ) -> None:
         if seeds is not None and not seeds:
             raise ValueError("a run over seeds needs at least one seed")
+        if checkpoint_every is not None and checkpoint_every != scenario.training.checkpoint_every:
+            scenario = scenario.with_({"training.checkpoint_every": checkpoint_every})
         self.scenario = scenario
         self.out_dir = Path(out_dir)
         self.seeds = None if seeds is None else list(seeds)
         self.progress = progress
         self.threads = threads
-        every = scenario.training.checkpoint_every if checkpoint_every is None else checkpoint_every
-        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
-            raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
-        self.checkpoint_every = every
+        self.checkpoint_every = scenario.training.checkpoint_every
         self.kept_checkpoints = frozenset(scenario.training.keep_checkpoints)
         self.handle_signals = handle_signals
         if self.seeds is None:
             self.folders = [RunFolder(scenario, self.out_dir)]
         else:
             self.folders = [
-                RunFolder(scenario.model_copy(update={"seed": s}), seed_dir(self.out_dir, s))
-                for s in self.seeds
+                RunFolder(scenario.with_(seed=s), seed_dir(self.out_dir, s)) for s in self.seeds
             ]
         self.lineups: list[Lineup] = []
         self.group: Group | None = None

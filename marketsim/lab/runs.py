@@ -171,7 +171,7 @@ def _resume_locked(
     if scenario is not None:
         given = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         if seed is not None:
-            given = given.model_copy(update={"seed": seed})
+            given = given.with_(seed=seed)
         differences = scenario_differences(recorded, given)
         if differences:
             where, mine, theirs = differences[0]
@@ -192,13 +192,13 @@ def _resume_locked(
             f"no{damaged} checkpoint in {run_dir / CHECKPOINTS_DIR} to resume from "
             "(the run stopped before its first one); start it again in a new folder"
         )
-    total = recorded.training.episodes if episodes is None else episodes
-    if isinstance(total, bool) or not isinstance(total, int) or total < checkpoint.episodes:
+    scenario = with_overrides(recorded, episodes=episodes, seed=None, every=checkpoint_every)
+    total = scenario.training.episodes
+    if total < checkpoint.episodes:
         raise ResumeError(
             f"--episodes {total}: the run already has {checkpoint.episodes} checkpointed "
             "episode(s); give at least that many"
         )
-    scenario = with_overrides(recorded, episodes=total, seed=None, every=checkpoint_every)
     wants_evaluation = evaluate and bool(scenario.learners) and scenario.evaluation.episodes > 0
     evaluated = evaluated_checkpoint(run_dir) == checkpoint.episodes
     if total == checkpoint.episodes and (evaluated or not wants_evaluation):
@@ -225,20 +225,10 @@ def warn(message: str) -> None:
 def with_overrides(
     scenario: Scenario, *, episodes: int | None, seed: int | None, every: int | None
 ) -> Scenario:
-    training = scenario.training
-    if episodes is not None:
-        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
-            raise ValueError(f"episodes must be an integer >= 0, got {episodes!r}")
-        training = training.model_copy(update={"episodes": episodes})
-    if every is not None:
-        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
-            raise ValueError(f"checkpoint_every must be an integer >= 0, got {every!r}")
-        training = training.model_copy(update={"checkpoint_every": every})
-    if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-        scenario = scenario.model_copy(update={"seed": seed})
-    return scenario.model_copy(update={"training": training})
+    """``scenario`` with the command line's overrides (None: unchanged), each checked by the
+    scenario's model as the file is (``Scenario.with_``; a bad one is a ``ScenarioError``)."""
+    changes = {"training.episodes": episodes, "training.checkpoint_every": every, "seed": seed}
+    return scenario.with_({key: value for key, value in changes.items() if value is not None})
 
 
 def play(runner: Runner, episodes: int, *, report: bool) -> None:

@@ -159,7 +159,7 @@ def _resume_locked(
         scenarios.append(load_scenario(config))
     first = scenarios[0]
     for seed, other in zip(seeds, scenarios, strict=True):
-        if other.seed != seed or other.model_copy(update={"seed": first.seed}) != first:
+        if other.seed != seed or other.with_(seed=first.seed) != first:
             raise ResumeError(
                 f"{seed_dir(out, seed) / CONFIG_FILE}: not the scenario of the other seeds "
                 f"with seed {seed}"
@@ -172,13 +172,13 @@ def _resume_locked(
             "before its first one); start it again in a new folder"
         )
     at = max(common)
-    total = first.training.episodes if episodes is None else episodes
-    if isinstance(total, bool) or not isinstance(total, int) or total < at:
+    scenario = with_overrides(first, episodes=episodes, seed=None, every=checkpoint_every)
+    total = scenario.training.episodes
+    if total < at:
         raise ResumeError(
             f"--episodes {total}: the seeds already have {at} checkpointed episode(s); give at "
             "least that many"
         )
-    scenario = with_overrides(first, episodes=total, seed=None, every=checkpoint_every)
     wants_evaluation = evaluate and bool(scenario.learners) and scenario.evaluation.episodes > 0
     evaluated = all(evaluated_checkpoint(seed_dir(out, s)) == at for s in seeds)
     if total == at and (evaluated or not wants_evaluation):

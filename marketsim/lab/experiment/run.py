@@ -261,18 +261,14 @@ def _check_empty_or_ours(out: Path) -> None:
 
 def _scenario_of(experiment: Experiment, variant: str, budget: Budget) -> Any:
     scenario = experiment.scenarios[variant]
-    changes: dict[str, Any] = {"episodes": budget.episodes}
+    changes: dict[str, Any] = {"training.episodes": budget.episodes}
     gain = experiment.refiner_gain
     if gain is not None and gain.variant == variant:
         kept = sorted({*scenario.training.keep_checkpoints, *gain.checkpoints_of(budget)})
-        changes["keep_checkpoints"] = kept
-    training = scenario.training.model_copy(update=changes)
-    update: dict[str, Any] = {"training": training}
+        changes["training.keep_checkpoints"] = kept
     if budget.evaluation is not None:
-        update["evaluation"] = scenario.evaluation.model_copy(
-            update={"episodes": budget.evaluation}
-        )
-    return scenario.model_copy(update=update)
+        changes["evaluation.episodes"] = budget.evaluation
+    return scenario.with_(changes)
 
 
 def _scenario_text(experiment: Experiment, variant: str, budget: Budget) -> str:

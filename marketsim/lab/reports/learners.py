@@ -26,7 +26,6 @@ import numpy as np
 import pandas as pd
 
 from marketsim import plots
-from marketsim.lab.lineup import agent_layout
 from marketsim.lab.reports import formatting as fmt
 from marketsim.lab.rundir import (
     ALL_FIXED_COLUMNS,
