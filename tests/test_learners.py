@@ -23,6 +23,7 @@ from agents.checkpoint import kind_of
 from agents.ddpg import DDPG
 from agents.noise import DecayingGaussianNoise
 from agents.pi_ddpg import PiDDPG
+from marketsim.core.grid import HexGrid
 from marketsim.env import OBSERVATION_CHANNELS
 
 CHANNELS = OBSERVATION_CHANNELS  # the market's grid observation
@@ -501,6 +502,59 @@ def test_per_cell_credit_trains_each_cells_value_on_its_own_reward(market):
         assert total == pytest.approx(float(pattern.sum()), rel=0.15), (per_cell, total)
     assert errors[True] < 0.15, errors
     assert errors[True] < 0.5 * errors[False], errors
+
+
+def test_per_cell_credit_finds_each_cells_best_ratio_from_its_own_fares():
+    """Credit for actions: on a 7-cell grid, cell i pays 1 - 2 |a_i - r_i| per one-step day,
+    r_i = 0.7 in the cells whose observation shows orders and 0.3 in the others. A per-cell
+    critic must learn each cell's value as a function of the cell's action (not of another
+    cell's, not the day's total) and its actor must find every cell's own best ratio."""
+    grid = HexGrid.disk(radius=1)
+    ij = np.asarray(grid.ij)
+    layout = ObservationLayout(CHANNELS, ij, grid.shape)
+    obs_space = spaces.Box(0.0, np.inf, shape=(len(CHANNELS), *grid.shape), dtype=np.float32)
+    busy = np.arange(grid.n_cells) % 2 == 0
+    best = np.where(busy, 0.7, 0.3).astype(np.float32)
+    obs = np.zeros(obs_space.shape, np.float32)
+    obs[CHANNELS.index("mask"), ij[:, 0], ij[:, 1]] = 1.0
+    obs[CHANNELS.index("orders_2"), ij[:, 0], ij[:, 1]] = np.where(busy, 4.0, 0.0)
+    agent = agents.make(
+        "ddpg",
+        obs_space,
+        spaces.Box(0.0, 1.0, (grid.n_cells,), np.float32),
+        seed=1,
+        layout=layout,
+        per_cell_credit=True,
+        hidden_channels=8,
+        history_length=1,
+        batch_size=64,
+        learning_starts=64,
+        buffer_size=2_000,
+        actor_lr=1e-3,
+        critic_lr=3e-3,
+        noise_sigma=0.3,
+        noise_decay_episodes=400,
+        reward_scale=1.0,
+    )
+
+    def fares(action: np.ndarray) -> np.ndarray:
+        return (1.0 - 2.0 * np.abs(action - best)).astype(np.float32)
+
+    for _ in range(400):
+        agent.begin_episode()
+        a = agent.act(obs, explore=True)
+        cells = fares(a)
+        agent.observe(obs, a, float(cells.sum()), obs, True, False, reward_by_cell=cells)
+        agent.end_episode()
+    agent.begin_episode()
+    greedy = agent.act(obs)
+    assert np.abs(greedy - best).max() < 0.1, greedy
+    # Each cell's value is that cell's fares, also away from the optimum, cell by cell.
+    probe = np.clip(best + np.array([0.0, 0.1, -0.1, 0.2, -0.2, 0.05, -0.15]), 0, 1)
+    with torch.no_grad():
+        encoding = agent.critic.encode(torch.from_numpy(agent._history[None]))
+        values = agent.critic.head_cells(encoding, torch.from_numpy(probe[None].astype(np.float32)))
+    np.testing.assert_allclose(values[:, 0].numpy(), fares(probe), atol=0.15)
 
 
 def test_per_cell_credit_saves_and_loads_its_per_cell_rewards(market, tmp_path):
