@@ -496,17 +496,63 @@ def test_supersuit_vector_env() -> None:
     vec.close()
 
 
+class RecordingMatcher:
+    """Wraps the market's matcher and keeps, per interval, each match's platform, the cell
+    its driver was matched in, the order's type, origin and destination and the driver's
+    option: what the fare rule needs, read before the market computes any fare."""
+
+    def __init__(self, market: Any) -> None:
+        self.market, self.inner, self.matches = market, market.matcher, []
+        self.name = self.inner.name
+
+    def match(self, origin, otype, driver_cell, driver_on, rng, order_counts=None):
+        o_idx, d_idx = self.inner.match(origin, otype, driver_cell, driver_on, rng, order_counts)
+        idle = self.market.idle_drivers()
+        self.matches.append(
+            {
+                "platform": self.market.fleet.platform[idle[d_idx]].copy(),
+                "cell": driver_cell[d_idx].copy(),
+                "type": otype[o_idx].astype(np.int64),
+                "origin": origin[o_idx].copy(),
+                "dest": self.market.w_dest[o_idx].copy(),
+                "on": driver_on[d_idx].copy(),
+            }
+        )
+        return o_idx, d_idx
+
+
+def fares_by_cell(m: dict, env: MarketEnv) -> np.ndarray:
+    """The interval's fares per (platform, driver's cell) by the fare rule of the env's
+    docstring: Standard f(d) = base + per_distance d; Discount (type 1, and type 3 taken with
+    the option on when type 3 bills as Discount) discount_factor f(d)."""
+    fares = env.market.fares
+    standard = fares.standard(env.grid.distance[m["origin"], m["dest"]])
+    discounted = (m["type"] == 1) | (
+        (m["type"] == 3) & m["on"] & (fares.type3_on_billing == "discount")
+    )
+    fare = np.where(discounted, fares.discount_factor * standard, standard)
+    out = np.zeros((len(AGENTS), env.grid.n_cells))
+    np.add.at(out, (m["platform"], m["cell"]), fare)
+    return out
+
+
 def test_revenue_by_cell_sums_to_the_reward_and_follows_the_matched_drivers() -> None:
-    """Per-cell fares: each platform's sum is its reward; a cell earns only where the
-    platform had a driver matched there."""
+    """Per-cell fares: each platform's sum is its reward, and each cell holds the fares of the
+    platform's drivers matched in that cell, recomputed from the matched orders by the fare
+    rule (not from the arrays the env's matched counts come from)."""
     env = MarketEnv()
     env.reset(seed=4)
+    recorder = RecordingMatcher(env.market)
+    env.market.matcher = recorder
     rng = np.random.default_rng(4)
+    cells_with_fares = set()
     for step in range(40):
         _, rewards, _, _, infos = env.step(random_actions(env, rng))
-        matched = env._last.matched.sum(axis=2)  # (P, n) matches by the driver's cell
+        assert len(recorder.matches) == step + 1, step
+        expected = fares_by_cell(recorder.matches[-1], env)
         for k, a in enumerate(AGENTS):
             by_cell = infos[a]["revenue_by_cell"]
             assert by_cell.sum() == pytest.approx(rewards[a], rel=1e-12, abs=1e-9), step
-            assert np.all(by_cell >= 0)
-            np.testing.assert_array_equal(by_cell > 0, matched[k] > 0, err_msg=f"step {step}")
+            np.testing.assert_allclose(by_cell, expected[k], atol=1e-9, err_msg=f"step {step} {a}")
+            cells_with_fares |= {(k, int(c)) for c in np.flatnonzero(by_cell)}
+    assert len(cells_with_fares) > 50  # many platforms' cells earned: not a vacuous check
