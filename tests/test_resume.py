@@ -30,7 +30,7 @@ from marketsim.lab.checkpoints import (
 from marketsim.lab.rundir import REFERENCE_COLUMN
 from marketsim.lab.runner import StopRequests
 from marketsim.lab.runs import run_scenario
-from marketsim.lab.scenario import load_scenario
+from marketsim.lab.scenario import load_scenario, make_env
 
 ROOT = Path(__file__).parents[1]
 EPISODES = 8  # the full run
@@ -340,7 +340,24 @@ def test_a_per_cell_learner_trains_through_the_runner_on_the_cells_fares(tmp_pat
     learner = agents.load(out / "checkpoints" / "ep-000003" / "platform_1")
     assert learner.params["per_cell_credit"] is True
     stored = learner.replay.state_dict()["data"]
-    assert stored["reward_cells"].shape == (len(stored["reward"]), 37)
+    assert stored["reward_cells"].shape == (3 * 6, 37)  # every interval of the 3 days, in order
+    # Cell by cell: replay the days in a fresh env with the actions the replay holds (the
+    # rules play as in the run) and read each interval's revenue_by_cell, so a permutation of
+    # the cells (which keeps their sum) fails.
+    env = make_env(load_scenario(out / "config.yaml"))
+    rules = {p: agents.load(out / "checkpoints" / "ep-000003" / p) for p in env.possible_agents}
+    expected = []
+    for row in mine:
+        obs, _ = env.reset(seed=int(row["env_seed"]))
+        while env.agents:
+            t = len(expected)
+            actions = {p: rules[p].act(obs[p]) for p in env.agents}
+            actions["platform_1"] = stored["action"][t]
+            obs, _, _, _, infos = env.step(actions)
+            expected.append(infos["platform_1"]["revenue_by_cell"])
+    expected = np.array(expected, dtype=np.float32)
+    assert np.count_nonzero(expected.any(axis=0)) > 10  # fares in many cells: not vacuous
+    np.testing.assert_array_equal(stored["reward_cells"], expected)
     np.testing.assert_allclose(
         stored["reward_cells"].sum(axis=1), stored["reward"], rtol=1e-5, atol=1e-3
     )
