@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import importlib.util
+import math
 import sys
 from pathlib import Path
 
@@ -82,20 +83,52 @@ def test_critic_gradient_is_the_derivative_of_the_critics_q() -> None:
     assert np.isfinite(q)
 
 
+class OracleCritic:
+    """A learner at ratio 0.3 whose dQ/da is the market's true one-interval effect of each
+    cell at the state it is asked at (``sign`` -1: the reversed oracle)."""
+
+    def __init__(self, env: MarketEnv, delta: float, sign: float = 1.0) -> None:
+        self.env, self.delta, self.sign = env, delta, sign
+
+    def begin_episode(self) -> None: ...
+
+    def end_episode(self) -> None: ...
+
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        return np.full(self.env.grid.n_cells, 0.3, dtype=np.float32)
+
+    def critic_gradient(self, action: np.ndarray) -> tuple[float, np.ndarray]:
+        market = self.env.market
+        ratios = np.full((market.n_platforms, market.n_cells), 0.3)
+        cells = np.arange(market.n_cells)
+        return 0.0, self.sign * probe.true_effects(market, ratios, 0, cells, self.delta)
+
+
 def test_probe_pairs_the_critic_with_the_market_on_cells_holding_drivers() -> None:
-    torch.manual_seed(0)
     env = MarketEnv(synthetic_profile(radius=1, seed=0), horizon=40)
+    rules = {a: agents.make("fixed_ratio", env=env, platform=a) for a in env.possible_agents[1:]}
+    # A critic that knows the market agrees with it on every pair; the reversed one on none.
+    exact = probe.probe(
+        env, {"platform_1": OracleCritic(env, 0.3), **rules}, "platform_1", [0], 4, 0.3
+    )
+    assert exact.states == 4 and exact.moved.sum() >= 4  # cells whose ratio changed the fares
+    np.testing.assert_array_equal(exact.critic, exact.effect)
+    assert exact.sign_agreement == 1.0 and exact.correlation == pytest.approx(1.0)
+    oracle = OracleCritic(env, 0.3, sign=-1.0)
+    reversed_ = probe.probe(env, {"platform_1": oracle, **rules}, "platform_1", [0], 4, 0.3)
+    assert reversed_.sign_agreement == 0.0 and reversed_.correlation == pytest.approx(-1.0)
+    # Only cells holding the platform's idle drivers are probed: fewer pairs than cells.
+    assert exact.critic.size < exact.states * env.grid.n_cells
+    # The statistics on a hand-made case: of the three moved pairs one agrees in sign.
+    hand = probe.Probe(np.array([1.0, -1.0, 2.0, 5.0]), np.array([3.0, 2.0, -1.0, 0.0]), 1)
+    assert hand.sign_agreement == pytest.approx(1 / 3)
+    # Deviations (-0.75, -2.75, 0.25, 3.25) and (2, 1, -2, -1): r = -8 / sqrt(18.75 * 10).
+    assert hand.correlation == pytest.approx(-8 / math.sqrt(187.5), abs=1e-12)
+    # A real learner's critic runs through it too.
+    torch.manual_seed(0)
     lineup = {a: _ddpg(env, seed=k) for k, a in enumerate(env.possible_agents)}
     result = probe.probe(env, lineup, "platform_1", days=[0], states=4, delta=0.3)
-    assert result.states == 4
-    assert result.critic.shape == result.effect.shape and result.critic.size > 0
-    assert 0.0 <= result.sign_agreement <= 1.0
-    assert -1.0 <= result.correlation <= 1.0
-    # A perfect critic agrees with itself; a reversed one never does.
-    exact = probe.Probe(result.effect.copy(), result.effect, 1)
-    assert exact.sign_agreement == 1.0 or not exact.moved.any()
-    reversed_ = probe.Probe(-result.effect, result.effect, 1)
-    assert reversed_.sign_agreement == 0.0
+    assert result.states == 4 and result.critic.shape == result.effect.shape
 
 
 def test_reference_fit_predicts_and_chooses_from_the_grid() -> None:
