@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import agents
 from marketsim.lab.evaluation import (
     BASELINE,
     COMPARATORS,
@@ -22,7 +23,7 @@ from marketsim.lab.evaluation import (
 )
 from marketsim.lab.rundir import read_metrics
 from marketsim.lab.runs import run_scenario
-from marketsim.lab.scenario import Scenario, evaluation_seed
+from marketsim.lab.scenario import Scenario, evaluation_seed, load_scenario, make_env
 from marketsim.lab.stats import paired_difference, t_cdf, t_quantile
 
 ROOT = Path(__file__).parents[1]
@@ -109,6 +110,31 @@ def test_every_policy_faces_the_same_days_which_are_not_training_days(run_dir: P
 
 
 def test_evaluation_is_greedy_and_repeatable(run_dir: Path, tmp_path: Path) -> None:
+    # Greedy: the trained rows are what the checkpointed agents give with act(explore=False),
+    # played here by hand; with the exploration noise (restored from the checkpoint, so
+    # repeatable too) the seat earns otherwise on every day.
+    rows = [r for r in evaluation_rows(run_dir) if r["policy"] == "trained"]
+    checkpoint = run_dir / "checkpoints" / "ep-000002"
+    env = make_env(load_scenario(run_dir / "config.yaml"))
+    for explore in (False, True):
+        lineup = {p: agents.load(checkpoint / p) for p in env.possible_agents}
+        for day, row in enumerate(rows):
+            obs, _ = env.reset(seed=evaluation_seed(5, day))
+            for agent in lineup.values():
+                agent.begin_episode()
+            revenue = 0.0
+            while env.agents:
+                actions = {
+                    p: lineup[p].act(obs[p], explore=p == "platform_1" and explore)
+                    for p in env.agents
+                }
+                obs, rewards, _, _, _ = env.step(actions)
+                revenue += rewards["platform_1"]
+            if explore:
+                assert float(row["revenue"]) != pytest.approx(revenue, rel=1e-9), day
+            else:
+                assert float(row["revenue"]) == pytest.approx(revenue, rel=1e-9), day
+
     before = (run_dir / "evaluation.csv").read_bytes()
     result = subprocess.run(
         [sys.executable, "-m", "marketsim", "evaluate", run_dir, "--no-progress"],
