@@ -20,12 +20,15 @@ $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 run: $(STAMP)
 	$(BIN)/marketsim run scenarios/five_platforms.yaml $(ARGS)
 
+# One pytest worker per core (pytest-xdist). --dist loadfile keeps each test file on one worker,
+# so a module's shared fixture (a trained run) is built once. One file, serially:
+# `.venv/bin/python -m pytest tests/test_X.py`.
 test: $(STAMP)
-	$(BIN)/python -m pytest $(ARGS)
+	$(BIN)/python -m pytest -n auto --dist loadfile $(ARGS)
 
 # Exit code 5 means no slow test was collected, which is not a failure.
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -m slow $(ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -n auto --dist loadfile -m slow $(ARGS) || [ $$? -eq 5 ]
 
 lint: $(STAMP)
 	$(BIN)/ruff check marketsim agents tests benchmarks tools

@@ -112,7 +112,13 @@ def test_an_experiment_trains_every_variant_on_every_seed_and_reports(uninterrup
     assert (uninterrupted / "runs" / "ddpg" / "seed-1" / "evaluation.csv").is_file()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+# SIGTERM takes the same path through the runner as SIGINT; it runs in the slow lane (CI's
+# `make test-slow`), and test_resume.py sends both to a single run.
+@pytest.mark.parametrize(
+    "sig",
+    [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)],
+    ids=["SIGINT", "SIGTERM"],
+)
 def test_ctrl_c_stops_every_run_at_its_checkpoint_and_the_rerun_ends_the_same(
     uninterrupted: Path, tmp_path: Path, sig: signal.Signals
 ):
