@@ -156,6 +156,9 @@ def test_ctrl_c_keeps_finished_episodes_and_exits_130(tmp_path: Path) -> None:
     assert f"{len(episodes)} episode(s) recorded" in report
 
 
+# Slow lane (CI's `make test-slow`): 18 s; Scenario.with_, which --set
+# goes through, is tested in process in test_scenario.py
+@pytest.mark.slow
 def test_set_changes_a_key_for_one_run_validated_as_the_file(tmp_path: Path) -> None:
     scenario = tiny_scenario(tmp_path)
     out = tmp_path / "set"

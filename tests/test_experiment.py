@@ -112,13 +112,10 @@ def test_an_experiment_trains_every_variant_on_every_seed_and_reports(uninterrup
     assert (uninterrupted / "runs" / "ddpg" / "seed-1" / "evaluation.csv").is_file()
 
 
-# SIGTERM takes the same path through the runner as SIGINT; it runs in the slow lane (CI's
-# `make test-slow`), and test_resume.py sends both to a single run.
-@pytest.mark.parametrize(
-    "sig",
-    [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)],
-    ids=["SIGINT", "SIGTERM"],
-)
+# Slow lane (CI's `make test-slow`), both signals: about a minute of training subprocesses
+# each; test_resume.py sends SIGINT and SIGTERM to a single run in the fast lane.
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_stops_every_run_at_its_checkpoint_and_the_rerun_ends_the_same(
     uninterrupted: Path, tmp_path: Path, sig: signal.Signals
 ):
@@ -181,6 +178,8 @@ def test_a_bad_experiment_file_is_one_line_naming_the_field(
         assert word in str(caught.value)
 
 
+# Slow lane (CI's `make test-slow`): 23 s of subprocesses, one per bad input
+@pytest.mark.slow
 def test_the_cli_refuses_bad_input_in_one_line(tmp_path: Path):
     path = write_experiment(tmp_path)
     for args, word in [

@@ -270,7 +270,8 @@ def train_bandit(
     return agent, stats
 
 
-@pytest.mark.parametrize("kind", LEARNERS)
+# pi-DDPG's case in the slow lane (CI's `make test-slow`, 15 s): DDPG's stays in the fast one.
+@pytest.mark.parametrize("kind", ["ddpg", pytest.param("pi_ddpg", marks=pytest.mark.slow)])
 def test_learns_the_optimum_of_a_one_step_problem(kind: str):
     agent, last = train_bandit(kind, episodes=1_500, seed=2)
     greedy = agent.act(np.array([0.5, -0.5], np.float32))

@@ -226,6 +226,8 @@ def test_rows_after_the_checkpoint_are_replaced_and_a_crash_while_saving_is_harm
     assert sorted(p.name for p in checkpoints.iterdir()) == ["ep-000006", "ep-000008"]
 
 
+# Slow lane (CI's `make test-slow`): 40 s of subprocess runs; resume itself stays in the fast lane
+@pytest.mark.slow
 def test_resume_extends_a_finished_run_and_says_when_it_is_complete(
     workdir: Path, reference: Path
 ) -> None:
@@ -363,6 +365,8 @@ def test_a_per_cell_learner_trains_through_the_runner_on_the_cells_fares(tmp_pat
     )
 
 
+# Slow lane (CI's `make test-slow`): 30 s of subprocesses, one per bad resume
+@pytest.mark.slow
 def test_bad_resumes_are_one_line_errors(workdir: Path, reference: Path, tmp_path: Path) -> None:
     scenario = workdir / "tiny_learning.yaml"
     empty = tmp_path / "empty"
@@ -412,6 +416,9 @@ def test_a_second_signal_stops_at_once() -> None:
         stop._handle(2, None)
 
 
+# Slow lane (CI's `make test-slow`): 25 s; the same lock on a tournament folder
+# is tested in the fast lane (test_tournament.py)
+@pytest.mark.slow
 def test_a_folder_in_use_by_another_process_is_a_one_line_error(workdir: Path) -> None:
     out = workdir / "busy"
     proc = start(
@@ -465,10 +472,10 @@ def _flip_a_bit(path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("damage", "file"),
-    [
+    [  # two kinds of damage in the fast lane, the other two in the slow one (15 s each)
         (_truncate, "platform_1/networks.pt"),
-        (_zero, "platform_1/arrays.npz"),
-        (_flip_a_bit, "platform_1/networks.pt"),
+        pytest.param(_zero, "platform_1/arrays.npz", marks=pytest.mark.slow),
+        pytest.param(_flip_a_bit, "platform_1/networks.pt", marks=pytest.mark.slow),
         (_flip_a_bit, "runner.npz"),
     ],
     ids=["truncated-networks", "zeroed-arrays", "bit-flipped-networks", "bit-flipped-runner"],

@@ -115,6 +115,9 @@ def test_each_seed_is_the_single_run_of_that_seed(workdir: Path, reference: Path
     assert len(revenues(alone)) == EPISODES + 1
 
 
+# Slow lane (CI's `make test-slow`): 30 s; the single run's SIGKILL-and-resume test stays
+# in the fast lane
+@pytest.mark.slow
 def test_sigkill_then_resume_equals_an_uninterrupted_run(workdir: Path, reference: Path):
     out = workdir / "killed"
     proc = start(*run_args(out, "--checkpoint-every", 1), cwd=workdir)
@@ -131,6 +134,8 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(workdir: Path, referenc
     assert again.returncode == 0 and "is complete" in again.stdout
 
 
+# Slow lane (CI's `make test-slow`): 17 s of subprocess runs and evaluations
+@pytest.mark.slow
 def test_evaluate_takes_a_folder_of_seeds(workdir: Path, reference: Path):
     done = marketsim("evaluate", reference, "--episodes", 2, "--no-progress", cwd=workdir)
     assert done.returncode == 0, done.stderr
@@ -148,6 +153,8 @@ def test_bad_runs_over_seeds_are_one_line_errors(workdir: Path, reference: Path)
     assert_one_line_error(given, "run over seeds", "--resume alone")
 
 
+# Slow lane (CI's `make test-slow`): 35 s; the single run's signal tests stay in the fast lane
+@pytest.mark.slow
 def test_ctrl_c_finishes_the_day_on_every_seed_checkpoints_and_resumes(workdir: Path):
     out = workdir / "interrupted"
     args = ("run", "tiny_learning.yaml", "--seeds", SEEDS, "--episodes", 100_000)

@@ -120,6 +120,9 @@ def test_evaluation_days_are_common_to_all_entrants(reference_run: Path) -> None
     assert len(set(seeds.values())) == 4
 
 
+# Slow lane (CI's `make test-slow`): 20 s, most of it starting Ray; the fast lane plays a match in
+# this process against a worker's record
+@pytest.mark.slow
 def test_one_or_two_workers_and_ray_give_identical_results(
     reference_run: Path, tmp_path: Path
 ) -> None:
