@@ -189,5 +189,10 @@ def test_ray_runs_calls_and_stops_commands_at_their_checkpoint(tmp_path: Path) -
     ]
     with pytest.raises(KeyboardInterrupt):
         run_tasks(tasks, stop, backend="ray", workers=2)
-    # A Ray worker blocks SIGINT; the command must not inherit that, or it never stops.
+    # A Ray worker blocks SIGINT; the command must not inherit that, or it never stops. A
+    # cancelled Ray task's result can resolve before its command has finished (the command
+    # runs in a session of its own and finishes anyway), so the mark is waited for.
+    deadline = time.monotonic() + 30
+    while not mark.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert mark.read_text() == "stopped"

@@ -477,8 +477,10 @@ def _run_ray(
 
 
 def _stop_ray_commands(ray: Any, refs: list[Any]) -> None:
-    """Cancel the command tasks (each forwards SIGINT to its command) and wait for them to end;
-    a second KeyboardInterrupt cancels them again (a second SIGINT)."""
+    """Cancel the command tasks (each forwards SIGINT to its command) and wait for the tasks;
+    a second KeyboardInterrupt cancels them again (a second SIGINT). Ray may resolve a
+    cancelled task before its command has ended: the command, in a session of its own, still
+    finishes its checkpoint, but can outlive this call by the time that takes."""
     cancels = 0
     while True:
         try:
