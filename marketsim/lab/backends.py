@@ -56,6 +56,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from marketsim.lab.signals import sigint_deliverable
+
 BACKENDS = ("local", "ray")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
 POLL_SECONDS = 0.2  # how often running commands are looked at
@@ -425,7 +427,12 @@ def _run_ray(
             # workers at niceness 15 by default; on a machine shared with other work that
             # starves them (measured: 40 s instead of 4 s to import torch), and the local pool
             # runs at the caller's priority, so this instance keeps it too.
-            ray.init(num_cpus=workers * threads, _system_config={"worker_niceness": 0}, **options)
+            # Ray's processes inherit an ignored SIGINT (a shell's background job), which
+            # would keep a cancelled command task from ever seeing its KeyboardInterrupt.
+            with sigint_deliverable():
+                ray.init(
+                    num_cpus=workers * threads, _system_config={"worker_niceness": 0}, **options
+                )
         started = True
     commands = isinstance(tasks[0], Command)
     refs: dict[Any, int] = {}
@@ -477,10 +484,9 @@ def _run_ray(
 
 
 def _stop_ray_commands(ray: Any, refs: list[Any]) -> None:
-    """Cancel the command tasks (each forwards SIGINT to its command) and wait for the tasks;
-    a second KeyboardInterrupt cancels them again (a second SIGINT). Ray may resolve a
-    cancelled task before its command has ended: the command, in a session of its own, still
-    finishes its checkpoint, but can outlive this call by the time that takes."""
+    """Cancel the command tasks (each forwards SIGINT to its command) and wait for them; a
+    second KeyboardInterrupt cancels them again. Ray may resolve a cancelled task before its
+    command has ended (it still checkpoints, in its own session, and can outlive this call)."""
     cancels = 0
     while True:
         try:

@@ -4,9 +4,10 @@ after the episode in flight (``StopRequests``), and the run then raises ``RunInt
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -72,3 +73,20 @@ class StopRequests:
             f"marketsim: {signal.Signals(signum).name}: finishing the episode in flight, then "
             "saving a checkpoint (Ctrl-C again stops at once)"
         )
+
+
+@contextlib.contextmanager
+def sigint_deliverable() -> Iterator[None]:
+    """SIGINT handled by Python (KeyboardInterrupt) inside the block if it was ignored; what
+    starts there (Ray's processes) inherits that."""
+    try:
+        ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        if ignored:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not the main thread: nothing to change
+        ignored = False
+    try:
+        yield
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
