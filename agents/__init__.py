@@ -10,6 +10,7 @@ from agents import rules  # noqa: F401  (registers the rule kinds; learners load
 from agents.base import (
     Agent,
     AgentParams,
+    Fault,
     ObservationLayout,
     ParamsError,
     agent_class,
@@ -25,6 +26,7 @@ from agents.base import (
 __all__ = [
     "Agent",
     "AgentParams",
+    "Fault",
     "ObservationLayout",
     "ParamsError",
     "agent_class",

@@ -55,6 +55,23 @@ class ObservationLayout:
         return plane[..., self.cell_ij[:, 0], self.cell_ij[:, 1]]
 
 
+@dataclass(frozen=True)
+class Fault:
+    """Something an agent did wrong, for which the host played a fallback action instead.
+
+    Attributes:
+        kind: what went wrong, one word: ``start``, ``timeout``, ``day_limit``, ``crash``,
+            ``malformed``, ``bounds``, ``disqualified`` (``agents.process``).
+        interval: the interval of the day it happened in (0-based); -1 outside an act (at
+            start-up, at the start or the end of a day).
+        message: one line, for the results and the report.
+    """
+
+    kind: str
+    interval: int
+    message: str
+
+
 class ParamsError(ConfigError):
     """An agent parameter ``agents.make`` (or the agent's constructor) rejects.
     ``str(err)`` is ``"<kind>: <parameter>: <problem>"``; ``field`` and ``problem`` as for
@@ -155,6 +172,25 @@ class Agent:
     def end_episode(self) -> dict[str, float]:
         """Called after the last ``observe`` of an episode. Returns the episode's statistics."""
         return {}
+
+    def bind(self, *, log_file: Path | None = None, fallback: Agent | None = None) -> None:
+        """What a host gives an agent that runs outside its process (``agents.process``): the
+        file its stderr goes to, and the policy that plays the intervals it faults on (None:
+        the agent's own default). In-process agents ignore it."""
+
+    def pop_faults(self) -> list[Fault]:
+        """The faults since the last call (``Fault``), oldest first; the host records them
+        after each day. In-process agents have none."""
+        return []
+
+    @property
+    def disqualified(self) -> bool:
+        """Whether the agent faulted too often and its fallback plays the rest of the match."""
+        return False
+
+    def close(self) -> None:
+        """Release what the agent holds outside Python (a child process). Safe to call twice;
+        the lab calls it when a run, an evaluation or a match ends."""
 
     def save(self, path: str | Path) -> None:
         """Write everything needed to restore this agent with ``agents.load``: a checkpoint

@@ -54,6 +54,7 @@ from marketsim.schema import (
     Mapping,
     Number,
     Text,
+    base_dir,
     settle,
     type_name,
     unknown_message,
@@ -65,12 +66,6 @@ DEFAULT_MATCHING = "priority"
 
 
 # --------------------------------------------------------------------------- configuration
-
-
-def _base_dir(info: ValidationInfo) -> Path:
-    """The folder relative paths are resolved against (``validate``'s context)."""
-    context = info.context or {}
-    return Path(context.get("base_dir") or Path.cwd())
 
 
 class FaresConfig(Config):
@@ -139,7 +134,7 @@ class MarketConfig(Config):
 
     @classmethod
     def _resolve(cls, market: Any, info: ValidationInfo, given: Any) -> Any:
-        profile = _resolve_profile(market.profile, _base_dir(info))
+        profile = _resolve_profile(market.profile, base_dir(info))
         day = profiles.get(profile).n_intervals
         if market.horizon is not None and market.horizon > day:
             raise ConfigError(
@@ -206,7 +201,9 @@ class PlatformConfig(Config):
     def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
         """The validated entry with its params resolved by the kind's model and its
         checkpoint made absolute (``given``: the raw entry)."""
-        params = validate(agents.param_model(cfg.agent), cfg.params, prefix="params")
+        params = validate(  # the context gives a kind's own paths their base folder
+            agents.param_model(cfg.agent), cfg.params, context=info.context, prefix="params"
+        )
         if cfg.learn and not agents.agent_class(cfg.agent).learns:
             learners = [k for k in agents.kinds() if agents.agent_class(k).learns]
             raise ConfigError(
@@ -216,7 +213,7 @@ class PlatformConfig(Config):
             )
         checkpoint = cfg.checkpoint
         if checkpoint is not None:
-            resolved = (_base_dir(info) / Path(checkpoint).expanduser()).resolve()
+            resolved = (base_dir(info) / Path(checkpoint).expanduser()).resolve()
             if not resolved.exists():
                 raise ConfigError("checkpoint", f"checkpoint not found: {resolved}")
             checkpoint = str(resolved)

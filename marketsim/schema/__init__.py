@@ -37,6 +37,7 @@ from marketsim.schema.docs import (
 )
 from marketsim.schema.models import (
     Config,
+    base_dir,
     default_of,
     explain,
     settle,
@@ -70,6 +71,7 @@ from marketsim.schema.rules import (
 )
 
 __all__ = [
+    "base_dir",
     "Choice",
     "Config",
     "ConfigError",

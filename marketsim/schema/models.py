@@ -5,6 +5,7 @@ first problem as one ``ConfigError``. ``marketsim.schema`` re-exports them.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, ClassVar
 
 from pydantic import (
@@ -135,3 +136,10 @@ def explain(err: ValidationError) -> tuple[str, str]:
     if first["type"] == "extra_forbidden":
         return path, "unknown key"
     return path, str(first["msg"])
+
+
+def base_dir(info: ValidationInfo) -> Path:
+    """The folder a file's relative paths are resolved against: ``validate``'s context key
+    ``base_dir`` (the YAML file's folder), else the working directory."""
+    context = info.context or {}
+    return Path(context.get("base_dir") or Path.cwd())
