@@ -1,9 +1,10 @@
 """The ``tournament`` verb of the ``marketsim`` command line.
 
 ``marketsim tournament FILE [--backend local|ray] [--workers N] [--address ADDR] [--out DIR]
-[--no-progress]`` plays every match of the tournament in FILE not yet recorded in DIR
-(default ``runs/tournaments/<name>``), then writes ``DIR/results.csv`` and the report. Running
-the same command again after an interruption plays only the missing matches.
+[--no-progress] [--replay-changed]`` plays every match of the tournament in FILE not yet
+recorded in DIR (default ``runs/tournaments/<name>``), then writes ``DIR/results.csv`` and
+the report. Running the same command again after an interruption plays only the missing
+matches; for a ladder (``entrants_from``), after adding a folder, only the new entrant's.
 
 Wiring into ``marketsim/lab/cli.py``::
 
@@ -89,6 +90,12 @@ def add_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "same tournament is resumed",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--replay-changed",
+        action="store_true",
+        help="a ladder entrant whose folder changed since its matches were recorded in DIR: "
+        "drop those matches and play them again (without it, the command stops and names it)",
+    )
     add_trust_flag(parser)
     parser.set_defaults(handler=run_cli)
     return parser
@@ -128,6 +135,7 @@ def run_cli(args: argparse.Namespace) -> int:
                 workers=workers,
                 address=args.address,
                 progress=not args.no_progress,
+                replay_changed=args.replay_changed,
             )
     except KeyboardInterrupt:
         done = len(read_records(out, tournament)) if out.is_dir() else 0

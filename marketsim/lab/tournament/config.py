@@ -19,6 +19,7 @@ The schema (``docs/tournaments.md``)::
     market: {profile: beijing}         # the scenario market section
     entrants:                          # name -> agent spec, as a scenario platform, plus
       pi: {agent: pi_ddpg, train_episodes: 100}   # training days in each of its matches
+    entrants_from: submissions         # and/or: each subfolder with an agent.yaml (a ladder)
     seats: [platform_1, platform_5]    # where the focal entrant sits
     backgrounds:                       # what the other platforms play: a spec, or the name
       low: {agent: fixed_ratio, params: {ratio: 0.3}}   # of a non-learning entrant
@@ -29,6 +30,14 @@ The schema (``docs/tournaments.md``)::
 
 A match is (entrant, seat, background, seed); ``Tournament.matches`` lists them in the file's
 order (entrants, then seats, backgrounds, seeds).
+
+A ladder (``entrants_from: DIR``, relative to the file's folder): every direct subfolder of
+DIR holding an ``agent.yaml`` is an entrant named after the folder, after the file's own
+entrants, sorted by name (``ladder.entrant_folders``). Its ``agent.yaml`` is an entrant spec
+(``EntrantConfig``) validated with its folder as base, so its relative paths resolve there; a
+problem in it is ``entrants_from: DIR/<name>/agent.yaml: <field>: <problem>``. The entrant
+carries its folder and the folder's hash (``ladder.folder_hash``), taken at load. Entrant specs
+and the ladder's reading: ``marketsim.lab.tournament.entrants``.
 """
 
 from __future__ import annotations
@@ -39,9 +48,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import Field, ValidationInfo
+from pydantic import Field, PrivateAttr, ValidationInfo
 
-import agents
 from marketsim.lab.configfile import read_yaml
 from marketsim.lab.lineup import build_env, check_agent
 from marketsim.lab.scenario import (
@@ -51,6 +59,16 @@ from marketsim.lab.scenario import (
     Scenario,
     TrainingConfig,
 )
+from marketsim.lab.tournament.entrants import (
+    KEY_SEPARATOR,
+    Entrant,
+    EntrantConfig,
+    LadderEntrant,
+    check_entrant_name,
+    read_ladder,
+    spec_dict,
+)
+from marketsim.lab.tournament.ladder import AGENT_FILE
 from marketsim.schema import (
     Config,
     ConfigError,
@@ -59,7 +77,7 @@ from marketsim.schema import (
     Rule,
     Seeds,
     Text,
-    check_name,
+    base_dir,
     check_text,
     rule_type,
     settle,
@@ -68,9 +86,6 @@ from marketsim.schema import (
     validate,
 )
 
-# Entrant and background names name files (matches/<key>.json): ``schema.check_name``'s rule,
-# and no KEY_SEPARATOR inside.
-KEY_SEPARATOR = "__"  # between the parts of a match key; forbidden inside names
 REFERENCE_DEFAULT = "always"  # the reference entrant if one has this name
 REFERENCE_KIND = "always_accept"  # else the first entrant of this kind, else the first
 EVAL_EPISODES_DEFAULT = 5
@@ -84,26 +99,6 @@ class TournamentError(ConfigError):
 
     The CLI prints it as one line and exits with code 2.
     """
-
-
-@dataclass(frozen=True)
-class Entrant:
-    """A policy entered in the tournament.
-
-    Attributes:
-        name: its name in the file (rows, plots and file names use it).
-        spec: the agent, as a scenario platform entry; ``spec.learn`` says whether it trains.
-        train_episodes: training days in each of its matches (>= 1 if it learns, else 0).
-    """
-
-    name: str
-    spec: PlatformConfig
-    train_episodes: int = 0
-
-    @property
-    def learns(self) -> bool:
-        """Whether the entrant trains in its matches."""
-        return self.spec.learn
 
 
 @dataclass(frozen=True, order=True)
@@ -141,7 +136,13 @@ class Tournament:
         platforms: the market's platforms, in its order (derived from ``market``).
         threads: torch threads of a match (>= 1). Fixed per tournament, not per worker:
             learners' floating-point results depend on it.
+        entrants_from: the ladder's folder (absolute), or None; its entrants are those of
+            ``entrants`` with a ``folder``.
         source: the file it was read from (not part of equality).
+        background_entrants: background name -> the entrant it was named after, for
+            backgrounds given by an entrant's name (not part of equality).
+        ignored_folders: subfolders of ``entrants_from`` without an ``agent.yaml`` (not part
+            of equality).
     """
 
     name: str
@@ -154,7 +155,10 @@ class Tournament:
     eval_episodes: int = EVAL_EPISODES_DEFAULT
     reference: str = ""
     threads: int = THREADS_DEFAULT
+    entrants_from: Path | None = None
     source: Path | None = field(default=None, compare=False, repr=False)
+    background_entrants: dict[str, str] = field(default_factory=dict, compare=False, repr=False)
+    ignored_folders: tuple[Path, ...] = field(default=(), compare=False, repr=False)
 
     def matches(self) -> list[Match]:
         """Every match, in the file's order: entrants, then seats, backgrounds, seeds."""
@@ -198,19 +202,30 @@ class Tournament:
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved tournament as plain YAML-ready data (parameters with their defaults,
-        paths absolute); ``from_dict`` of it gives it back."""
+        paths absolute); ``from_dict`` of it gives it back (a ladder's folders read again).
+
+        A ladder's entrants are not under ``entrants`` but under ``ladder`` (after
+        ``entrants_from``), each with its ``folder`` and ``hash``: the record that a rerun
+        compares its folders with (``ladder.ladder_changes``); reading the file ignores it.
+        """
         market = self.market.to_dict()
-        entrants = {}
+        entrants: dict[str, Any] = {}
+        ladder: dict[str, Any] = {}
         for name, entrant in self.entrants.items():
-            entry = _spec_dict(entrant.spec)
+            entry = spec_dict(entrant.spec)
             entry["train_episodes"] = entrant.train_episodes
-            entrants[name] = entry
+            if entrant.folder is None:
+                entrants[name] = entry
+            else:
+                ladder[name] = {"folder": str(entrant.folder), "hash": entrant.source_hash, **entry}
+        found = {"entrants_from": str(self.entrants_from), "ladder": ladder}
         return {
             "name": self.name,
             "market": market,
             "entrants": entrants,
+            **(found if self.entrants_from is not None else {}),
             "seats": list(self.seats),
-            "backgrounds": {n: _spec_dict(s) for n, s in self.backgrounds.items()},
+            "backgrounds": {n: spec_dict(s) for n, s in self.backgrounds.items()},
             "seeds": list(self.seeds),
             "eval_episodes": self.eval_episodes,
             "reference": self.reference,
@@ -306,53 +321,6 @@ Seats = rule_type(
 Backgrounds = rule_type(Rule("mapping or list", "", _backgrounds), Any)
 
 
-class EntrantConfig(PlatformConfig):
-    """An entrant: an agent spec, as a scenario platform, plus its training days."""
-
-    train_episodes: Integer(0) = Field(
-        0,
-        description="training days in each of its matches (>= 1 if it learns, else 0); "
-        "`learn` defaults to `true` for a learner kind given training days",
-    )
-
-    @classmethod
-    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
-        data = super()._prepare(data)
-        if "learn" not in data:  # train_episodes says a learner learns, unless told otherwise
-            train = data.get("train_episodes", 0)
-            learner = (
-                agents.agent_class(data["agent"]).learns
-                if isinstance(data["agent"], str) and data["agent"] in agents.kinds()
-                else False
-            )
-            data = {**data, "learn": isinstance(train, int) and train > 0 and learner}
-        return data
-
-    @classmethod
-    def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
-        cfg = super()._resolve(cfg, info, given)
-        train = cfg.train_episodes
-        if cfg.learn and train == 0:
-            raise ConfigError(
-                "train_episodes",
-                "learn: true needs train_episodes >= 1 (days of training in each match)",
-            )
-        if train > 0 and not cfg.learn:
-            told = isinstance(given, dict) and "learn" in given
-            raise ConfigError(
-                "train_episodes",
-                f"{train} training days, but the entrant does not learn "
-                f"({'learn: false' if told else repr(cfg.agent) + ' is a rule'})",
-            )
-        return cfg
-
-    def spec(self) -> PlatformConfig:
-        """The agent spec alone (what the scenario of a match gives its platform)."""
-        return PlatformConfig.model_construct(
-            agent=self.agent, params=self.params, learn=self.learn, checkpoint=self.checkpoint
-        )
-
-
 class TournamentFile(Config):
     """A tournament file's keys (the schema above); ``Tournament`` is what it resolves to."""
 
@@ -365,8 +333,18 @@ class TournamentFile(Config):
         default_factory=MarketConfig, description="the scenario's market section"
     )
     entrants: dict[Name(), EntrantConfig] = Field(
+        default_factory=dict,
         description="name -> agent spec, as a scenario platform, plus `train_episodes`. "
-        f"Entrants' and backgrounds' names are written as `name` is, without `{KEY_SEPARATOR}`"
+        f"Entrants' and backgrounds' names are written as `name` is, without `{KEY_SEPARATOR}`; "
+        "at least one entrant here or in `entrants_from`",
+        json_schema_extra={"shown": "none"},
+    )
+    entrants_from: Text(optional=True) = Field(
+        None,
+        description=f"a folder (relative to the file's): each subfolder holding an `{AGENT_FILE}` "
+        "(an entrant spec, its paths relative to its folder) is an entrant named after the "
+        "folder, after `entrants`, sorted by name (a ladder)",
+        json_schema_extra={"shown": "none"},
     )
     seats: Seats = Field(description="the platforms the focal entrant takes in turn")
     backgrounds: Backgrounds = Field(
@@ -386,6 +364,18 @@ class TournamentFile(Config):
         THREADS_DEFAULT, description="torch threads of each match (results depend on it)"
     )
 
+    # Written by the harness into a folder's tournament.yaml (``Tournament.to_dict``,
+    # ``play.prepare_out_dir``); a ladder's folders are read again instead.
+    EXTRA_KEYS = ("ladder", "removed")
+    _ladder: dict[str, LadderEntrant] = PrivateAttr(default_factory=dict)
+    _ignored: tuple[Path, ...] = PrivateAttr(default=())
+    _named: dict[str, str] = PrivateAttr(default_factory=dict)  # background -> entrant
+    _root: Path | None = PrivateAttr(default=None)  # entrants_from, resolved
+
+    @classmethod
+    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in data.items() if k not in cls.EXTRA_KEYS}
+
     @classmethod
     def _resolve(cls, parsed: Any, info: ValidationInfo, given: Any) -> Any:
         env = build_env(parsed.market)
@@ -393,11 +383,18 @@ class TournamentFile(Config):
         for k, seat in enumerate(parsed.seats):
             if seat not in possible:
                 raise ConfigError(f"seats[{k}]", unknown_message(seat, possible, "platform"))
-        if not parsed.entrants:
-            raise ConfigError("entrants", "must name at least one entrant")
         for name, entrant in parsed.entrants.items():
-            _check_name(name, f"entrants.{name}")
+            check_entrant_name(name, f"entrants.{name}")
             check_agent(entrant, f"entrants.{name}", possible[0], env, seed=0)
+        if parsed.entrants_from is not None:
+            root, ladder, ignored = read_ladder(
+                parsed.entrants_from, base_dir(info), parsed.entrants, env
+            )
+            parsed._root, parsed._ladder, parsed._ignored = root, ladder, tuple(ignored)
+            settle(parsed, entrants={**parsed.entrants, **{n: e.config for n, e in ladder.items()}})
+        if not parsed.entrants:
+            where = "entrants_from" if parsed.entrants_from is not None else "entrants"
+            raise ConfigError(where, "must name at least one entrant")
         backgrounds = parsed.backgrounds
         if isinstance(backgrounds, list):
             for k, item in enumerate(backgrounds):
@@ -409,7 +406,7 @@ class TournamentFile(Config):
         resolved: dict[str, PlatformConfig] = {}
         for name, raw in backgrounds.items():
             path = f"backgrounds.{name}"
-            _check_name(name, path)
+            check_entrant_name(name, path)
             if isinstance(raw, str):  # the name of an entrant: play its policy, without learning
                 if raw not in parsed.entrants:
                     raise ConfigError(path, unknown_message(raw, list(parsed.entrants), "entrant"))
@@ -421,6 +418,7 @@ class TournamentFile(Config):
                         "(give a spec with a checkpoint instead)",
                     )
                 resolved[name] = entrant.spec()
+                parsed._named[name] = raw
                 continue
             if isinstance(raw, dict) and raw.get("learn") is True:
                 raise ConfigError(
@@ -438,8 +436,15 @@ class TournamentFile(Config):
 
 
 def _tournament(parsed: TournamentFile, default_name: str | None, source: Any) -> Tournament:
+    ladder = parsed._ladder
     entrants = {
-        name: Entrant(name=name, spec=e.spec(), train_episodes=e.train_episodes)
+        name: Entrant(
+            name=name,
+            spec=e.spec(),
+            train_episodes=e.train_episodes,
+            folder=ladder[name].folder if name in ladder else None,
+            source_hash=ladder[name].source_hash if name in ladder else "",
+        )
         for name, e in parsed.entrants.items()
     }
     platforms = tuple(build_env(parsed.market).possible_agents)
@@ -454,20 +459,11 @@ def _tournament(parsed: TournamentFile, default_name: str | None, source: Any) -
         eval_episodes=parsed.eval_episodes,
         reference=parsed.reference or _default_reference(entrants),
         threads=parsed.threads,
+        entrants_from=parsed._root,
         source=None if source is None else Path(source),
+        background_entrants=dict(parsed._named),
+        ignored_folders=parsed._ignored,
     )
-
-
-def _check_name(name: str, path: str) -> None:
-    """An entrant's or a background's name: ``schema.check_name``, and no ``KEY_SEPARATOR``."""
-    try:
-        check_name(name)
-    except ConfigError as err:
-        raise ConfigError(path, err.problem) from None
-    if KEY_SEPARATOR in name:
-        raise ConfigError(
-            path, f"must not hold {KEY_SEPARATOR!r} (it joins a match key's parts), got {name!r}"
-        )
 
 
 def _default_reference(entrants: dict[str, Entrant]) -> str:
@@ -477,10 +473,3 @@ def _default_reference(entrants: dict[str, Entrant]) -> str:
         if entrant.spec.agent == REFERENCE_KIND:
             return name
     return next(iter(entrants))
-
-
-def _spec_dict(cfg: PlatformConfig) -> dict[str, Any]:
-    entry: dict[str, Any] = {"agent": cfg.agent, "params": dict(cfg.params), "learn": cfg.learn}
-    if cfg.checkpoint is not None:
-        entry["checkpoint"] = cfg.checkpoint
-    return entry

@@ -60,6 +60,7 @@ RESULT_COLUMNS = (
     "episode",
     "env_seed",
     "agent",
+    "entrant_hash",
     "background_agent",
     "train_episodes",
     *(f"focal_{c}" for c in FOCAL_COLUMNS),
@@ -151,6 +152,7 @@ def play_match(tournament: Tournament, match: Match) -> MatchRecord:
             "episode": day["day"],
             "env_seed": day["env_seed"],
             "agent": entrant.spec.agent,
+            "entrant_hash": entrant.source_hash,  # a ladder folder's; empty for the file's
             "background_agent": tournament.backgrounds[match.background].agent,
             "train_episodes": entrant.train_episodes,
             **_market_row(day),

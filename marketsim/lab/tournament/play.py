@@ -4,7 +4,13 @@ The folder (``docs/tournaments.md``):
 
 - ``tournament.yaml``: the resolved tournament, written first. A later run into the same
   folder must resolve to the same tournament (else ``TournamentError`` naming the first key
-  that differs); it then plays only the matches not yet recorded.
+  that differs); it then plays only the matches not yet recorded. A ladder
+  (``entrants_from``) may grow: its entrants are compared one by one with the file's
+  ``ladder`` record (``ladder.ladder_changes``). A new folder's matches are played; a removed
+  one is a warning, its records kept but out of ``results.csv`` (listed under ``removed``);
+  a changed one (another folder hash) is a ``TournamentError`` unless ``replay_changed``
+  drops its records (those where it plays and those against it as a background) to play
+  them again. The file is then rewritten with the current entrants.
 - ``matches/<entrant>__<seat>__<background>__<seed>.json``: one record per finished match,
   written atomically (temporary file, fsync, rename) the moment it comes back from a worker,
   so an interruption loses at most the matches in flight.
@@ -44,6 +50,7 @@ from marketsim.lab.tournament.config import (
     TournamentError,
     load_tournament,
 )
+from marketsim.lab.tournament.ladder import LadderChanges, ladder_changes, short
 from marketsim.lab.tournament.matches import (
     MATCHES_DIR,
     RESULT_COLUMNS,
@@ -52,11 +59,13 @@ from marketsim.lab.tournament.matches import (
     MatchRecord,
     play_match,
     read_records,
+    record_path,
     sorted_rows,
     write_record,
 )
 
 FAILURES_DIR = "failures"
+LADDER_KEYS = frozenset({"ladder", "removed"})  # of tournament.yaml: compared entrant by entrant
 DEFAULT_OUT = Path("runs") / "tournaments"
 # Imported once by the local fork server, so each worker forked from it starts in ~0.1 s
 # instead of importing torch and the model itself (several seconds each, per pool).
@@ -82,6 +91,7 @@ class TournamentOutcome:
         failed: matches that raised (their tracebacks are in ``failures/``).
         results: ``results.csv``.
         report: ``report.md``, or None if not written.
+        ladder: how a ladder's entrants differ from the folder's record (empty otherwise).
     """
 
     out_dir: Path
@@ -91,6 +101,7 @@ class TournamentOutcome:
     failed: list[Match] = field(default_factory=list)
     results: Path | None = None
     report: Path | None = None
+    ladder: LadderChanges = field(default_factory=LadderChanges)
 
 
 def default_out_dir(tournament: Tournament) -> Path:
@@ -108,6 +119,7 @@ def run_tournament(
     progress: bool = True,
     report: bool = True,
     on_record: Callable[[MatchRecord], None] | None = None,
+    replay_changed: bool = False,
 ) -> TournamentOutcome:
     """Play every match of a tournament not yet recorded in ``out_dir``, then write
     ``results.csv`` and the report from all recorded matches.
@@ -122,10 +134,13 @@ def run_tournament(
         report: write ``report.md`` / ``report.html`` at the end.
         on_record: called after each match is recorded (a test's hook; an exception it
             raises stops the tournament with the record kept).
+        replay_changed: a ladder entrant whose folder changed since its matches were
+            recorded has them dropped and played again (else that is a ``TournamentError``).
 
     Raises:
         TournamentError: invalid tournament or backend, ``out_dir`` holds a different
-            tournament, or another process is playing into ``out_dir``.
+            tournament (or a changed ladder entrant, without ``replay_changed``), or another
+            process is playing into ``out_dir``.
         KeyboardInterrupt: Ctrl-C; the finished matches are recorded and ``results.csv``
             holds them.
     """
@@ -143,7 +158,13 @@ def run_tournament(
             held.enter_context(folder_lock(out))  # one process per tournament folder
         except FolderInUse as err:
             raise TournamentError("", str(err)) from None
-        return _run_locked(tournament, out, backend, workers, address, progress, report, on_record)
+        changes = prepare_out_dir(out, tournament, replay_changed=replay_changed)
+        _ladder_notes(out, tournament, changes)
+        outcome = _run_locked(
+            tournament, out, backend, workers, address, progress, report, on_record
+        )
+        outcome.ladder = changes
+        return outcome
 
 
 def _run_locked(
@@ -156,8 +177,6 @@ def _run_locked(
     report: bool,
     on_record: Callable[[MatchRecord], None] | None,
 ) -> TournamentOutcome:
-    prepare_out_dir(out, tournament)
-
     records = read_records(out, tournament)
     before = len(records)
     pending = [m for m in tournament.matches() if m not in records]
@@ -215,12 +234,19 @@ def _run_locked(
     return outcome
 
 
-def prepare_out_dir(out: Path, tournament: Tournament) -> None:
-    """Create ``out`` with ``tournament.yaml``, or check that it holds this tournament.
+def prepare_out_dir(
+    out: Path, tournament: Tournament, *, replay_changed: bool = False
+) -> LadderChanges:
+    """Create ``out`` with ``tournament.yaml``, or check that it holds this tournament (a
+    ladder's entrants may differ: see the module's docstring).
+
+    Returns:
+        How the ladder's entrants differ from the folder's record (empty for a new folder).
 
     Raises:
         TournamentError: ``out`` is a file, holds another tournament (the message names the
-            first key that differs), or holds match records without a tournament file.
+            first key that differs), holds match records without a tournament file, or a
+            ladder entrant changed and ``replay_changed`` is false.
     """
     if out.exists() and not out.is_dir():
         raise TournamentError("", f"{out} exists and is not a folder")
@@ -233,7 +259,7 @@ def prepare_out_dir(out: Path, tournament: Tournament) -> None:
             raise TournamentError("", f"cannot read {recorded_file}: {err}") from None
         if not isinstance(recorded, dict):
             raise TournamentError("", f"{recorded_file} is not a tournament file")
-        found = differences(recorded, mine)
+        found = differences(recorded, mine, LADDER_KEYS)
         if found:
             where, theirs, given = found[0]
             others = [path for path, _, _ in found[1:]]
@@ -244,17 +270,80 @@ def prepare_out_dir(out: Path, tournament: Tournament) -> None:
                 f"{theirs!r} in {recorded_file}{more if others else ''}; use another --out "
                 "folder, or the recorded file to resume",
             )
-        return
+        changes = ladder_changes(recorded, mine.get("ladder", {}))
+        if changes.changed and not replay_changed:
+            raise TournamentError("", _changed_message(out, tournament, changes))
+        for match in _replayed(tournament, changes):
+            record_path(out, match).unlink(missing_ok=True)
+        if changes:
+            _write_tournament_file(recorded_file, tournament, changes.removed)
+        return changes
     if (out / MATCHES_DIR).is_dir() or (out / RESULTS_FILE).exists():
         raise TournamentError(
             "", f"{out} holds tournament results but no {TOURNAMENT_FILE}; use another --out folder"
         )
     out.mkdir(parents=True, exist_ok=True)
+    _write_tournament_file(recorded_file, tournament, {})
+    return LadderChanges()
+
+
+def _write_tournament_file(path: Path, tournament: Tournament, removed: dict) -> None:
+    """``tournament.yaml``: the resolved tournament, and the ladder entrants removed since
+    their matches were recorded (``removed``: name -> their last ``ladder`` entry)."""
     header = (
         f"# Resolved tournament of this folder ({datetime.now():%Y-%m-%d %H:%M:%S}).\n"
         "# `marketsim tournament FILE --out THIS_DIR` with the same FILE resumes it.\n"
     )
-    write_text_atomic(recorded_file, header + tournament.to_yaml())
+    data = tournament.to_dict()
+    if removed:
+        data["removed"] = removed
+    text = yaml.safe_dump(data, sort_keys=False, default_flow_style=False)
+    write_text_atomic(path, header + text)
+
+
+def _replayed(tournament: Tournament, changes: LadderChanges) -> list[Match]:
+    """The matches a changed ladder entrant played: as the entrant, or as a background named
+    after it."""
+    named = tournament.background_entrants
+    return [
+        m
+        for m in tournament.matches()
+        if m.entrant in changes.changed or named.get(m.background) in changes.changed
+    ]
+
+
+def _changed_message(out: Path, tournament: Tournament, changes: LadderChanges) -> str:
+    hashes = "; ".join(
+        f"{name!r} hash {short(old) or '(none)'} recorded, {short(new)} now"
+        for name, (old, new) in changes.changed.items()
+    )
+    recorded = sum(record_path(out, m).is_file() for m in _replayed(tournament, changes))
+    return (
+        f"{out}: ladder entrant(s) changed since their matches were recorded: {hashes}; enter "
+        "a changed folder under a new name to keep both, or rerun with --replay-changed to "
+        f"drop its recorded matches ({recorded} in all) and play them again"
+    )
+
+
+def _ladder_notes(out: Path, tournament: Tournament, changes: LadderChanges) -> None:
+    """One line on stderr per ignored folder set, removed entrant and replayed entrant."""
+    lines = []
+    if tournament.ignored_folders:
+        names = ", ".join(p.name for p in tournament.ignored_folders)
+        lines.append(f"warning: entrants_from: ignored folder(s) without an agent.yaml: {names}")
+    for name, entry in changes.removed.items():
+        lines.append(
+            f"warning: ladder entrant {name!r} was removed ({entry.get('folder')} is gone or "
+            f"has no agent.yaml): its records stay in {out / MATCHES_DIR} but are left out of "
+            "results.csv and the ranking"
+        )
+    for name, (old, new) in changes.changed.items():
+        lines.append(
+            f"note: ladder entrant {name!r} changed (hash {short(old)} -> {short(new)}): its "
+            "recorded matches were dropped and are played again"
+        )
+    for line in lines:
+        print(f"marketsim: {line}", file=sys.stderr)
 
 
 def write_results(out: Path, tournament: Tournament, records: dict[Match, MatchRecord]) -> Path:

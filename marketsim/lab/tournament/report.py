@@ -13,7 +13,9 @@ content, figures embedded as base64 PNG) with the figures beside them:
 4. seats (``seats.png``): the same per seat the entrant took;
 5. market welfare per lineup (``welfare.png``): service rate, total revenue, driver-earnings
    Gini, for each entrant x background;
-6. learning curves (``learning.png``) of the entrants that trained.
+6. learning curves (``learning.png``) of the entrants that trained;
+7. for a ladder (``entrants_from``), each entrant's folder and hash, and the entrants removed
+   since their matches were recorded (kept in ``matches/``, out of the ranking).
 
 Statistics. Entrant and reference play the same evaluation days (common random numbers), so
 the difference of their focal revenue on one (seat, background, seed, day) removes the day's
@@ -39,6 +41,7 @@ from marketsim.files import write_text_atomic
 from marketsim.lab.reports import formatting as fmt
 from marketsim.lab.reports.document import Document
 from marketsim.lab.tournament.figures import heatmaps, learning_figure, ranking_figure, seat_figure
+from marketsim.lab.tournament.ladder import short
 from marketsim.lab.tournament.matches import (
     MATCHES_DIR,
     RESULTS_FILE,
@@ -81,6 +84,8 @@ def write_report(out_dir: str | Path) -> Path:
     if not config_path.is_file() or not (out / RESULTS_FILE).is_file():
         raise FileNotFoundError(f"{out} is not a tournament folder (no {TOURNAMENT_FILE})")
     config = yaml.safe_load(config_path.read_text(encoding="utf-8"))
+    # A ladder's entrants are recorded apart (``Tournament.to_dict``); the report ranks all.
+    config = {**config, "entrants": {**config["entrants"], **(config.get("ladder") or {})}}
     results = read_results(out)
     training = _read_training(out)
     doc = Document(out)
@@ -219,8 +224,41 @@ def write_report(out_dir: str | Path) -> Path:
             "the mean discount ratio it played (exploration noise included).",
         )
 
+    if "entrants_from" in config:
+        _ladder_section(doc, config, entrants)
     _setup_section(doc, config, played, total, out)
     return _write(out, doc, title)
+
+
+def _ladder_section(doc: Document, config: dict[str, Any], ranked: list[str]) -> None:
+    """Where each entrant came from: a ladder folder (and its hash) or the file."""
+    doc.h("Entrants")
+    ladder = config.get("ladder") or {}
+    rows = []
+    for name in [*ranked, *(n for n in config["entrants"] if n not in ranked)]:
+        entry = ladder.get(name)
+        source = "the tournament file" if entry is None else f"`{Path(entry['folder']).name}/`"
+        digest = "" if entry is None else f"`{short(entry['hash'])}`"
+        rows.append([f"`{name}`", f"`{config['entrants'][name]['agent']}`", source, digest])
+    doc.table(["entrant", "agent", "from", "folder hash"], rows, "llll")
+    doc.p(
+        f"Ladder: every subfolder of `{config['entrants_from']}` holding an `agent.yaml`. The",
+        "folder hash (SHA-256 of its files' paths and contents, `__pycache__` and dot-folders",
+        "skipped; its first 12 hex digits here, all of it in `results.csv`'s `entrant_hash`)",
+        "is taken when the tournament is loaded; a rerun after a folder changed stops unless",
+        "given `--replay-changed`.",
+    )
+    removed = config.get("removed") or {}
+    if removed:
+        doc.p(
+            "Removed since their matches were recorded (their records stay in `matches/`, out",
+            "of `results.csv` and the ranking): "
+            + ", ".join(
+                f"`{n}` (`{Path(e.get('folder', n)).name}/`, hash `{short(e.get('hash', ''))}`)"
+                for n, e in removed.items()
+            )
+            + ".",
+        )
 
 
 def _headline(
