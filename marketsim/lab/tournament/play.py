@@ -259,7 +259,13 @@ def prepare_out_dir(
             raise TournamentError("", f"cannot read {recorded_file}: {err}") from None
         if not isinstance(recorded, dict):
             raise TournamentError("", f"{recorded_file} is not a tournament file")
-        found = differences(recorded, mine, LADDER_KEYS)
+        changes = ladder_changes(recorded, mine.get("ladder", {}))
+        # A background named after a changed ladder entrant changed with it: replayed below.
+        named = tournament.background_entrants
+        ignored = LADDER_KEYS | {
+            f"backgrounds.{b}" for b, e in named.items() if e in changes.changed
+        }
+        found = differences(recorded, mine, ignored)
         if found:
             where, theirs, given = found[0]
             others = [path for path, _, _ in found[1:]]
@@ -270,7 +276,6 @@ def prepare_out_dir(
                 f"{theirs!r} in {recorded_file}{more if others else ''}; use another --out "
                 "folder, or the recorded file to resume",
             )
-        changes = ladder_changes(recorded, mine.get("ladder", {}))
         if changes.changed and not replay_changed:
             raise TournamentError("", _changed_message(out, tournament, changes))
         for match in _replayed(tournament, changes):
