@@ -113,6 +113,9 @@ def test_folders_with_an_agent_yaml_are_entrants_after_the_files(tmp_path: Path)
     assert list(data["entrants"]) == ["always"]
     assert data["ladder"]["half"]["hash"] == half.source_hash
     assert Tournament.from_dict(data) == cup
+    del data["entrants_from"]  # the record alone is not a key of a tournament file
+    with pytest.raises(TournamentError, match="^ladder: unknown key 'ladder'"):
+        Tournament.from_dict(data)
 
 
 def test_an_agent_yaml_resolves_its_paths_against_its_own_folder(tmp_path: Path) -> None:

@@ -8,7 +8,9 @@ pool or as Ray tasks, are recorded as they finish (resumable), and end in ``resu
 (one row per evaluation day) and a report with the ranking, cross-play, seats, welfare and
 learning curves. See ``docs/tournaments.md``.
 
-- ``load_tournament(path)`` / ``Tournament.from_dict``: validation (``config``);
+- ``load_tournament(path)`` / ``Tournament.from_dict``: validation (``config``), the entrant
+  spec and a ladder's entrants (``entrants``: ``entrants_from: DIR``, a folder of
+  submissions), their folders' hashes and what changed since a folder was played (``ladder``);
 - ``play_match(tournament, match)``: one match (``matches``);
 - ``run_tournament(tournament, out_dir, backend=..., workers=...)``: all of them (``play``);
 - the standings and the report's tables (``standings``), its figures (``figures``) and the

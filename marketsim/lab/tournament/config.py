@@ -374,6 +374,9 @@ class TournamentFile(Config):
 
     @classmethod
     def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        for key in cls.EXTRA_KEYS:  # a ladder's record; without a ladder, a misplaced key
+            if key in data and "entrants_from" not in data:
+                raise ConfigError(key, unknown_message(key, tuple(cls.model_fields), "key"))
         return {k: v for k, v in data.items() if k not in cls.EXTRA_KEYS}
 
     @classmethod
