@@ -256,21 +256,61 @@ def register(kind: str) -> Callable[[type[Agent]], type[Agent]]:
     return deco
 
 
-def kinds() -> tuple[str, ...]:
-    """The available agent kinds."""
-    return tuple(sorted(set(_REGISTRY) | set(_LAZY)))
+# Kinds beyond the registry: classes named ``module:Class`` or ``file.py:Class`` and the entry
+# points of installed packages (``agents.user``, which builds on this module and so installs
+# them here with ``use_external`` when the package loads).
+def _no_class(kind: str) -> type[Agent] | None:
+    return None
+
+
+_find_external: Callable[[str], type[Agent] | None] = _no_class
+_external_kinds: Callable[[], tuple[str, ...]] = tuple
+
+
+def use_external(
+    find: Callable[[str], type[Agent] | None], names: Callable[[], tuple[str, ...]]
+) -> None:
+    """Where ``agent_class`` looks for a kind it has not registered (``find``: its class, or
+    None if it is not one of them) and what ``kinds`` adds (``names``): ``agents.user``."""
+    global _find_external, _external_kinds
+    _find_external, _external_kinds = find, names
+
+
+def is_registered(cls: type) -> bool:
+    """Whether ``cls`` is registered (``register``) under its ``kind``."""
+    return _REGISTRY.get(getattr(cls, "kind", "")) is cls
+
+
+def kinds(*, plugins: bool = True) -> tuple[str, ...]:
+    """The available agent kinds: the registered ones and, with ``plugins``, those of
+    installed packages (entry-point group ``marketsim.agents``, ``agents.user``). A class
+    named by module or file (``module:Class``, ``file.py:Class``) is accepted too."""
+    names = set(_REGISTRY) | set(_LAZY)
+    if plugins:
+        names |= set(_external_kinds())
+    return tuple(sorted(names))
 
 
 def agent_class(kind: str) -> type[Agent]:
-    """The class behind ``kind``; ValueError naming the known kinds if unknown."""
+    """The class behind ``kind``: a registered kind, an installed package's kind, or a class
+    named ``module:Class`` or ``path/file.py:Class`` (``agents.user``; a relative path is
+    relative to the working directory).
+
+    Raises:
+        ValueError: one line: an unknown kind (naming the known ones), or why the class
+            cannot be had (a missing file, an import error, no such class, no ``act``).
+    """
     if kind not in _REGISTRY and kind in _LAZY:
         importlib.import_module(_LAZY[kind])
-    try:
+    if isinstance(kind, str) and kind in _REGISTRY:
         return _REGISTRY[kind]  # type: ignore[return-value]
-    except (KeyError, TypeError):
+    found = _find_external(kind) if isinstance(kind, str) else None
+    if found is None:
         raise ValueError(
-            f"unknown agent kind {kind!r}; known kinds: {', '.join(kinds())}"
-        ) from None
+            f"unknown agent kind {kind!r}; known kinds: {', '.join(kinds())}; or a class: "
+            "package.module:ClassName or path/to/file.py:ClassName"  # agents.user.CLASS_PATHS
+        )
+    return found
 
 
 def presets(kind: str) -> dict[str, dict[str, Any]]:

@@ -9,6 +9,10 @@ run with learners ends with a greedy evaluation; then it prints where the report
 its newest checkpoint (``docs/training.md``): the scenario is ``DIR/config.yaml`` (a SCENARIO
 given must match it), ``--episodes N`` sets the total and so may extend the run.
 
+``marketsim agents [KIND ...] [--json]`` lists the agent kinds available (built-in, and those
+of installed packages), with their source, doc and parameters; named kinds or classes only,
+checking that they load.
+
 ``marketsim evaluate RUN_DIR [--episodes N] [--seed S]`` evaluates the newest checkpoint of a
 run greedily against always_accept, fixed_ratio 0.3 and threshold in the same seat, writes
 ``RUN_DIR/evaluation.csv`` and rewrites the report.
@@ -25,10 +29,12 @@ must name a new or empty folder, or one without a run's files.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import agents
 from marketsim.calibration import cli as calibration_cli
 from marketsim.calibration import synthlogs
 from marketsim.calibration.logs import CalibrationError
@@ -65,8 +71,8 @@ def _seeds(text: str) -> list[int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (verbs as subcommands: ``run``, ``evaluate``, ``calibrate``,
-    ``synth-logs``, ``tournament``)."""
+    """The argument parser (verbs as subcommands: ``run``, ``evaluate``, ``agents``,
+    ``calibrate``, ``synth-logs``, ``tournament``, ``experiment``)."""
     parser = OneLineParser(
         prog="marketsim",
         description="Ride-hailing platforms competing through one integrator: run scenarios.",
@@ -168,6 +174,21 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_trust_flag(evaluate)
 
+    listing = verbs.add_parser(
+        "agents",
+        help="list the agent kinds available here, with their source, doc and parameters",
+        description="List every agent kind: the built-in ones and those of installed "
+        "packages (entry-point group marketsim.agents), each with where it comes from, the "
+        "first line of its doc and its parameters with their defaults. Name kinds (or "
+        "classes: package.module:ClassName, path/to/file.py:ClassName) to describe only "
+        "those, which also checks that they load.",
+    )
+    listing.add_argument(
+        "kinds", nargs="*", metavar="KIND", help="kinds or classes to describe (default: all)"
+    )
+    listing.add_argument("--json", action="store_true", help="one JSON list instead of text")
+    listing.set_defaults(handler=_agents)
+
     # Verbs that bring their own parser and handler (set as ``args.handler``).
     calibration_cli.add_cli(verbs)
     synthlogs.add_cli(verbs)
@@ -198,6 +219,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("marketsim: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     fail(f"unknown command {args.command!r}")
+
+
+def _agents(args: argparse.Namespace) -> int:
+    """``marketsim agents``: the catalogue (``agents.user.catalogue``); exit 2 if a kind
+    named on the command line cannot be loaded."""
+    found = [agents.user.describe(k) for k in args.kinds] if args.kinds else agents.user.catalogue()
+    if args.json:
+        print(json.dumps([info.to_dict() for info in found], indent=1, default=repr))
+    else:
+        for info in found:
+            print(f"{info.kind}  [{info.source}]")
+            if info.error is not None:
+                print(f"    cannot load: {info.error}")
+                continue
+            if info.doc:
+                print(f"    {info.doc}")
+            shown = ", ".join(f"{name}={value!r}" for name, value in info.params.items())
+            print(f"    params: {shown or 'none'}")
+    broken = [info for info in found if info.error is not None]
+    if args.kinds and broken:
+        fail(f"{broken[0].kind}: {broken[0].error}")
+    return EXIT_OK
 
 
 def _run(args: argparse.Namespace) -> int:

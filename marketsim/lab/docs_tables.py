@@ -34,10 +34,11 @@ BLOCK = re.compile(
 
 
 def params_table(kinds: tuple[str, ...] | None = None) -> str:
-    """Every agent kind's parameters: kind, parameter, type, default, range and meaning. A
-    kind that extends another lists only the parameters it adds."""
+    """Every built-in agent kind's parameters (not those of packages installed here): kind,
+    parameter, type, default, range and meaning. A kind that extends another lists only the
+    parameters it adds."""
     rows = ["| kind | parameter | type | default | range / meaning |", "|---|---|---|---|---|"]
-    for kind in kinds or agents.kinds():
+    for kind in kinds or agents.kinds(plugins=False):
         model = agents.param_model(kind)
         inherited = _inherited(model)
         own = [n for n in model.model_fields if n not in inherited]
@@ -79,7 +80,7 @@ def _inherited(model: type[Config]) -> set[str]:
 
 
 def _kind_of(model: type[Config]) -> str:
-    return next(k for k in agents.kinds() if agents.param_model(k) is model)
+    return next(k for k in agents.kinds(plugins=False) if agents.param_model(k) is model)
 
 
 TABLES: dict[str, Callable[[], str]] = {

@@ -156,7 +156,8 @@ class PlatformConfig(Config):
     (``agents.param_model(agent)``) and holds every parameter, defaults filled in.
 
     Attributes:
-        agent: agent kind (``agents.kinds()``).
+        agent: agent kind (``agents.kinds()``), or a class path (``module:Class``, or
+            ``file.py:Class`` with the file's path absolute).
         params: the agent's parameters, resolved. Treat as read-only.
         learn: whether the agent explores and learns during the run (learner kinds only).
         checkpoint: absolute path of a saved agent (``Agent.save``) to start from, or None.
@@ -164,7 +165,9 @@ class PlatformConfig(Config):
 
     agent: Text() = Field(
         description="an agent kind: `always_accept`, `fixed_ratio`, `threshold`, `ddpg`, "
-        "`pi_ddpg` (`agents.kinds()`)"
+        "`pi_ddpg`, or an installed package's (`marketsim agents` lists them); or a class of "
+        "your own, `package.module:ClassName` or `path/to/file.py:ClassName` (**relative to "
+        "the YAML file's folder**; `docs/agents.md`)"
     )
     params: Mapping() = Field(
         default_factory=dict,
@@ -176,7 +179,8 @@ class PlatformConfig(Config):
     )
     learn: Flag() = Field(
         False,
-        description="`true` only for learner kinds (`ddpg`, `pi_ddpg`): the agent explores "
+        description="`true` only for learner kinds (`ddpg`, `pi_ddpg`, a class of your own "
+        "that learns): the agent explores "
         "(`act(obs, explore=True)`) and learns (`observe(...)`) during the run. Otherwise it "
         "only acts",
     )
@@ -192,23 +196,30 @@ class PlatformConfig(Config):
     def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
         if "agent" not in data:
             raise ConfigError("agent", f"missing; known kinds: {', '.join(agents.kinds())}")
-        kind = data["agent"]
-        if isinstance(kind, str) and kind.strip() and kind not in agents.kinds():
-            raise ConfigError("agent", unknown_message(kind, agents.kinds(), "agent kind"))
+        kind = data["agent"]  # a class path is resolved once the file's folder is known
+        if isinstance(kind, str) and kind.strip() and ":" not in kind:
+            if kind not in agents.kinds():
+                message = unknown_message(kind, agents.kinds(), "agent kind")
+                raise ConfigError("agent", f"{message}; or a class: {agents.user.CLASS_PATHS}")
         return data
 
     @classmethod
     def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
-        """The validated entry with its params resolved by the kind's model and its
-        checkpoint made absolute (``given``: the raw entry)."""
+        """The validated entry with its kind resolved (a class's file made absolute), its
+        params by the kind's model, its checkpoint made absolute (``given``: the raw entry)."""
+        try:
+            kind = agents.resolve_kind(cfg.agent, base_dir(info))
+            agent_class = agents.agent_class(kind)
+        except ValueError as err:
+            raise ConfigError("agent", str(err)) from None
         params = validate(  # the context gives a kind's own paths their base folder
-            agents.param_model(cfg.agent), cfg.params, context=info.context, prefix="params"
+            agent_class.Params, cfg.params, context=info.context, prefix="params"
         )
-        if cfg.learn and not agents.agent_class(cfg.agent).learns:
-            learners = [k for k in agents.kinds() if agents.agent_class(k).learns]
+        if cfg.learn and not agent_class.learns:
+            learners = [k for k in agents.kinds(plugins=False) if agents.agent_class(k).learns]
             raise ConfigError(
                 "learn",
-                f"{cfg.agent!r} does not learn; learn: true needs a learner kind "
+                f"{kind!r} does not learn; learn: true needs a learner kind "
                 f"({', '.join(learners) or 'none registered'})",
             )
         checkpoint = cfg.checkpoint
@@ -217,7 +228,8 @@ class PlatformConfig(Config):
             if not resolved.exists():
                 raise ConfigError("checkpoint", f"checkpoint not found: {resolved}")
             checkpoint = str(resolved)
-        return settle(cfg, params=params.model_dump(mode="json"), checkpoint=checkpoint)
+        params = params.model_dump(mode="json")
+        return settle(cfg, agent=kind, params=params, checkpoint=checkpoint)
 
 
 class TrainingConfig(Config):

@@ -316,29 +316,18 @@ class EntrantConfig(PlatformConfig):
     )
 
     @classmethod
-    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
-        data = super()._prepare(data)
-        if "learn" not in data:  # train_episodes says a learner learns, unless told otherwise
-            train = data.get("train_episodes", 0)
-            learner = (
-                agents.agent_class(data["agent"]).learns
-                if isinstance(data["agent"], str) and data["agent"] in agents.kinds()
-                else False
-            )
-            data = {**data, "learn": isinstance(train, int) and train > 0 and learner}
-        return data
-
-    @classmethod
     def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
-        cfg = super()._resolve(cfg, info, given)
+        cfg = super()._resolve(cfg, info, given)  # the kind resolved: a class path's too
         train = cfg.train_episodes
+        told = isinstance(given, dict) and "learn" in given
+        if not told and train > 0 and agents.agent_class(cfg.agent).learns:
+            cfg = settle(cfg, learn=True)  # train_episodes says a learner learns, unless told
         if cfg.learn and train == 0:
             raise ConfigError(
                 "train_episodes",
                 "learn: true needs train_episodes >= 1 (days of training in each match)",
             )
         if train > 0 and not cfg.learn:
-            told = isinstance(given, dict) and "learn" in given
             raise ConfigError(
                 "train_episodes",
                 f"{train} training days, but the entrant does not learn "
