@@ -412,7 +412,7 @@ class KindInfo:
         kind: the name it is given by.
         source: where it comes from (``built-in (agents.rules)``, ``entry point of <dist>
             <version> (<module:Class>)``, ``module ...``, ``file ...``).
-        doc: the first line of its class's docstring.
+        doc: the first paragraph of its class's docstring, as one line.
         params: each parameter with its default (``"required"`` where it has none).
         error: why it cannot be loaded (a broken plugin), else None.
     """
@@ -453,8 +453,9 @@ def describe(kind: str) -> KindInfo:
         return KindInfo(kind, source, error=str(err))
     if source == "built-in":
         source = f"built-in ({cls.__module__})"
-    doc = inspect.cleandoc(vars(cls).get("__doc__") or "").splitlines()  # not inherited
-    return KindInfo(kind, source, doc[0] if doc else "", _defaults(cls))
+    text = inspect.cleandoc(vars(cls).get("__doc__") or "")  # its own, not inherited
+    summary = " ".join(text.split("\n\n", 1)[0].split())
+    return KindInfo(kind, source, summary, _defaults(cls))
 
 
 def _defaults(cls: type[Agent]) -> dict[str, Any]:

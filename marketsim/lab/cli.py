@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -179,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="list the agent kinds available here, with their source, doc and parameters",
         description="List every agent kind: the built-in ones and those of installed "
         "packages (entry-point group marketsim.agents), each with where it comes from, the "
-        "first line of its doc and its parameters with their defaults. Name kinds (or "
+        "summary of its doc and its parameters with their defaults. Name kinds (or "
         "classes: package.module:ClassName, path/to/file.py:ClassName) to describe only "
         "those, which also checks that they load.",
     )
@@ -233,10 +234,12 @@ def _agents(args: argparse.Namespace) -> int:
             if info.error is not None:
                 print(f"    cannot load: {info.error}")
                 continue
-            if info.doc:
-                print(f"    {info.doc}")
             shown = ", ".join(f"{name}={value!r}" for name, value in info.params.items())
-            print(f"    params: {shown or 'none'}")
+            for text in (info.doc, f"params: {shown or 'none'}"):
+                if text:
+                    print(
+                        textwrap.fill(text, 100, initial_indent=" " * 4, subsequent_indent=" " * 4)
+                    )
     broken = [info for info in found if info.error is not None]
     if args.kinds and broken:
         fail(f"{broken[0].kind}: {broken[0].error}")
