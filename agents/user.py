@@ -101,7 +101,7 @@ def find(kind: str) -> type[Agent] | None:
             target = _attribute(module, name, where)
         else:
             target = _load_entry_point(kind)
-            where, name = plugin_entry_points()[kind].value.split(":", 1)
+            where, _, name = plugin_entry_points()[kind].value.partition(":")
         _CLASSES[kind] = as_agent_class(target, kind, f"{name!r} of {where!r}")
     return _CLASSES[kind]
 

@@ -326,6 +326,24 @@ def test_an_experiment_variant_may_seat_a_user_class(folder: Path) -> None:
     assert entry.params == {"ratio": 0.2}
 
 
+@pytest.mark.slow
+def test_marketsim_experiment_trains_a_variant_that_seats_a_user_class(folder: Path) -> None:
+    (folder / "base.yaml").write_text(yaml.safe_dump(scenario_data("fixed_ratio")))
+    mine = {"platforms.platform_1": {"agent": "policies.py:Counting", "learn": True}}
+    experiment = {
+        "scenario": "base.yaml",
+        "variants": {"rule": {}, "mine": mine},
+        "budgets": {"quick": {"seeds": [0], "episodes": 1}},
+    }
+    (folder / "exp.yaml").write_text(yaml.safe_dump(experiment))
+    ran = python("-m", "marketsim", "experiment", "exp.yaml", "--out", "out", "--no-progress",
+                 pythonpath=[], cwd=folder)  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    variant = yaml.safe_load((folder / "out" / "scenarios" / "mine.yaml").read_text())
+    assert variant["platforms"]["platform_1"]["agent"] == f"{folder.resolve()}/policies.py:Counting"
+    assert "mine" in (folder / "out" / "results.csv").read_text()
+
+
 # --------------------------------------------------------------------------- tournaments
 
 
