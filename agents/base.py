@@ -121,6 +121,10 @@ class Agent:
     kind: ClassVar[str] = ""
     learns: ClassVar[bool] = False
     Params: ClassVar[type[AgentParams]] = AgentParams
+    # True for a kind that reads a file of its own (``sb3``: a model zip): a spec's
+    # ``checkpoint`` is then given to its constructor as ``checkpoint=path`` with the spec's
+    # ``trusted`` flag (``trusted=``), instead of being restored by ``agents.load``.
+    own_checkpoint: ClassVar[bool] = False
 
     @property
     def uses_reward_by_cell(self) -> bool:
@@ -212,9 +216,11 @@ class Agent:
         return {}
 
     @classmethod
-    def from_checkpoint(cls, saved: checkpoint.Saved) -> Agent:
+    def from_checkpoint(cls, saved: checkpoint.Saved, *, trusted: bool | None = None) -> Agent:
         """The agent a checkpoint describes: built from its config, then its state restored
-        (``restore_state``)."""
+        (``restore_state``). ``trusted`` is ``agents.load``'s: whether the caller trusts
+        content that can run code; a checkpoint of data only ignores it (a kind whose state
+        holds a pickle, ``sb3``'s model zip, refuses to load without it)."""
         c = saved.config
         layout = None if c["layout"] is None else ObservationLayout(**c["layout"])
         agent = cls(
@@ -240,7 +246,7 @@ class Agent:
 _REGISTRY: dict[str, Callable[..., Agent]] = {}
 # Kinds whose module imports torch are registered when first asked for, so that rule-based
 # runs, scenario checks and the CLI's start do not pay for importing torch.
-_LAZY: dict[str, str] = {"ddpg": "agents.ddpg", "pi_ddpg": "agents.pi_ddpg"}
+_LAZY: dict[str, str] = {"ddpg": "agents.ddpg", "pi_ddpg": "agents.pi_ddpg", "sb3": "agents.sb3"}
 
 
 def register(kind: str) -> Callable[[type[Agent]], type[Agent]]:
@@ -352,7 +358,8 @@ def load(path: str | Path, *, trusted: bool | None = None) -> Agent:
     before it is read (``agents.checkpoint``). An older, pickle-based one can run code while
     it loads: it is refused unless ``trusted`` is true (default: the
     ``MARKETSIM_TRUST_CHECKPOINTS`` environment variable, which ``--trust-checkpoints`` sets),
-    and then loads with a one-line warning.
+    and then loads with a one-line warning. The same trust is asked of a current-format
+    folder whose state holds a pickle: an ``sb3`` agent's, which carries its model zip.
 
     Raises:
         agents.checkpoint.CheckpointError: not a checkpoint, a damaged file (named), an old
@@ -369,7 +376,7 @@ def load(path: str | Path, *, trusted: bool | None = None) -> Agent:
         cls = agent_class(saved.kind)
     except ValueError as err:
         raise checkpoint.CheckpointError(f"{path}: {err}") from None
-    return cls.from_checkpoint(saved)
+    return cls.from_checkpoint(saved, trusted=trusted)
 
 
 def _load_legacy(path: Path) -> Agent:

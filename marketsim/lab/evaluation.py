@@ -43,7 +43,7 @@ from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomi
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
 from marketsim.lab.daystats import DAY_COLUMNS
 from marketsim.lab.engine import ActHook, Lineup, play_day, set_torch_threads
-from marketsim.lab.lineup import agent_layout, load_checked
+from marketsim.lab.lineup import agent_layout, load_checked, trust
 from marketsim.lab.rundir import CONFIG_FILE, EVALUATION_FILE
 from marketsim.lab.scenario import load_scenario, make_env
 from marketsim.lab.seeding import evaluation_seed
@@ -184,7 +184,14 @@ def _evaluate_locked(
     env = make_env(scenario)
     platforms = list(env.possible_agents)
     lineup = {
-        p: load_checked(checkpoint.path / p, scenario.platforms[p].agent, env, p) for p in platforms
+        p: load_checked(
+            checkpoint.path / p,
+            scenario.platforms[p].agent,
+            env,
+            p,
+            trusted=trust(scenario.platforms[p]),
+        )
+        for p in platforms
     }
     seats = scenario.learners or (scenario.focal,)
     policies: dict[str, list[tuple[str, Any]]] = {}

@@ -40,6 +40,7 @@ class AgentSpec(Protocol):
     agent: str
     params: dict[str, Any]
     checkpoint: str | None
+    trusted: bool
 
 
 def env_kwargs(market: MarketSpec) -> dict[str, Any]:
@@ -74,34 +75,61 @@ def agent_layout(env: Any) -> Any:
     return ObservationLayout.of_env(env)
 
 
+def trust(cfg: AgentSpec) -> bool | None:
+    """What a spec says of checkpoints that can run code: True with ``trusted: true``, else
+    None (``agents.load``'s default: ``MARKETSIM_TRUST_CHECKPOINTS``, ``--trust-checkpoints``)."""
+    return True if cfg.trusted else None
+
+
+def restores(cfg: AgentSpec) -> bool:
+    """Whether the spec's agent is restored by ``agents.load`` from ``cfg.checkpoint``; not
+    when there is none, nor for a kind that reads its own file (``Agent.own_checkpoint``)."""
+    return cfg.checkpoint is not None and not agents.agent_class(cfg.agent).own_checkpoint
+
+
 def build_agent(env: Any, platform: str, cfg: AgentSpec, seed: int | None) -> Any:
     """The agent (an ``agents.Agent``) of ``platform`` as configured: restored from
     ``cfg.checkpoint`` if given (``load_checked``), otherwise ``agents.make(cfg.agent, ...,
-    seed=seed, layout=..., **cfg.params)``."""
-    if cfg.checkpoint is not None:
+    seed=seed, layout=..., **cfg.params)``; a kind that reads its own file
+    (``Agent.own_checkpoint``, ``sb3``) is made with ``checkpoint=`` and ``trusted=`` too."""
+    if restores(cfg):
         try:
-            return load_checked(cfg.checkpoint, cfg.agent, env, platform)
+            return load_checked(cfg.checkpoint, cfg.agent, env, platform, trusted=trust(cfg))
         except ValueError as err:
             raise ScenarioError(f"platforms.{platform}.checkpoint", str(err)) from None
+    try:
+        return make_agent(env, platform, cfg, seed)
+    except CheckpointError as err:  # a kind's own file (sb3's zip) changed since the check
+        raise ScenarioError(f"platforms.{platform}.checkpoint", str(err)) from None
+
+
+def make_agent(env: Any, platform: str, cfg: AgentSpec, seed: int | None) -> Any:
+    """``agents.make`` of a spec that is not restored (``restores``)."""
+    own = {}
+    if agents.agent_class(cfg.agent).own_checkpoint:
+        own = {"checkpoint": cfg.checkpoint, "trusted": trust(cfg)}
     return agents.make(
         cfg.agent,
         env.observation_space(platform),
         env.action_space(platform),
         seed=seed,
         layout=agent_layout(env),
+        **own,
         **cfg.params,
     )
 
 
-def load_checked(path: str | Path, kind: str, env: Any, platform: str) -> Any:
-    """``agents.load(path)``, checked against what will use it: the agent ``kind`` and the
-    platform's observation and action shapes in ``env``.
+def load_checked(
+    path: str | Path, kind: str, env: Any, platform: str, *, trusted: bool | None = None
+) -> Any:
+    """``agents.load(path, trusted=trusted)``, checked against what will use it: the agent
+    ``kind`` and the platform's observation and action shapes in ``env``.
 
     Raises:
         agents.checkpoint.CheckpointError: one line naming the file: damaged, not a
             checkpoint, an old format not trusted, another kind, or other shapes.
     """
-    agent = agents.load(path)
+    agent = agents.load(path, trusted=trusted)
     if agent.kind != kind:
         raise CheckpointError(f"{path}: holds a {agent.kind!r} agent, expected {kind!r}")
     for what, mine, theirs in (
@@ -155,10 +183,10 @@ def check_agent(cfg: AgentSpec, path: str, platform: str, env: Any, seed: int) -
             ``path.checkpoint`` for a checkpoint that does not fit).
     """
     try:
-        if cfg.checkpoint is not None:  # restored, not built: integrity, kind and shapes
-            load_checked(cfg.checkpoint, cfg.agent, env, platform)
+        if restores(cfg):  # restored, not built: integrity, kind and shapes
+            load_checked(cfg.checkpoint, cfg.agent, env, platform, trusted=trust(cfg))
             return
-        build_agent(env, platform, cfg, seed)
+        make_agent(env, platform, cfg, seed)
     except agents.ParamsError as err:
         raise ConfigError(
             f"{path}.params.{err.field}" if err.field else path, err.problem

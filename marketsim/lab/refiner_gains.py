@@ -33,7 +33,7 @@ import pandas as pd
 
 from marketsim.lab.checkpoints import intact, list_checkpoints
 from marketsim.lab.engine import Lineup, play_day, set_torch_threads
-from marketsim.lab.lineup import load_checked
+from marketsim.lab.lineup import load_checked, trust
 from marketsim.lab.rundir import CONFIG_FILE
 from marketsim.lab.scenario import load_scenario, make_env
 from marketsim.lab.seeding import evaluation_seed
@@ -97,7 +97,13 @@ def refiner_gains(
         )
         env = make_env(scenario)
         lineup = {
-            p: load_checked(checkpoint.path / p, scenario.platforms[p].agent, env, p)
+            p: load_checked(
+                checkpoint.path / p,
+                scenario.platforms[p].agent,
+                env,
+                p,
+                trusted=trust(scenario.platforms[p]),
+            )
             for p in env.possible_agents
         }
         learner = lineup[platform]

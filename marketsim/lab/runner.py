@@ -45,7 +45,7 @@ import numpy as np
 from marketsim.files import write_text_atomic
 from marketsim.lab.checkpoints import Checkpoint, due, prune, write_checkpoint
 from marketsim.lab.engine import Group, Lineup, build_lineup, set_torch_threads
-from marketsim.lab.lineup import load_checked
+from marketsim.lab.lineup import load_checked, trust
 from marketsim.lab.rundir import (
     ACTIONS_DIR,
     METRIC_COLUMNS,
@@ -136,7 +136,7 @@ class RunFolder:
                 )
             try:
                 players[platform] = load_checked(
-                    checkpoint.path / entry["file"], cfg.agent, env, platform
+                    checkpoint.path / entry["file"], cfg.agent, env, platform, trusted=trust(cfg)
                 )
             except ValueError as err:
                 raise ResumeError(str(err)) from None

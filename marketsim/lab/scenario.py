@@ -160,6 +160,7 @@ class PlatformConfig(Config):
         params: the agent's parameters, resolved. Treat as read-only.
         learn: whether the agent explores and learns during the run (learner kinds only).
         checkpoint: absolute path of a saved agent (``Agent.save``) to start from, or None.
+        trusted: whether a checkpoint that can run code while it loads may be loaded.
     """
 
     agent: Text() = Field(
@@ -184,8 +185,15 @@ class PlatformConfig(Config):
         None,
         description="path of a saved agent (`Agent.save`, a file or folder), relative to the "
         "YAML file's folder; must exist. The run restores this agent instead of building a "
-        "fresh one; it must be of kind `agent`, and `params` is then ignored",
+        "fresh one; it must be of kind `agent`, and `params` is then ignored. For `sb3`, the "
+        "model zip (SB3's `model.save`), loaded with `params`",
         json_schema_extra={"shown": "none"},
+    )
+    trusted: Flag() = Field(
+        False,
+        description="load a checkpoint that can run code: an SB3 zip, or an old pickle-based "
+        "marketsim checkpoint; only for files you trust (`--trust-checkpoints` trusts every "
+        "one of a command)",
     )
 
     @classmethod
@@ -352,6 +360,8 @@ class Scenario(Config):
         for name, cfg in self.platforms.items():
             entry = cfg.model_dump(exclude_none=True)
             entry["params"] = dict(cfg.params)
+            if not cfg.trusted:  # written only when set, as files without it have it
+                del entry["trusted"]
             platforms[name] = entry
         return {
             "name": self.name,

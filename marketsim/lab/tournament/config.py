@@ -349,7 +349,11 @@ class EntrantConfig(PlatformConfig):
     def spec(self) -> PlatformConfig:
         """The agent spec alone (what the scenario of a match gives its platform)."""
         return PlatformConfig.model_construct(
-            agent=self.agent, params=self.params, learn=self.learn, checkpoint=self.checkpoint
+            agent=self.agent,
+            params=self.params,
+            learn=self.learn,
+            checkpoint=self.checkpoint,
+            trusted=self.trusted,
         )
 
 
@@ -483,4 +487,6 @@ def _spec_dict(cfg: PlatformConfig) -> dict[str, Any]:
     entry: dict[str, Any] = {"agent": cfg.agent, "params": dict(cfg.params), "learn": cfg.learn}
     if cfg.checkpoint is not None:
         entry["checkpoint"] = cfg.checkpoint
+    if cfg.trusted:  # only when set, so the files of tournaments without it stay as they were
+        entry["trusted"] = True
     return entry
