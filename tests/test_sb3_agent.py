@@ -349,20 +349,34 @@ def test_a_trusted_model_plays_in_marketsim_run_and_the_run_resumes(
 
 
 @pytest.mark.slow
-def test_a_trusted_model_enters_a_tournament_from_yaml(sac_zip: Path, tmp_path: Path) -> None:
-    (tmp_path / "model.zip").write_bytes(sac_zip.read_bytes())
+def test_the_kit_trains_a_model_that_enters_a_tournament_from_yaml(tmp_path: Path) -> None:
+    """examples/agents/sb3: train.py writes model.zip; agent.yaml, as it is, is an entrant."""
+    kit = ROOT / "examples" / "agents" / "sb3"
+    trained = subprocess.run(
+        [sys.executable, kit / "train.py", "--steps", "120", "--horizon", str(HORIZON)]
+        + ["--out", tmp_path / "model.zip"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert trained.returncode == 0, trained.stderr
+    assert "trained SAC for 120 steps" in trained.stdout
+    spec = yaml.safe_load((kit / "agent.yaml").read_text())
+    assert spec == {
+        "agent": "sb3",
+        "checkpoint": "model.zip",
+        "params": {"algo": "SAC"},
+        "trusted": True,
+    }
     data = {
         "market": {"horizon": HORIZON},
-        "entrants": {
-            "always": {"agent": "always_accept"},
-            "sac": {"agent": "sb3", "checkpoint": "model.zip", "trusted": True},
-        },
+        "entrants": {"always": {"agent": "always_accept"}, "sac": spec},
         "seats": ["platform_1"],
         "backgrounds": {"low": {"agent": "fixed_ratio"}},
         "seeds": [0],
         "eval_episodes": 1,
     }
-    path = tmp_path / "cup.yaml"
+    path = tmp_path / "cup.yaml"  # beside model.zip, as agent.yaml is in the kit
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     tournament = load_tournament(path)
     assert tournament.entrants["sac"].spec.checkpoint == str(tmp_path / "model.zip")
