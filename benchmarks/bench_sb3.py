@@ -9,9 +9,9 @@ flattened, no normalisation) except ``gamma``, which is the scenario learner's (
 seat for ``--episodes`` days of 96 intervals (default: the scenario's ``training.episodes``, the
 budget pi-DDPG gets in ``make run``), the rivals playing the scenario's rules. It is then
 evaluated greedily (``predict(deterministic=True)``) on ``--eval-days`` fresh days beside
-always-accept in the same seat, on the days ``marketsim evaluate`` would use for a run with
-that seed (``evaluation_seed(seed, d)``), so the figures pair with the learners' runs of the
-same seeds.
+always-accept in the same seat, played as a scenario's ``agent: sb3`` plays a model
+(``agents/sb3.py``), on the days ``marketsim evaluate`` would use for a run with that seed
+(``evaluation_seed(seed, d)``), so the figures pair with the learners' runs of the same seeds.
 
 Prints one row per run (gain over always-accept with its 95% interval, days won) and, per
 algorithm, the mean gain over seeds with its t interval and the count of seeds above
@@ -35,7 +35,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,22 +52,6 @@ from marketsim.lab.single import SingleAgentMarketEnv  # noqa: E402
 from marketsim.lab.stats import paired_difference, t_quantile  # noqa: E402
 
 ALGOS = ("sac", "td3")
-
-
-class _SB3Seat:
-    """An SB3 model in the shape of a marketsim agent, for ``evaluation.evaluate``."""
-
-    kind = "sb3"
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-
-    def begin_episode(self) -> None:
-        pass
-
-    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
-        action, _ = self.model.predict(obs, deterministic=not explore)
-        return action
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -89,18 +72,21 @@ def train(algo: str, scenario: Any, seat: str, seed: int, intervals: int, gamma:
     return model
 
 
-def evaluate(model: Any, scenario: Any, seat: str, seed: int, days: int) -> dict[str, Any]:
-    """Greedy days of the model and of always-accept in ``seat``, the rivals as scenario."""
+def evaluate(
+    algo: str, model: Any, scenario: Any, seat: str, seed: int, days: int
+) -> dict[str, Any]:
+    """Greedy days of the model (``agent: sb3``, the kind a scenario enters a zip with) and
+    of always-accept in ``seat``, the rivals as scenario."""
     single = SingleAgentMarketEnv(scenario, seat)  # the env and the rivals' rule agents
     env = single.market_env
-    baseline = agents.make(
-        BASELINE, env.observation_space(seat), env.action_space(seat), layout=agent_layout(env)
-    )
+    spaces = env.observation_space(seat), env.action_space(seat)
+    baseline = agents.make(BASELINE, *spaces, layout=agent_layout(env))
+    seated = agents.make("sb3", *spaces, layout=agent_layout(env), model=model, algo=algo.upper())
     background = Lineup(env, dict(single.background), scenario.focal)
     env_seeds = [evaluation_seed(seed, day) for day in range(days)]
     mine, base = (
         [row["revenue"] for row in evaluate_seat(agent, seat, background, env_seeds)]
-        for agent in (_SB3Seat(model), baseline)
+        for agent in (seated, baseline)
     )
     diff = paired_difference(mine, base)
     level = statistics.fmean(base)
@@ -179,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             start = time.perf_counter()
             model = train(algo, scenario, seat, seed, intervals, gamma)
-            row = evaluate(model, scenario, seat, seed, args.eval_days)
+            row = evaluate(algo, model, scenario, seat, seed, args.eval_days)
             row["seconds"] = time.perf_counter() - start
             rows.append(row)
             done[(algo, seed)] = row
