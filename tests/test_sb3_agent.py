@@ -7,10 +7,15 @@ model is read); the others train a tiny SAC once (net_arch [16], a few hundred s
 
 from __future__ import annotations
 
+import base64
 import csv
+import io
+import json
+import os
 import pickle
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +65,66 @@ def not_a_model(tmp_path: Path) -> Path:
     return path
 
 
+class _Payload:
+    """Unpickling this runs ``touch MARKER`` (as tests/test_checkpoint_safety.py's)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def payload_zip(marker: Path) -> bytes:
+    """An SB3 zip whose ``data`` holds a cloudpickled object, as SB3 stores its spaces."""
+    serialized = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("data", json.dumps({"observation_space": {":serialized:": serialized}}))
+    return buffer.getvalue()
+
+
+def planted(tmp_path: Path, where: str) -> tuple[Path, Path]:
+    """(the file or saved folder holding a payload zip, the marker its unpickling creates)."""
+    marker = tmp_path / "ran"
+    if where == "zip":
+        path = tmp_path / "model.zip"
+        path.write_bytes(payload_zip(marker))
+    else:  # an sb3 agent's saved folder, as a run's checkpoint holds it
+        path = tmp_path / "saved"
+        obs, act = boxes()
+        config = {
+            "seed": 0,
+            "params": {"algo": "SAC", "deterministic": True},
+            "observation_space": obs,
+            "action_space": act,
+            "layout": None,
+        }
+        blob = np.frombuffer(payload_zip(marker), dtype=np.uint8)
+        agents.checkpoint.write(path, "sb3", config, {"model_zip": blob})
+    return path, marker
+
+
+def load_planted(path: Path, trusted: bool | None) -> agents.Agent:
+    if path.is_dir():
+        return agents.load(path, trusted=trusted)
+    return agents.make("sb3", *boxes(), checkpoint=path, trusted=trusted)
+
+
 # --------------------------------------------------------------------------- without SB3
+
+
+@pytest.mark.parametrize("where", ["zip", "saved folder"])
+def test_a_payload_in_an_untrusted_model_never_runs(
+    where: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("MARKETSIM_TRUST_CHECKPOINTS", raising=False)
+    path, marker = planted(tmp_path, where)
+    with pytest.raises(CheckpointError, match="can run code when loaded.*trusted: true"):
+        load_planted(path, trusted=None)
+    with pytest.raises(CheckpointError, match="can run code"):
+        load_planted(path, trusted=False)
+    assert not marker.exists()
 
 
 def test_an_untrusted_model_is_refused_before_sb3_is_imported(
@@ -288,6 +352,17 @@ def test_a_model_of_other_shapes_or_another_algo_is_a_one_line_error(sac_zip: Pa
         agents.make("sb3", *boxes(), checkpoint=sac_zip, trusted=True, algo="PPO")
     assert str(caught.value).startswith(f"{sac_zip}: not a Stable-Baselines3 PPO model (")
     assert "\n" not in str(caught.value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where", ["zip", "saved folder"])
+def test_trust_is_what_stands_between_a_zip_and_its_code(where: str, tmp_path: Path) -> None:
+    """The planted zip does run its payload once trusted: the refusal above is the guard."""
+    pytest.importorskip("stable_baselines3")
+    path, marker = planted(tmp_path, where)
+    with pytest.raises(CheckpointError, match="not a Stable-Baselines3 SAC model"):
+        load_planted(path, trusted=True)
+    assert marker.exists()
 
 
 @pytest.mark.slow
