@@ -421,6 +421,12 @@ def test_a_trusted_model_plays_in_marketsim_run_and_the_run_resumes(
     assert [(r["episode"], r["agent"]) for r in rows] == [("0", "sb3"), ("1", "sb3")]
     assert all(float(r["revenue"]) > 0 for r in rows)
     assert load_scenario(out / "config.yaml").platforms["platform_1"].trusted is True
+    # The focal sb3 seat, restored from the run's checkpoint (its own copy of the zip).
+    evaluated = marketsim("evaluate", out, "--episodes", "1", cwd=tmp_path)
+    assert evaluated.returncode == 0, evaluated.stderr
+    with open(out / "evaluation.csv", newline="") as fh:
+        policies = {r["policy"] for r in csv.DictReader(fh)}
+    assert "always_accept" in policies and len(policies) > 1
 
 
 @pytest.mark.slow

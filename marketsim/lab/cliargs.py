@@ -81,12 +81,13 @@ def run_verb(
 
 
 def add_trust_flag(parser: argparse.ArgumentParser) -> None:
-    """``--trust-checkpoints``: load old, pickle-based checkpoints (``docs/training.md``)."""
+    """``--trust-checkpoints``: load old, pickle-based checkpoints and SB3 zips
+    (``docs/training.md``)."""
     parser.add_argument(
         "--trust-checkpoints",
         action="store_true",
-        help="also load checkpoints of the old pickle-based format, which can run code while "
-        "they load: only for files from a source you trust",
+        help="also load checkpoints that can run code while they load (the old pickle-based "
+        "format, Stable-Baselines3 zips): only for files from a source you trust",
     )
 
 
