@@ -100,10 +100,12 @@ class SB3Agent(Agent):
         **params: Any,
     ) -> None:
         super().__init__(observation_space, action_space, seed, layout, **params)
-        if (checkpoint is None) == (model is None):
+        if checkpoint is None and model is None:
             raise ParamsError(
                 self.kind, "", "needs `checkpoint`: the model zip (SB3's model.save), or model="
             )
+        if checkpoint is not None and model is not None:
+            raise ParamsError(self.kind, "", "give `checkpoint` or model=, not both")
         self._zip: bytes | None = None  # the bytes the model was loaded from, for save
         if checkpoint is not None:
             path = Path(checkpoint)

@@ -294,6 +294,11 @@ def test_act_is_the_models_greedy_predict_and_survives_save_and_load(
     # A model in memory needs no file and no trust (benchmarks/bench_sb3.py's path).
     held = agents.make("sb3", env=env, platform="platform_1", model=model)
     np.testing.assert_array_equal(held.act(observations[0]), agent.act(observations[0]))
+    held.save(tmp_path / "held")  # saved through SB3's own save, to bytes
+    again = agents.load(tmp_path / "held", trusted=True)
+    np.testing.assert_array_equal(again.act(observations[0]), agent.act(observations[0]))
+    with pytest.raises(agents.ParamsError, match="not both"):
+        agents.make("sb3", env=env, platform="platform_1", model=model, checkpoint=sac_zip)
 
 
 @pytest.mark.slow
