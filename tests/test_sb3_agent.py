@@ -471,3 +471,28 @@ def test_the_kit_trains_a_model_that_enters_a_tournament_from_yaml(tmp_path: Pat
     with open(tmp_path / "out" / "results.csv", newline="") as fh:
         rows = {r["entrant"]: r for r in csv.DictReader(fh)}
     assert rows["sac"]["agent"] == "sb3" and float(rows["sac"]["focal_revenue"]) > 0
+
+
+def test_every_load_of_a_zip_in_the_module_comes_after_its_trust_check() -> None:
+    """In agents/sb3.py, SB3's ``.load`` (which unpickles) is called only by ``load_model``,
+    and every function calling ``load_model`` calls ``_check_trusted`` before it."""
+    import ast
+
+    tree = ast.parse((ROOT / "agents" / "sb3.py").read_text(encoding="utf-8"))
+    loads, callers = [], {}
+    for fn in ast.walk(tree):
+        if not isinstance(fn, ast.FunctionDef):
+            continue
+        calls = [n for n in ast.walk(fn) if isinstance(n, ast.Call)]
+        names = [
+            (c.lineno, c.func.attr if isinstance(c.func, ast.Attribute) else c.func.id)
+            for c in calls
+            if isinstance(c.func, ast.Attribute | ast.Name)
+        ]
+        loads += [fn.name for _, name in names if name == "load"]
+        model_loads = [line for line, name in names if name == "load_model"]
+        if model_loads:
+            checks = [line for line, name in names if name == "_check_trusted"]
+            callers[fn.name] = bool(checks) and min(checks) < min(model_loads)
+    assert loads == ["load_model"]
+    assert callers == {"__init__": True, "from_checkpoint": True}
