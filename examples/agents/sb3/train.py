@@ -13,9 +13,10 @@ The env is ``marketsim.SingleAgentMarketEnv``: its observation, action and rewar
 platform's ``MarketEnv`` ones, so the model plays the seat as it is (``agent: sb3``). Time:
 the default budget took 60 s of CPU (136 s of wall clock on a shared, busy 2-core machine),
 with one torch thread; it grows linearly with ``--steps`` (SAC updates once per step, which
-takes most of it). The zip is about 2 MB, so it is not in the repository. ``--steps`` is the budget in intervals (a day has 96 unless
-``--horizon`` cuts it). The net is SB3's MlpPolicy with ``net_arch [64, 64]``; ``gamma`` is
-the scenario learner's (0.5: a short horizon learns this market, ``docs/training.md``).
+takes most of it). The zip is about 2 MB, so it is not in the repository. ``--steps`` is the
+budget in intervals (a day has 96 unless ``--horizon`` cuts it). The net is SB3's MlpPolicy
+with ``net_arch [64, 64]``; ``gamma`` is the scenario learner's (0.5: a short horizon learns
+this market, ``docs/training.md``).
 
 Needs Stable-Baselines3: ``pip install 'marketsim[sb3]'``.
 """
