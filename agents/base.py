@@ -241,6 +241,7 @@ _REGISTRY: dict[str, Callable[..., Agent]] = {}
 # Kinds whose module imports torch are registered when first asked for, so that rule-based
 # runs, scenario checks and the CLI's start do not pay for importing torch.
 _LAZY: dict[str, str] = {"ddpg": "agents.ddpg", "pi_ddpg": "agents.pi_ddpg"}
+_LAZY["process"] = "agents.process"  # no torch; kept off the light path all the same
 
 
 def register(kind: str) -> Callable[[type[Agent]], type[Agent]]:

@@ -1,0 +1,127 @@
+"""Where a process agent runs: the bubblewrap sandbox's command line and the child's limits.
+
+``wrap(command, cwd, ...)`` puts a bot's command inside ``bwrap`` (bubblewrap) where it is
+found: every namespace unshared (no network: a network namespace of its own with only a
+down loopback; its own PIDs, IPC, hostname), the system folders (``/usr``, ``/bin``,
+``/lib``, ``/lib64``, ``/sbin``, ``/etc``), the interpreter's prefixes and the ``read_only``
+paths bound read-only, its own folder (``cwd``) writable, a private ``/tmp``, a fresh
+``/proc`` and ``/dev``; nothing else of the host's file system is visible (other entrants'
+folders, the run folder, ``/root``, ``/work``). ``--die-with-parent``: the bot dies with
+the host.
+
+What it does not stop: the bot may read every file of the system folders it sees, use all
+the CPU and memory its rlimits allow (``limits``: RLIMIT_CPU and RLIMIT_AS, no cgroup), and
+measure time (timing side channels). Without bwrap the bot runs as the host's user with
+the host's view of files and network; ``sandbox: auto`` warns once, ``required`` refuses.
+
+``limits(cpu_seconds, memory_mb)`` is the child's ``preexec_fn``: its rlimits, and
+``PR_SET_PDEATHSIG`` so it is killed if the host dies without closing it (the signal comes
+when the host *thread* that started it ends: start bots from a thread that lives as long as
+they do). Standard library only.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import resource
+import shutil
+import signal
+import sys
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+SYSTEM_FOLDERS = ("/usr", "/bin", "/lib", "/lib64", "/sbin", "/etc")
+_PR_SET_PDEATHSIG = 1
+_warned = False
+
+
+class UnsandboxedWarning(UserWarning):
+    """A process agent runs without bubblewrap: with the host's files and network."""
+
+
+def find_bwrap(path: str | None = None) -> str | None:
+    """The ``bwrap`` executable on ``path`` (default: ``$PATH``), or None."""
+    return shutil.which("bwrap", path=path)
+
+
+def warn_unsandboxed(command: Sequence[str]) -> None:
+    """One warning per process that a bot runs unsandboxed (the first bot's command named)."""
+    global _warned
+    if _warned:
+        return
+    _warned = True
+    warnings.warn(
+        f"bubblewrap (bwrap) not found: process agents run unsandboxed, with this user's files "
+        f"and network ({' '.join(command)}); install bubblewrap, or set sandbox: off to "
+        "silence this",
+        UnsandboxedWarning,
+        stacklevel=3,
+    )
+
+
+def prefixes(executable: str) -> list[Path]:
+    """The folders an interpreter needs read-only: this Python's prefixes for the host's own
+    interpreter, else the folder above the resolved executable's ``bin`` (node in ``/usr``,
+    a venv's python in the venv)."""
+    resolved = Path(executable).resolve()
+    if resolved == Path(sys.executable).resolve() or executable == sys.executable:
+        found = [Path(sys.prefix), Path(sys.base_prefix), Path(sys.executable).parent.parent]
+    else:
+        found = [Path(executable).parent.parent]
+    found.append(resolved.parent.parent)
+    out: list[Path] = []
+    for p in found:
+        p = p.resolve()
+        if p not in out and p != Path("/"):
+            out.append(p)
+    return out
+
+
+def wrap(
+    bwrap: str,
+    command: Sequence[str],
+    cwd: Path,
+    read_only: Sequence[Path] = (),
+) -> list[str]:
+    """``command`` run inside bubblewrap with its folder ``cwd`` writable (module docstring)."""
+    args = [bwrap, "--unshare-all", "--die-with-parent"]
+    # Paths already under a bound system folder need no bind of their own; later binds
+    # inside an earlier one are fine for bwrap, so order only matters for readability.
+    for folder in SYSTEM_FOLDERS:
+        if os.path.lexists(folder):
+            if os.path.islink(folder):  # merged /usr: /bin -> usr/bin
+                args += ["--symlink", os.readlink(folder), folder]
+            else:
+                args += ["--ro-bind", folder, folder]
+    extra = [*prefixes(command[0]), *(Path(p).resolve() for p in read_only)]
+    for path in extra:
+        if path.exists() and not _under_system(path):
+            args += ["--ro-bind", str(path), str(path)]
+    home = str(cwd.resolve())
+    args += ["--bind", home, home, "--tmpfs", "/tmp", "--proc", "/proc", "--dev", "/dev"]
+    args += ["--chdir", home, "--setenv", "HOME", home, "--"]
+    return args + list(command)
+
+
+def _under_system(path: Path) -> bool:
+    return any(path == Path(f) or Path(f) in path.parents for f in SYSTEM_FOLDERS)
+
+
+def limits(cpu_seconds: int, memory_mb: int) -> Callable[[], None]:
+    """The child's ``preexec_fn``: RLIMIT_CPU (s), RLIMIT_AS (MiB), and SIGKILL when the
+    host dies (``PR_SET_PDEATHSIG``, Linux; skipped where ``prctl`` is absent)."""
+    memory = memory_mb * 1024 * 1024
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):  # pragma: no cover (not Linux)
+        prctl = None
+
+    def apply() -> None:
+        resource.setrlimit(resource.RLIMIT_CPU, (cpu_seconds, cpu_seconds))
+        resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+        if prctl is not None:
+            prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+
+    return apply
