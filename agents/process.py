@@ -385,6 +385,7 @@ class ProcessAgent(Agent):
     def begin_episode(self) -> None:
         if self._episode is not None:  # a greedy day has no end_episode: its end goes now
             self._send_end()
+        alive = self._exchange_ok()  # first: init names this episode as the next
         self._episode = self._episodes
         self._episodes += 1
         self._t = 0
@@ -392,7 +393,7 @@ class ProcessAgent(Agent):
         self._day_over = False
         self._pending = None
         self._fallback.begin_episode()
-        if self._exchange_ok():
+        if alive:
             assert self._child is not None
             self._child.discard_pending()
             self._message({"type": "begin", "episode": self._episode}, -1)

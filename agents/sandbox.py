@@ -86,9 +86,10 @@ def wrap(
     read_only: Sequence[Path] = (),
 ) -> list[str]:
     """``command`` run inside bubblewrap with its folder ``cwd`` writable (module docstring)."""
+    # bwrap applies its mounts in order: /tmp, /proc and /dev first, so a bot folder or a
+    # read-only path under /tmp (a test's) is bound over the private /tmp, not hidden by it.
     args = [bwrap, "--unshare-all", "--die-with-parent"]
-    # Paths already under a bound system folder need no bind of their own; later binds
-    # inside an earlier one are fine for bwrap, so order only matters for readability.
+    args += ["--tmpfs", "/tmp", "--proc", "/proc", "--dev", "/dev"]
     for folder in SYSTEM_FOLDERS:
         if os.path.lexists(folder):
             if os.path.islink(folder):  # merged /usr: /bin -> usr/bin
@@ -100,7 +101,7 @@ def wrap(
         if path.exists() and not _under_system(path):
             args += ["--ro-bind", str(path), str(path)]
     home = str(cwd.resolve())
-    args += ["--bind", home, home, "--tmpfs", "/tmp", "--proc", "/proc", "--dev", "/dev"]
+    args += ["--bind", home, home]
     args += ["--chdir", home, "--setenv", "HOME", home, "--"]
     return args + list(command)
 
