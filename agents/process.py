@@ -441,15 +441,19 @@ class ProcessAgent(Agent):
         child = self._child
         assert child is not None
         cfg = self.config
-        obs_b64 = protocol.encode_array(obs)
-        message: dict[str, Any] = {"type": "act", "t": t, "obs": obs_b64, "explore": bool(explore)}
-        self._add_reward(message)
+        if self._pending is None:
+            data = protocol.act_line(t, obs, bool(explore))
+        else:
+            message = {"type": "act", "t": t, "obs": protocol.encode_array(obs)}
+            message["explore"] = bool(explore)
+            self._add_reward(message)
+            data = protocol.line(message)
         budget = cfg.day_timeout - self._day_used
         day_bound = budget <= cfg.act_timeout
         began = time.monotonic()
         deadline = began + min(cfg.act_timeout, budget)
         try:
-            child.send(protocol.line(message), deadline)
+            child.send(data, deadline)
             while True:
                 action = protocol.action_of(
                     protocol.parse(child.readline(deadline)), t, self._low, self._high

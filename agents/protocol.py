@@ -37,6 +37,7 @@ import numpy as np
 PROTOCOL = "marketsim-agent/1"
 # float32, little-endian: the wire's one array type, whatever the host's byte order
 WIRE_DTYPE = np.dtype("<f4")
+_NUMBERS = {int, float}
 
 
 class ProtocolFault(Exception):
@@ -68,6 +69,16 @@ def decode_array(text: str, shape: tuple[int, ...]) -> np.ndarray:
     if len(raw) != size * WIRE_DTYPE.itemsize:
         raise ValueError(f"{len(raw)} bytes, expected {size} float32 values ({shape})")
     return np.frombuffer(raw, dtype=WIRE_DTYPE).reshape(shape).astype(np.float32)
+
+
+def act_line(t: int, obs: np.ndarray, explore: bool) -> bytes:
+    """The line of an act message without reward (the common one), written directly: the
+    same bytes as ``line({"type": "act", "t": t, "obs": ..., "explore": explore})``."""
+    return b'{"type":"act","t":%d,"obs":"%s","explore":%s}\n' % (
+        t,
+        base64.b64encode(np.ascontiguousarray(obs, dtype=WIRE_DTYPE).data),
+        b"true" if explore else b"false",
+    )
 
 
 def line(message: dict[str, Any]) -> bytes:
@@ -178,25 +189,25 @@ def action_of(
         values = message["action"]
         if len(values) != low.size:
             raise ProtocolFault("malformed", f"{len(values)} action values, expected {low.size}")
-        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        if not set(map(type, values)) <= _NUMBERS:  # type(): a JSON true is no number here
             raise ProtocolFault("malformed", "action values must be numbers")
         action = np.asarray(values, dtype=np.float64).reshape(shape)
     else:
         raise ProtocolFault(
             "malformed", "an action message needs 'action' (a list) or 'action_b64'"
         )
+    inside = (action >= low) & (action <= high)  # False for NaN too: one pass when all is well
+    if inside.all():
+        return action.astype(np.float32)
     if not np.all(np.isfinite(action)):
         bad = next(float(v) for v in np.ravel(action) if not math.isfinite(v))
         raise ProtocolFault("malformed", f"action values must be finite, got {bad}")
-    outside = (action < low) | (action > high)
-    if outside.any():
-        k = int(np.flatnonzero(np.ravel(outside))[0])
-        raise ProtocolFault(
-            "bounds",
-            f"action[{k}] = {float(np.ravel(action)[k]):g} outside "
-            f"[{float(np.ravel(low)[k]):g}, {float(np.ravel(high)[k]):g}]",
-        )
-    return action.astype(np.float32)
+    k = int(np.flatnonzero(~np.ravel(inside))[0])
+    raise ProtocolFault(
+        "bounds",
+        f"action[{k}] = {float(np.ravel(action)[k]):g} outside "
+        f"[{float(np.ravel(low)[k]):g}, {float(np.ravel(high)[k]):g}]",
+    )
 
 
 def _shown(raw: bytes, limit: int = 60) -> str:
