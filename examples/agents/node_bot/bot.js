@@ -27,6 +27,14 @@ function decode(text) {
   return values;
 }
 
+// An action goes back the same way, as "action_b64" (a JSON list under "action" works too;
+// it is slower to print and to parse).
+function encode(ratios) {
+  const bytes = Buffer.alloc(4 * ratios.length);
+  ratios.forEach((r, i) => bytes.writeFloatLE(r, 4 * i));
+  return bytes.toString("base64");
+}
+
 function makeSeat(init) {
   const [, height, width] = init.observation.shape;
   const channels = {};
@@ -66,7 +74,8 @@ lines.on("line", (line) => {
       const ratios = policy(decode(message.obs)).map((r, i) =>
         Math.min(Math.max(r, seat.low[i]), seat.high[i]),
       );
-      send({ type: "action", t: message.t, action: ratios });
+      // "t" names the act answered: the host discards an answer to an earlier act
+      send({ type: "action", t: message.t, action_b64: encode(ratios) });
       break;
     }
     case "close":

@@ -52,6 +52,13 @@ def decode(text):
     return struct.unpack(f"<{len(raw) // 4}f", raw)
 
 
+def encode(values):
+    """A list of floats -> base64 of float32 little-endian values: the action as
+    ``action_b64``. (A JSON list under ``"action"`` works too; it is slower to print and
+    to parse, and the host rounds it to float32 all the same.)"""
+    return base64.b64encode(struct.pack(f"<{len(values)}f", *values)).decode("ascii")
+
+
 def policy(seat, obs):
     """The threshold rule, one ratio per cell."""
     idle_on = seat.per_cell(obs, "idle_on")
@@ -90,7 +97,8 @@ def main():
             ratios = [
                 min(max(r, lo), hi) for r, lo, hi in zip(ratios, seat.low, seat.high, strict=True)
             ]
-            send({"type": "action", "t": message["t"], "action": ratios})
+            # "t" names the act answered: the host discards an answer to an earlier act
+            send({"type": "action", "t": message["t"], "action_b64": encode(ratios)})
         elif kind in ("begin", "end"):
             pass  # a learning bot would reset or update here ("reward", "fares" on "end")
         elif kind == "close":
