@@ -41,7 +41,7 @@ from gymnasium import spaces
 from pydantic import Field, ValidationInfo
 
 from agents import protocol, sandbox
-from agents.base import Agent, AgentParams, Fault, ObservationLayout, make, register
+from agents.base import Agent, AgentParams, Fault, ObservationLayout, kinds, make, register
 from agents.child import BotFault, Child, reap
 from marketsim.schema import (
     Choice,
@@ -56,6 +56,7 @@ from marketsim.schema import (
     rule_type,
     settle,
     type_name,
+    unknown_message,
 )
 
 PYTHON_WORDS = ("python", "python3")  # the host's own interpreter (sys.executable)
@@ -146,6 +147,8 @@ class ProcessParams(AgentParams):
         executable(model.command[0], cwd)  # raises ConfigError under "command"
         if model.fallback == "process":
             raise ConfigError("fallback", "must be an in-process kind, not 'process'")
+        if model.fallback not in kinds():
+            raise ConfigError("fallback", unknown_message(model.fallback, kinds(), "agent kind"))
         if model.sandbox == "required" and sandbox.find_bwrap() is None:
             raise ConfigError(
                 "sandbox", "required, but bubblewrap (bwrap) is not on PATH; install it"

@@ -7,10 +7,10 @@ absent); the in-process tournament has two ``threshold`` entrants in their place
 entrants x 1 seat x 1 background (fixed_ratio 0.3) x ``--seeds`` seeds, ``--eval-days``
 greedy days per match on the default market (96 intervals unless ``--horizon``), one worker,
 the local backend, after one untimed run of each; the time includes the workers' start,
-every bot's start (in bubblewrap where installed) and ``results.csv``, not the report. The two run in turn, ``--repeats``
-times; the table gives each one's median and the ratio. The bots' results are compared with
-the rules' (the same days and seats: equal up to the bots' float64 arithmetic, which can move
-a driver's decision in a rare cell).
+every bot's start (in bubblewrap where installed) and ``results.csv``, not the report. The
+two run in turn, ``--repeats`` times; the table gives each one's median and the ratio. Every
+run's focal and background revenue is compared with the rules' (a fault would show: the
+fallback, always_accept, plays another policy).
 
 Usage: ``.venv/bin/python benchmarks/bench_process_tournament.py [--seeds 2] [--eval-days 2]
 [--repeats 3] [--horizon 96]``
@@ -84,7 +84,7 @@ def main() -> None:
         f"bwrap: {sandbox.find_bwrap()}; {os.cpu_count()} cores"
     )
     times: dict[str, list[float]] = {name: [] for name in cups}
-    results: dict[str, list[str]] = {}
+    results: dict[str, list[list[str]]] = {}
     with tempfile.TemporaryDirectory(prefix="bench-process-cup-") as scratch:
         for name, cup in cups.items():  # warm-up, not timed: numba's compiled matcher cache
             warm = Path(scratch) / f"warm-{name[:5]}"
@@ -97,7 +97,7 @@ def main() -> None:
                 run_tournament(cup, out, workers=1, progress=False, report=False)
                 elapsed = time.perf_counter() - start
                 times[name].append(elapsed)
-                results[name] = rewards(out / "results.csv")
+                results.setdefault(name, []).append(rewards(out / "results.csv"))
                 print(f"  run {repeat + 1}: {name:16s} {elapsed:6.2f} s (load before {load:.1f})")
     rules = statistics.median(times["in-process rules"])
     print("\n| tournament | wall time, median (range) | vs in-process |")
@@ -105,8 +105,9 @@ def main() -> None:
     for name, runs in times.items():
         t = statistics.median(runs)
         print(f"| {name} | {t:.2f} s ({min(runs):.2f}-{max(runs):.2f}) | {t / rules:.2f}x |")
-    same = results["process bots"] == results["in-process rules"]
-    print(f"\nfocal and background revenue equal to the rules' (2 decimals): {same}")
+    rules_results = results["in-process rules"][0]
+    same = all(r == rules_results for runs in results.values() for r in runs)
+    print(f"\nfocal and background revenue equal to the rules' in every run (2 decimals): {same}")
     ratio = statistics.median(times["process bots"]) / rules
     print(f"goal (at most 1.5x the in-process wall time): {'met' if ratio <= 1.5 else 'NOT met'}")
 
