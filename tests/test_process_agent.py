@@ -418,3 +418,40 @@ def test_the_host_interpreter_stands_for_python():
 
     assert executable("python", Path.cwd()) == sys.executable
     assert os.path.isabs(executable("sh", Path.cwd()))
+
+
+def test_a_scenario_file_enters_a_kit_by_its_folder(tmp_path):
+    """From YAML alone: the kit's folder copied beside a scenario file, `cwd` relative to the
+    file; without `cwd`, the file's own folder."""
+    from marketsim.lab.engine import build_lineup
+    from marketsim.lab.scenario import load_scenario
+
+    shutil.copytree(KITS / "python_bot", tmp_path / "bots" / "mine")
+    (tmp_path / "bots" / "mine" / "scenario.yaml").write_text(
+        "market: {horizon: 4}\nplatforms:\n"
+        "  platform_1: {agent: process, params: {command: [python, bot.py]}}\n"
+        "  default: {agent: fixed_ratio}\n"
+    )
+    (tmp_path / "scenario.yaml").write_text(
+        "market: {horizon: 4}\nplatforms:\n"
+        "  platform_1: {agent: process, params: {command: [python, bot.py], cwd: bots/mine}}\n"
+        "  default: {agent: fixed_ratio}\n"
+    )
+    for path in (tmp_path / "bots" / "mine" / "scenario.yaml", tmp_path / "scenario.yaml"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", sandbox.UnsandboxedWarning)
+            scenario = load_scenario(path)
+            assert scenario.platforms[SEAT].params["cwd"] == str(tmp_path / "bots" / "mine")
+            lineup = build_lineup(scenario)
+            (stats,) = play_day(lineup, [1])
+        bot = lineup.agents[SEAT]
+        assert kinds(bot) == [] and stats.steps == HORIZON
+        bot.close()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "market: {horizon: 4}\nplatforms:\n"
+        "  platform_1: {agent: process, params: {command: [python, bot.py], cwd: nowhere}}\n"
+        "  default: {agent: fixed_ratio}\n"
+    )
+    with pytest.raises(ValueError, match=r"platforms\.platform_1\.params\.cwd: no such folder"):
+        load_scenario(bad)
