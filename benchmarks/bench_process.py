@@ -109,9 +109,9 @@ def main() -> None:
         every = np.concatenate(runs)
         median, p90 = float(np.median(every)), float(np.percentile(every, 90))
         medians = [float(np.median(r)) for r in runs]
-        spread = f"{min(medians) * 1e3:.3f}-{max(medians) * 1e3:.3f} ms"
+        spread = f"{min(medians) * 1e6:.0f}-{max(medians) * 1e6:.0f} us"
         print(
-            f"| {name} | {box} | {median * 1e3:.3f} ms | {p90 * 1e3:.3f} ms | {spread} "
+            f"| {name} | {box} | {median * 1e6:.1f} us | {p90 * 1e6:.1f} us | {spread} "
             f"| {median / base:.0f}x |"
         )
     kit = statistics.median(np.median(r) for r in rows[1][2])
