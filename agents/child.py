@@ -42,6 +42,7 @@ class Child:
         stderr: Any,
         preexec: Any,
         max_line: int,
+        sandboxed: bool = False,
     ) -> None:
         self.proc = subprocess.Popen(
             argv,
@@ -67,6 +68,7 @@ class Child:
         self.max_line = max_line
         self.buffer = bytearray()
         self.draining = False  # inside a line that was too long
+        self.sandboxed = sandboxed  # argv runs the bot inside bwrap
         self.killed = False  # its group killed once: never again (its id may be reused)
 
     def send(self, data: bytes, deadline: float) -> None:
@@ -157,8 +159,9 @@ class Child:
         except subprocess.TimeoutExpired:
             return what
         if code < 0:
-            name = signal.Signals(-code).name if -code in signal.valid_signals() else -code
-            return f"{what}: killed by {name}"
+            return f"{what}: killed by {_signal_name(-code)}"
+        if code > 128 and self.sandboxed:  # bwrap exits 128 + n when its bot died of signal n
+            return f"{what}: killed by {_signal_name(code - 128)}"
         return f"{what}: exited with code {code}"
 
     @property
@@ -189,6 +192,13 @@ class Child:
                 pipe.close()  # type: ignore[union-attr]
             except OSError:
                 pass
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
 
 
 def reap(child: Child, log: Any) -> None:

@@ -277,7 +277,9 @@ class ProcessAgent(Agent):
                 self._log_file.parent.mkdir(parents=True, exist_ok=True)
                 log = open(self._log_file, "ab")  # noqa: SIM115 (held by the finalizer)
             preexec = sandbox.limits(cfg.cpu_seconds, cfg.memory_mb)
-            child = Child(argv, cfg.cwd, env, log, preexec, cfg.max_line_bytes)
+            child = Child(
+                argv, cfg.cwd, env, log, preexec, cfg.max_line_bytes, sandboxed=bwrap is not None
+            )
         except OSError as err:
             if log is not subprocess.DEVNULL:
                 log.close()

@@ -120,7 +120,9 @@ def limits(cpu_seconds: int, memory_mb: int) -> Callable[[], None]:
         prctl = None
 
     def apply() -> None:
-        resource.setrlimit(resource.RLIMIT_CPU, (cpu_seconds, cpu_seconds))
+        # SIGXCPU at the soft limit (the bot may catch it and exit cleanly), SIGKILL a
+        # second later at the hard one
+        resource.setrlimit(resource.RLIMIT_CPU, (cpu_seconds, cpu_seconds + 1))
         resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
         if prctl is not None:
             prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)

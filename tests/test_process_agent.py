@@ -276,6 +276,27 @@ def test_a_line_of_100_mb(env, tmp_path, accept_day):
     agent.close()
 
 
+def test_a_flood_on_stdout_is_read_in_bounded_pieces(env, tmp_path, accept_day):
+    """A bot that writes without end: a malformed line, then timeouts while the host drains
+    it (never holding more than a line's bound), then disqualified."""
+    folder = bot_folder(tmp_path, "flood.py")
+    agent = process(env, folder, "python", "flood.py", act_timeout=0.2, max_faults=3)
+    stats = day(env, agent)
+    assert kinds(agent) == ["malformed", "timeout", "timeout", "disqualified"]
+    assert stats.day_rows() == accept_day.day_rows()
+
+
+@pytest.mark.slow
+def test_a_bot_past_its_cpu_limit_is_killed(env, tmp_path, accept_day):
+    folder = bot_folder(tmp_path, "spinner.py")
+    agent = process(env, folder, "python", "spinner.py", cpu_seconds=1, act_timeout=20.0)
+    stats = day(env, agent)
+    faults = agent.pop_faults()
+    assert [f.kind for f in faults] == ["crash", "disqualified"]
+    assert "killed by SIGXCPU" in faults[0].message
+    assert stats.day_rows() == accept_day.day_rows()
+
+
 # --------------------------------------------------------------------------- the process
 
 
