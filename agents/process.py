@@ -280,7 +280,7 @@ class ProcessAgent(Agent):
             child = Child(
                 argv, cfg.cwd, env, log, preexec, cfg.max_line_bytes, sandboxed=bwrap is not None
             )
-        except OSError as err:
+        except (OSError, subprocess.SubprocessError) as err:  # the latter: preexec_fn failed
             if log is not subprocess.DEVNULL:
                 log.close()
             self._start_failed(f"could not start {' '.join(cfg.command)}: {err}")
@@ -365,11 +365,13 @@ class ProcessAgent(Agent):
 
     def close(self) -> None:
         """Send ``close`` (after the open episode's ``end``), give the bot ``CLOSE_GRACE`` s to
-        exit, kill its process group. Safe twice."""
+        exit, kill its process group. Safe twice; a later ``begin_episode`` starts a new bot."""
         if self._child is not None and self._episode is not None:
             self._send_end()
         self._stop(grace=CLOSE_GRACE)
-        self._tried = True  # a closed agent is not restarted
+        # A closed agent that plays again starts a fresh bot (told the next episode), unless
+        # it was disqualified: then the fallback plays on.
+        self._tried = self._disqualified
 
     # --- episodes and acts ----------------------------------------------------------------
 

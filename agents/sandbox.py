@@ -88,6 +88,9 @@ def wrap(
     """``command`` run inside bubblewrap with its folder ``cwd`` writable (module docstring)."""
     # bwrap applies its mounts in order: /tmp, /proc and /dev first, so a bot folder or a
     # read-only path under /tmp (a test's) is bound over the private /tmp, not hidden by it.
+    # No --new-session: the host starts bwrap in a session of its own already (no controlling
+    # terminal to inject input into), and bwrap's children stay in its process group, which
+    # the host kills as one.
     args = [bwrap, "--unshare-all", "--die-with-parent"]
     args += ["--tmpfs", "/tmp", "--proc", "/proc", "--dev", "/dev"]
     for folder in SYSTEM_FOLDERS:

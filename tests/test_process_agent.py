@@ -309,6 +309,10 @@ def test_close_and_a_forgotten_agent_leave_no_process(env, tmp_path):
     agent.close()
     agent.close()
     assert child.proc.poll() is not None
+    agent.begin_episode()  # playing again after close: a fresh bot, told the next episode
+    assert agent._child is not None and agent._child is not child and agent._child.alive
+    assert kinds(agent) == []
+    agent.close()
     agent = process(env, folder, "python", "mirror.py")
     agent.start()
     child = agent._child
