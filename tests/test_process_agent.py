@@ -207,7 +207,13 @@ ATTACKS = [
     ("bounds.py", [], {}, ["bounds"]),
     ("hog.py", ["1024"], {"memory_mb": 256}, ["crash", "disqualified"]),
     ("nan.py", [], {"max_faults": 1}, ["malformed", "disqualified"]),
-    ("sleeper.py", ["1.2"], {"act_timeout": 1.0, "day_timeout": 0.4}, ["day_limit"]),
+    pytest.param(
+        "sleeper.py",
+        ["0.8"],
+        {"act_timeout": 1.0, "day_timeout": 0.4},
+        ["day_limit"],
+        marks=pytest.mark.slow,  # ~1.4 s: the day's budget, then the sleeping bot's close
+    ),
     ("old_protocol.py", [], {}, ["start", "disqualified"]),
 ]
 
@@ -276,6 +282,7 @@ def test_a_line_of_100_mb(env, tmp_path, accept_day):
     agent.close()
 
 
+@pytest.mark.slow
 def test_a_flood_on_stdout_is_read_in_bounded_pieces(env, tmp_path, accept_day):
     """A bot that writes without end: a malformed line, then timeouts while the host drains
     it (never holding more than a line's bound), then disqualified."""
@@ -426,6 +433,7 @@ def test_the_python_kit_plays_the_threshold_rule(env):
     agent.close()
 
 
+@pytest.mark.slow  # node's start: ~0.3 s idle, 1 s on a busy machine
 @pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
 def test_the_node_kit_plays_a_day(env):
     agent = kit_agent(env, "node_bot")
