@@ -457,6 +457,8 @@ class ProcessAgent(Agent):
             data = protocol.line(message)
         budget = cfg.day_timeout - self._day_used
         day_bound = budget <= cfg.act_timeout
+        if budget <= 0:  # the acts so far used the day's budget up, to the microsecond
+            return self._day_limit(t, obs, explore)
         began = time.monotonic()
         deadline = began + min(cfg.act_timeout, budget)
         try:
@@ -468,19 +470,24 @@ class ProcessAgent(Agent):
                 if action is not None:  # None: a late answer to an earlier act
                     return action
         except (BotFault, protocol.ProtocolFault) as err:
-            if err.kind == "timeout" and day_bound:
-                self._day_over = True
-                err = BotFault(
-                    "day_limit",
-                    f"the day's acts took over day_timeout ({cfg.day_timeout:g} s): the "
-                    "fallback plays the rest of the day",
-                )
-            elif err.kind == "timeout":
-                err = BotFault(err.kind, f"{err} (act_timeout {cfg.act_timeout:g} s)")
+            if err.kind == "timeout" and day_bound and not getattr(err, "broken", False):
+                return self._day_limit(t, obs, explore)
+            if err.kind == "timeout":
+                err.args = (f"{err} (act_timeout {cfg.act_timeout:g} s)",)
             self._fault(err, t)
             return self._fallback.act(obs, explore)
         finally:
             self._day_used += time.monotonic() - began
+
+    def _day_limit(self, t: int, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """The day's budget is spent: a ``day_limit`` fault, the fallback to the day's end."""
+        self._day_over = True
+        timeout = self.config.day_timeout
+        message = (
+            f"the day's acts took over day_timeout ({timeout:g} s): the fallback plays the rest"
+        )
+        self._fault(BotFault("day_limit", message + " of the day"), t)
+        return self._fallback.act(obs, explore)
 
     # --- resume ---------------------------------------------------------------------------
 

@@ -328,6 +328,22 @@ def test_close_and_a_forgotten_agent_leave_no_process(env, tmp_path):
     assert child.proc.poll() is not None
 
 
+def test_a_message_half_written_breaks_the_stream(tmp_path):
+    """A bot that stops reading: the host's write waits for its deadline only, and a
+    message the pipe took in part is a broken stream (the agent disqualifies on it)."""
+    from agents.child import BotFault, Child
+
+    sleeper = ["sleep", "30"]
+    child = Child(sleeper, str(tmp_path), {"PATH": os.environ["PATH"]}, None, None, 1 << 20)
+    began = time.monotonic()
+    with pytest.raises(BotFault) as err:
+        child.send(b"x" * (1 << 20), time.monotonic() + 0.2)
+    assert time.monotonic() - began < 2
+    assert err.value.kind == "timeout" and err.value.broken
+    child.kill()
+    assert child.proc.poll() is not None
+
+
 def test_a_resumed_agent_tells_its_bot_the_next_episode(env, tmp_path):
     folder = bot_folder(tmp_path, "mirror.py")
     agent = process(env, folder, "python", "mirror.py", "seen.jsonl")
