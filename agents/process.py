@@ -150,9 +150,7 @@ class ProcessParams(AgentParams):
         if model.fallback not in kinds():
             raise ConfigError("fallback", unknown_message(model.fallback, kinds(), "agent kind"))
         if model.sandbox == "required" and sandbox.find_bwrap() is None:
-            raise ConfigError(
-                "sandbox", "required, but bubblewrap (bwrap) is not on PATH; install it"
-            )
+            raise ConfigError("sandbox", f"required, but {sandbox.why_not()}")
         read_only = [str((base / Path(p).expanduser()).resolve()) for p in model.read_only]
         return settle(model, cwd=str(cwd), read_only=read_only)
 
@@ -265,7 +263,7 @@ class ProcessAgent(Agent):
         if bwrap is not None:
             argv = sandbox.wrap(bwrap, argv, Path(cfg.cwd), [Path(p) for p in cfg.read_only])
         elif cfg.sandbox == "required":
-            self._start_failed("sandbox: required, but bubblewrap (bwrap) is not on PATH")
+            self._start_failed(f"sandbox: required, but {sandbox.why_not()}")
             return
         elif cfg.sandbox == "auto":
             sandbox.warn_unsandboxed(cfg.command)

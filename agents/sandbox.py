@@ -23,10 +23,12 @@ they do). Standard library only.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import resource
 import shutil
 import signal
+import subprocess
 import sys
 import warnings
 from collections.abc import Callable, Sequence
@@ -42,8 +44,37 @@ class UnsandboxedWarning(UserWarning):
 
 
 def find_bwrap(path: str | None = None) -> str | None:
-    """The ``bwrap`` executable on ``path`` (default: ``$PATH``), or None."""
-    return shutil.which("bwrap", path=path)
+    """The ``bwrap`` executable on ``path`` (default: ``$PATH``) if it can make a sandbox
+    here, else None (``why_not`` says why)."""
+    found = shutil.which("bwrap", path=path)
+    return found if found is not None and _works(found) is None else None
+
+
+def why_not(path: str | None = None) -> str:
+    """Why ``find_bwrap`` finds no sandbox: bwrap missing, or its own error (no user
+    namespaces in a container, say)."""
+    found = shutil.which("bwrap", path=path)
+    if found is None:
+        return "bubblewrap (bwrap) is not on PATH"
+    return f"{found} cannot make a sandbox here ({_works(found) or 'it can'})"
+
+
+@functools.cache
+def _works(bwrap: str) -> str | None:
+    """None if ``bwrap --unshare-all`` runs a command here, else its first line of error
+    (tried once per process: ~10 ms)."""
+    try:
+        probe = subprocess.run(
+            [bwrap, "--unshare-all", "--ro-bind", "/", "/", "--", "true"],
+            capture_output=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError) as err:
+        return str(err)
+    if probe.returncode == 0:
+        return None
+    lines = probe.stderr.decode(errors="replace").strip().splitlines()
+    return lines[0] if lines else f"exit code {probe.returncode}"
 
 
 def warn_unsandboxed(command: Sequence[str]) -> None:
@@ -53,9 +84,8 @@ def warn_unsandboxed(command: Sequence[str]) -> None:
         return
     _warned = True
     warnings.warn(
-        f"bubblewrap (bwrap) not found: process agents run unsandboxed, with this user's files "
-        f"and network ({' '.join(command)}); install bubblewrap, or set sandbox: off to "
-        "silence this",
+        f"{why_not()}: process agents run unsandboxed, with this user's files and network "
+        f"({' '.join(command)}); install bubblewrap, or set sandbox: off to silence this",
         UnsandboxedWarning,
         stacklevel=3,
     )

@@ -34,7 +34,7 @@ BOTS = Path(__file__).parent / "bots"
 KITS = Path(__file__).parent.parent / "examples" / "agents"
 SEAT = "platform_1"
 HORIZON = 4
-HAS_BWRAP = shutil.which("bwrap") is not None
+HAS_BWRAP = sandbox.find_bwrap() is not None  # installed, and able to sandbox here
 
 
 @pytest.fixture(autouse=True)
@@ -380,6 +380,30 @@ def test_without_bwrap_a_warning_or_an_error(env, tmp_path, monkeypatch):
         process(env, folder, "python", "mirror.py", sandbox="required")
 
 
+def test_a_bwrap_that_cannot_sandbox_counts_as_absent(env, tmp_path, monkeypatch):
+    """A container without user namespaces: bwrap is there but fails; its error is named."""
+    fake = tmp_path / "bin" / "bwrap"
+    fake.parent.mkdir()
+    fake.write_text(
+        "#!/bin/sh\necho 'bwrap: No permissions to create a new namespace' >&2\nexit 1\n"
+    )
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", str(fake.parent))
+    monkeypatch.setattr(sandbox, "_warned", False)
+    assert sandbox.find_bwrap() is None
+    assert "No permissions to create a new namespace" in sandbox.why_not()
+    folder = bot_folder(tmp_path, "mirror.py")
+    with pytest.raises(agents.ParamsError, match="required, but .*bwrap cannot make a sandbox"):
+        process(env, folder, "python", "mirror.py", sandbox="required")
+    agent = agents.make(
+        "process", env=env, platform=SEAT, command=["python", "mirror.py"], cwd=str(folder)
+    )
+    with pytest.warns(sandbox.UnsandboxedWarning, match="cannot make a sandbox here"):
+        agent.start()
+    assert kinds(agent) == []
+    agent.close()
+
+
 @pytest.fixture
 def listener():
     """A TCP server on the loopback that accepts connections (the host can reach it)."""
@@ -419,7 +443,7 @@ def spy(env, tmp_path, port: int, mode: str) -> dict:
     return could
 
 
-@pytest.mark.skipif(not HAS_BWRAP, reason="bubblewrap (bwrap) is not installed")
+@pytest.mark.skipif(not HAS_BWRAP, reason=f"no sandbox: {sandbox.why_not()}")
 def test_the_sandbox_stops_network_other_folders_and_writes(env, tmp_path, listener):
     could = spy(env, tmp_path, listener, "required")
     assert could["connect"] is False
