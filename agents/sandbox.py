@@ -1,8 +1,8 @@
 """Where a process agent runs: the bubblewrap sandbox's command line and the child's limits.
 
 ``wrap(command, cwd, ...)`` puts a bot's command inside ``bwrap`` (bubblewrap) where it is
-found: every namespace unshared (no network: a network namespace of its own with only a
-down loopback; its own PIDs, IPC, hostname), the system folders (``/usr``, ``/bin``,
+found: every namespace unshared (no network: a network namespace of its own with only its own
+loopback; its own PIDs, IPC, hostname), the system folders (``/usr``, ``/bin``,
 ``/lib``, ``/lib64``, ``/sbin``, ``/etc``), the interpreter's prefixes and the ``read_only``
 paths bound read-only, its own folder (``cwd``) writable, a private ``/tmp``, a fresh
 ``/proc`` and ``/dev``; nothing else of the host's file system is visible (other entrants'
