@@ -28,6 +28,8 @@ import time
 import warnings
 from pathlib import Path
 
+import yaml
+
 from agents import sandbox
 from marketsim.lab.tournament import Tournament, run_tournament
 
@@ -38,11 +40,14 @@ def entrants(process: bool) -> dict[str, dict]:
     second = "node_bot" if shutil.which("node") else "python_bot"
     if not process:
         return {"first": {"agent": "threshold"}, "second": {"agent": "threshold"}}
-    command = {"python_bot": ["python", "bot.py"], "node_bot": ["node", "bot.js"]}
-    return {
-        name: {"agent": "process", "params": {"command": command[kit], "cwd": str(KITS / kit)}}
-        for name, kit in (("first", "python_bot"), ("second", second))
-    }
+    return {name: kit_entrant(kit) for name, kit in (("first", "python_bot"), ("second", second))}
+
+
+def kit_entrant(kit: str) -> dict:
+    """A kit's ``agent.yaml`` as an entrant, its folder made absolute."""
+    spec = yaml.safe_load((KITS / kit / "agent.yaml").read_text())
+    spec["params"] = {**spec["params"], "cwd": str(KITS / kit)}
+    return spec
 
 
 def tournament(process: bool, horizon: int | None, seeds: int, days: int) -> Tournament:
