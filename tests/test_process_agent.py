@@ -528,3 +528,14 @@ def test_a_scenario_file_enters_a_kit_by_its_folder(tmp_path):
     )
     with pytest.raises(ValueError, match=r"platforms\.platform_1\.params\.cwd: no such folder"):
         load_scenario(bad)
+
+
+def test_the_kind_is_registered_lazily():
+    """`process` is a known kind, but `import agents` does not load its machinery."""
+    import subprocess
+
+    code = "import sys, agents; print('process' in agents.kinds(), 'agents.process' in sys.modules)"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent.parent)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.stdout.split() == ["True", "False"], out.stderr
+    assert agents.agent_class("process") is ProcessAgent and ProcessAgent.learns
