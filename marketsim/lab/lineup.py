@@ -1,16 +1,21 @@
 """Building what a scenario describes: the env of its market and the agent of each platform.
 
-``marketsim.lab.scenario`` validates a scenario with these (every agent is built once against
-the market's real spaces, so what only the spaces can show fails at load); runs, evaluations
-and tournaments build their lineups with them. They take any market and platform spec with
-the fields of ``scenario.MarketConfig`` and ``scenario.PlatformConfig`` (``MarketSpec``,
-``AgentSpec``), so this module sits below the models that use it.
+``PlatformConfig`` is one platform's agent spec (a scenario's ``platforms`` entry, a
+tournament's entrant or background): the kind, resolved (a class of a user's file made
+absolute), its params validated by the kind's model. ``marketsim.lab.scenario`` validates a
+scenario with these (every agent is built once against the market's real spaces, so what only
+the spaces can show fails at load); runs, evaluations and tournaments build their lineups with
+them. They take any market and platform spec with the fields of ``scenario.MarketConfig`` and
+``PlatformConfig`` (``MarketSpec``, ``AgentSpec``), so this module sits below the models that
+use it.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any, Protocol
+
+from pydantic import Field, ValidationInfo
 
 import agents
 from agents import ObservationLayout
@@ -19,7 +24,17 @@ from marketsim.core import profiles
 from marketsim.env import MarketEnv
 from marketsim.lab.configfile import ScenarioError
 from marketsim.lab.seeding import agent_seed
-from marketsim.schema import ConfigError, unknown_message
+from marketsim.schema import (
+    Config,
+    ConfigError,
+    Flag,
+    Mapping,
+    Text,
+    base_dir,
+    settle,
+    unknown_message,
+    validate,
+)
 
 DEFAULT_ENTRY = "default"  # the ``platforms`` entry applied to every platform not listed
 
@@ -41,6 +56,95 @@ class AgentSpec(Protocol):
     params: dict[str, Any]
     checkpoint: str | None
     trusted: bool
+
+
+class PlatformConfig(Config):
+    """One platform's policy. ``params`` is validated by the kind's own model
+    (``agents.param_model(agent)``) and holds every parameter, defaults filled in.
+
+    Attributes:
+        agent: agent kind (``agents.kinds()``), or a class path (``module:Class``, or
+            ``file.py:Class`` with the file's path absolute).
+        params: the agent's parameters, resolved. Treat as read-only.
+        learn: whether the agent explores and learns during the run (learner kinds only).
+        checkpoint: absolute path of a saved agent (``Agent.save``) to start from, or None.
+        trusted: whether a checkpoint that can run code while it loads may be loaded.
+    """
+
+    agent: Text() = Field(
+        description="an agent kind: `always_accept`, `fixed_ratio`, `threshold`, `ddpg`, "
+        "`pi_ddpg`, or an installed package's (`marketsim agents` lists them); or a class of "
+        "your own, `package.module:ClassName` or `path/to/file.py:ClassName` (**relative to "
+        "the YAML file's folder**; `docs/agents.md`)"
+    )
+    params: Mapping() = Field(
+        default_factory=dict,
+        description="the kind's parameters (below; `agents.param_names(kind)`), checked by the "
+        "kind's model; unknown names are an error. The agent is then built once at load "
+        "against the market's real observation and action spaces. The resolved scenario lists "
+        "every parameter, defaults filled in",
+        json_schema_extra={"shown": "`{}`"},
+    )
+    learn: Flag() = Field(
+        False,
+        description="`true` only for learner kinds (`ddpg`, `pi_ddpg`, a class of your own "
+        "that learns): the agent explores "
+        "(`act(obs, explore=True)`) and learns (`observe(...)`) during the run. Otherwise it "
+        "only acts",
+    )
+    checkpoint: Text(optional=True) = Field(
+        None,
+        description="path of a saved agent (`Agent.save`, a file or folder), relative to the "
+        "YAML file's folder; must exist. The run restores this agent instead of building a "
+        "fresh one; it must be of kind `agent`, and `params` is then ignored. For `sb3`, the "
+        "model zip (SB3's `model.save`), loaded with `params`",
+        json_schema_extra={"shown": "none"},
+    )
+    trusted: Flag() = Field(
+        False,
+        description="load a checkpoint that can run code: an SB3 zip, or an old pickle-based "
+        "marketsim checkpoint; only for files you trust (`--trust-checkpoints` trusts every "
+        "one of a command)",
+    )
+
+    @classmethod
+    def _prepare(cls, data: dict[str, Any]) -> dict[str, Any]:
+        if "agent" not in data:
+            raise ConfigError("agent", f"missing; known kinds: {', '.join(agents.kinds())}")
+        kind = data["agent"]  # a class path is resolved once the file's folder is known
+        if isinstance(kind, str) and kind.strip() and ":" not in kind:
+            if kind not in agents.kinds():
+                message = unknown_message(kind, agents.kinds(), "agent kind")
+                raise ConfigError("agent", f"{message}; or a class: {agents.user.CLASS_PATHS}")
+        return data
+
+    @classmethod
+    def _resolve(cls, cfg: Any, info: ValidationInfo, given: Any) -> Any:
+        """The validated entry with its kind resolved (a class's file made absolute), its
+        params by the kind's model, its checkpoint made absolute (``given``: the raw entry)."""
+        try:
+            kind = agents.resolve_kind(cfg.agent, base_dir(info))
+            agent_class = agents.agent_class(kind)
+        except ValueError as err:
+            raise ConfigError("agent", str(err)) from None
+        params = validate(  # the context gives a kind's own paths their base folder
+            agent_class.Params, cfg.params, context=info.context, prefix="params"
+        )
+        if cfg.learn and not agent_class.learns:
+            learners = [k for k in agents.kinds(plugins=False) if agents.agent_class(k).learns]
+            raise ConfigError(
+                "learn",
+                f"{kind!r} does not learn; learn: true needs a learner kind "
+                f"({', '.join(learners) or 'none registered'})",
+            )
+        checkpoint = cfg.checkpoint
+        if checkpoint is not None:
+            resolved = (base_dir(info) / Path(checkpoint).expanduser()).resolve()
+            if not resolved.exists():
+                raise ConfigError("checkpoint", f"checkpoint not found: {resolved}")
+            checkpoint = str(resolved)
+        params = params.model_dump(mode="json")
+        return settle(cfg, agent=kind, params=params, checkpoint=checkpoint)
 
 
 def env_kwargs(market: MarketSpec) -> dict[str, Any]:
