@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from marketsim.lab.daystats import DAY_COLUMNS
-from marketsim.lab.engine import Group, Lineup, build_lineup, play_day
+from marketsim.lab.engine import Group, Lineup, build_lineup, play_day, set_torch_threads
 from marketsim.lab.evaluation import DAY_RESULT_COLUMNS, evaluate
 from marketsim.lab.scenario import Scenario
 from marketsim.lab.seeding import evaluation_seed
@@ -130,8 +130,12 @@ def test_a_tournament_match_trains_in_memory(monkeypatch, tmp_path: Path) -> Non
             "training": {"episodes": 2},
         }
     )
-    players, training = matches._train(scenario, "platform_1", threads=1)
+    set_torch_threads(scenario, 1)
+    lineup = build_lineup(scenario)
+    faults: list[dict] = []
+    training = matches._train(scenario, lineup, "platform_1", None, faults)
     assert made == []  # no scratch folder
     assert [row["episode"] for row in training] == [0, 1]
     assert all(np.isfinite(row["always_accept_revenue"]) for row in training)
-    assert players["platform_1"].kind == "ddpg"
+    assert lineup.agents["platform_1"].kind == "ddpg"
+    assert faults == []  # in-process agents have none

@@ -28,7 +28,7 @@ from marketsim.lab.rundir import (
 from marketsim.lab.runner import RunDirError, check_run_dir
 from marketsim.lab.runs import run_scenario
 from marketsim.lab.scenario import Scenario, make_env
-from marketsim.lab.tournament.matches import RESULT_COLUMNS
+from marketsim.lab.tournament.matches import FOCAL_FAULT_COLUMNS, RESULT_COLUMNS
 
 ROOT = Path(__file__).parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -255,5 +255,6 @@ def test_the_day_figures_are_named_once(run_dir: Path) -> None:
     assert all(list(row) == ["reward", *DAY_COLUMNS] for row in log.day_rows())
     assert set(DAY_COLUMNS) <= set(read_metrics(run_dir).columns)
     assert set(DAY_COLUMNS) <= set(EVALUATION_COLUMNS)
-    focal = {c.removeprefix("focal_") for c in RESULT_COLUMNS if c.startswith("focal_")}
+    figures = [c for c in RESULT_COLUMNS if c.startswith("focal_") and c not in FOCAL_FAULT_COLUMNS]
+    focal = {c.removeprefix("focal_") for c in figures}
     assert focal <= set(DAY_COLUMNS)

@@ -33,6 +33,7 @@ import numpy as np
 
 import agents
 from marketsim.lab.daystats import DayStats
+from marketsim.lab.faults import close_agents
 from marketsim.lab.lineup import build_agent
 from marketsim.lab.scenario import Scenario, make_env
 from marketsim.lab.seeding import agent_seed
@@ -90,6 +91,12 @@ class Lineup:
     agents: dict[str, Any]
     focal: str
     learners: tuple[str, ...] = ()
+
+    def close(self) -> None:
+        """Close every agent (``Agent.close``: an out-of-process agent's child process);
+        safe twice. Whoever built the lineup closes it when its run, evaluation or match
+        ends, however it ends."""
+        close_agents(self.agents.values())
 
 
 def build_lineup(scenario: Scenario) -> Lineup:

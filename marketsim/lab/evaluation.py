@@ -18,7 +18,10 @@ policies and a policy's daily revenue minus always_accept's on the same day is a
 difference (common random numbers; ``marketsim.lab.stats``).
 
 ``evaluation.csv`` has one row per day, seat and policy; the columns are documented in
-``docs/outputs.md`` (``EVALUATION_COLUMNS``).
+``docs/outputs.md`` (``EVALUATION_COLUMNS``, and ``faults``, the seat's faults of the day, when
+an agent runs out of process). The faults of every platform go to ``faults.csv`` (phase
+``eval``, the day, seat and policy: ``marketsim.lab.faults``), the out-of-process agents' stderr
+to ``logs/<platform>.evaluation.stderr.log``; every agent is closed when the evaluation ends.
 
 Both this and a tournament's evaluation days (``marketsim.lab.tournament.matches``) are
 ``evaluate(focal, seat, background, env_seeds)``: the one way to play a focal policy in a seat
@@ -43,6 +46,17 @@ from marketsim.files import csv_cells, folder_lock, read_table, write_text_atomi
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR, intact, newest_checkpoint
 from marketsim.lab.daystats import DAY_COLUMNS
 from marketsim.lab.engine import ActHook, Lineup, play_day, set_torch_threads
+from marketsim.lab.faults import (
+    EVAL,
+    FAULTS_COLUMN,
+    FAULTS_FILE,
+    LOGS_DIR,
+    FaultLog,
+    any_out_of_process,
+    bind_agents,
+    close_agents,
+    take_faults,
+)
 from marketsim.lab.lineup import agent_layout, load_checked
 from marketsim.lab.rundir import CONFIG_FILE, EVALUATION_FILE
 from marketsim.lab.scenario import load_scenario, make_env
@@ -91,6 +105,7 @@ def evaluate(
     *,
     after_act: ActHook | None = None,
     on_day: Callable[[], Any] | None = None,
+    faults: list[dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Play ``focal`` in ``seat`` against ``background`` on greedy days.
 
@@ -102,6 +117,8 @@ def evaluate(
             day, and the same for every policy: paired differences).
         after_act: ``engine.play_day``'s hook, at each interval before the step.
         on_day: called after each day (a progress bar).
+        faults: if given, every platform's faults of each day are appended to it
+            (``faults.take_faults`` rows with ``phase`` ``eval`` and the ``day``).
 
     Returns:
         One row per day, in order, with the columns ``DAY_RESULT_COLUMNS``.
@@ -112,6 +129,8 @@ def evaluate(
     rows = []
     for day, env_seed in enumerate(env_seeds):
         (stats,) = play_day(lineup, [env_seed], after_act=after_act)
+        if faults is not None:
+            faults += take_faults(lineup.agents, phase=EVAL, day=day)
         day_rows = stats.day_rows()
         others = [r for j, r in enumerate(day_rows) if j != k]
         rows.append(
@@ -182,39 +201,37 @@ def _evaluate_locked(
     set_torch_threads(scenario, threads if threads is not None else checkpoint.state.get("threads"))
 
     env = make_env(scenario)
-    platforms = list(env.possible_agents)
-    lineup = {
-        p: load_checked(checkpoint.path / p, scenario.platforms[p].agent, env, p) for p in platforms
-    }
-    seats = scenario.learners or (scenario.focal,)
+    lineup: dict[str, Any] = {}
     policies: dict[str, list[tuple[str, Any]]] = {}
-    for seat in seats:
-        own = (OWN_POLICY[scenario.platforms[seat].learn], lineup[seat])
-        rules = [
-            (
-                label,
-                agents.make(
-                    kind,
-                    env.observation_space(seat),
-                    env.action_space(seat),
-                    layout=agent_layout(env),
-                    **params,
-                ),
-            )
-            for label, kind, params in COMPARATORS
-        ]
-        policies[seat] = [own, *rules]
-
-    background = Lineup(env, lineup, scenario.focal)
-    env_seeds = [evaluation_seed(root, day) for day in range(days)]
-    played: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    total = days * sum(len(v) for v in policies.values())
-    with tqdm(total=total, desc="evaluation", unit="day", disable=not progress) as bar:
+    try:
+        for p in env.possible_agents:
+            lineup[p] = load_checked(checkpoint.path / p, scenario.platforms[p].agent, env, p)
+        seats = scenario.learners or (scenario.focal,)
         for seat in seats:
-            for label, agent in policies[seat]:
-                played[seat, label] = evaluate(
-                    agent, seat, background, env_seeds, on_day=bar.update
+            own = (OWN_POLICY[scenario.platforms[seat].learn], lineup[seat])
+            rules = [
+                (
+                    label,
+                    agents.make(
+                        kind,
+                        env.observation_space(seat),
+                        env.action_space(seat),
+                        layout=agent_layout(env),
+                        **params,
+                    ),
                 )
+                for label, kind, params in COMPARATORS
+            ]
+            policies[seat] = [own, *rules]
+        bind_agents(lineup, run_dir / LOGS_DIR, role=".evaluation")
+        env_seeds = [evaluation_seed(root, day) for day in range(days)]
+        played, faults = _play(Lineup(env, lineup, scenario.focal), policies, env_seeds, progress)
+    finally:  # out-of-process agents' processes end with the evaluation, however it ends
+        close_agents([*lineup.values(), *(a for mine in policies.values() for _, a in mine)])
+
+    columns = EVALUATION_COLUMNS
+    if any_out_of_process(lineup):
+        columns += (FAULTS_COLUMN,)
     rows = [
         {
             "seat": seat,
@@ -224,6 +241,11 @@ def _evaluate_locked(
             "env_seed": env_seeds[day],
             "checkpoint_episodes": checkpoint.episodes,
             **{k: played[seat, label][day][k] for k in (*DAY_COLUMNS, "market_revenue")},
+            FAULTS_COLUMN: sum(
+                1
+                for f in faults
+                if (f["seat"], f["policy"], f["day"], f["platform"]) == (seat, label, day, seat)
+            ),
         }
         for day in range(days)
         for seat in seats
@@ -231,12 +253,36 @@ def _evaluate_locked(
     ]
 
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=EVALUATION_COLUMNS, lineterminator="\n")
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
     writer.writerows(csv_cells(r) for r in rows)
     path = run_dir / EVALUATION_FILE
     write_text_atomic(path, buffer.getvalue())
+    FaultLog(run_dir / FAULTS_FILE).replace_evaluation(faults)
     return path
+
+
+def _play(
+    background: Lineup,
+    policies: dict[str, list[tuple[str, Any]]],
+    env_seeds: list[int],
+    progress: bool,
+) -> tuple[dict[tuple[str, str], list[dict[str, Any]]], list[dict[str, Any]]]:
+    """Every (seat, policy) of ``policies`` on the days of ``env_seeds`` against
+    ``background``: its ``evaluate`` rows, and the faults of every platform (``faults.csv``
+    rows: phase ``eval``, the day, the seat and the policy)."""
+    played: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    faults: list[dict[str, Any]] = []
+    total = len(env_seeds) * sum(len(v) for v in policies.values())
+    with tqdm(total=total, desc="evaluation", unit="day", disable=not progress) as bar:
+        for seat, mine in policies.items():
+            for label, agent in mine:
+                found: list[dict[str, Any]] = []
+                played[seat, label] = evaluate(
+                    agent, seat, background, env_seeds, on_day=bar.update, faults=found
+                )
+                faults += [{**row, "seat": seat, "policy": label} for row in found]
+    return played, faults
 
 
 # --------------------------------------------------------------------------- reading

@@ -33,6 +33,7 @@ import pandas as pd
 
 from marketsim.lab.checkpoints import intact, list_checkpoints
 from marketsim.lab.engine import Lineup, play_day, set_torch_threads
+from marketsim.lab.faults import close_agents
 from marketsim.lab.lineup import load_checked
 from marketsim.lab.rundir import CONFIG_FILE
 from marketsim.lab.scenario import load_scenario, make_env
@@ -100,32 +101,37 @@ def refiner_gains(
             p: load_checked(checkpoint.path / p, scenario.platforms[p].agent, env, p)
             for p in env.possible_agents
         }
-        learner = lineup[platform]
-        if not hasattr(learner, "refinement_at"):
-            raise RefinerGainError(
-                f"{platform} plays {scenario.platforms[platform].agent}, which has no refiner "
-                "(pi_ddpg has)"
-            )
-        for day in range(days):
-            scored: list[list[tuple[float, float]]] = []
+        try:
+            learner = lineup[platform]
+            if not hasattr(learner, "refinement_at"):
+                raise RefinerGainError(
+                    f"{platform} plays {scenario.platforms[platform].agent}, which has no refiner "
+                    "(pi_ddpg has)"
+                )
+            for day in range(days):
+                scored: list[list[tuple[float, float]]] = []
 
-            def score(_: Any, learner: Any = learner, scored: list = scored) -> None:
-                scored.append(learner.refinement_at(steps))
+                def score(_: Any, learner: Any = learner, scored: list = scored) -> None:
+                    scored.append(learner.refinement_at(steps))
 
-            play_day(
-                Lineup(env, lineup, scenario.focal), [evaluation_seed(root, day)], after_act=score
-            )
-            for interval, per_k in enumerate(scored):
-                for k, (q_actor, q_refined) in zip(steps, per_k, strict=True):
-                    rows.append(
-                        {
-                            "episode": episode,
-                            "steps": k,
-                            "day": day,
-                            "interval": interval,
-                            "q_actor": q_actor,
-                            "q_refined": q_refined,
-                            "gain": (q_refined - q_actor) / abs(q_actor) if q_actor else np.nan,
-                        }
-                    )
+                play_day(
+                    Lineup(env, lineup, scenario.focal),
+                    [evaluation_seed(root, day)],
+                    after_act=score,
+                )
+                for interval, per_k in enumerate(scored):
+                    for k, (q_actor, q_refined) in zip(steps, per_k, strict=True):
+                        rows.append(
+                            {
+                                "episode": episode,
+                                "steps": k,
+                                "day": day,
+                                "interval": interval,
+                                "q_actor": q_actor,
+                                "q_refined": q_refined,
+                                "gain": (q_refined - q_actor) / abs(q_actor) if q_actor else np.nan,
+                            }
+                        )
+        finally:  # an out-of-process rival's process ends with its checkpoint's days
+            close_agents(lineup.values())
     return pd.DataFrame(rows, columns=list(COLUMNS))

@@ -24,6 +24,7 @@ import yaml
 from marketsim.files import csv_cells, read_table, write_atomic, write_text_atomic
 from marketsim.lab.checkpoints import CHECKPOINTS_DIR
 from marketsim.lab.daystats import DAY_COLUMNS
+from marketsim.lab.faults import FAULTS_COLUMN, FAULTS_FILE, LOGS_DIR
 from marketsim.lab.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -48,6 +49,8 @@ RUN_FILES = (
     EVALUATION_FILE,
     ACTIONS_DIR,
     CHECKPOINTS_DIR,
+    FAULTS_FILE,
+    LOGS_DIR,
 )
 # metrics.csv column of learning platforms: revenue of always_accept in the seat, same seed.
 REFERENCE_COLUMN = "always_accept_revenue"
@@ -59,8 +62,9 @@ ALL_FIXED_COLUMNS = ("all_0.3_revenue", "all_0.3_service_rate")
 
 # Columns every row has, in order; agents' statistics follow, in the order they first appear.
 METRIC_COLUMNS = ("episode", "platform", "agent", "learn", "env_seed", "reward", *DAY_COLUMNS)
-# Every column the runner writes (the rest of metrics.csv are the agents' statistics).
-RUNNER_COLUMNS = (*METRIC_COLUMNS, REFERENCE_COLUMN, *ALL_FIXED_COLUMNS)
+# Every column the runner writes (the rest of metrics.csv are the agents' statistics);
+# FAULTS_COLUMN only in runs with an out-of-process agent (``marketsim.lab.faults``).
+RUNNER_COLUMNS = (*METRIC_COLUMNS, REFERENCE_COLUMN, *ALL_FIXED_COLUMNS, FAULTS_COLUMN)
 
 
 class MetricsWriter:

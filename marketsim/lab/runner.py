@@ -16,6 +16,9 @@ A run folder holds (``docs/outputs.md`` documents every column and array):
   columns (``training.References``).
 - ``traces.npz``: per-interval curves averaged over the episodes so far, rewritten after each.
 - ``actions/<platform>.npy``: the actions each learning platform played.
+- ``faults.csv`` and ``logs/``: only with out-of-process agents (``marketsim.lab.faults``):
+  every fault, appended as days finish, and each such agent's stderr. Their rows in
+  ``metrics.csv`` then count the day's faults (``faults``).
 - ``evaluation.csv`` (``marketsim.lab.evaluation``) and ``report.md`` with its figures
   (``marketsim.lab.reports.run``), written at the end.
 
@@ -45,6 +48,15 @@ import numpy as np
 from marketsim.files import write_text_atomic
 from marketsim.lab.checkpoints import Checkpoint, due, prune, write_checkpoint
 from marketsim.lab.engine import Group, Lineup, build_lineup, set_torch_threads
+from marketsim.lab.faults import (
+    FAULTS_COLUMN,
+    FAULTS_FILE,
+    LOGS_DIR,
+    FaultLog,
+    any_out_of_process,
+    bind_agents,
+    close_agents,
+)
 from marketsim.lab.lineup import load_checked
 from marketsim.lab.rundir import (
     ACTIONS_DIR,
@@ -81,7 +93,8 @@ class RunDirError(ValueError):
 
 
 class RunFolder:
-    """One lineup's run folder and its writers (``metrics.csv``, ``traces.npz``, ``actions/``).
+    """One lineup's run folder and its writers (``metrics.csv``, ``traces.npz``, ``actions/``,
+    ``faults.csv``).
 
     Args:
         scenario: the lineup's scenario.
@@ -96,12 +109,20 @@ class RunFolder:
         self.metrics: MetricsWriter | None = None
         self.traces: TraceAccumulator | None = None
         self.actions: ActionLog | None = None
+        self.faults = FaultLog(run_dir / FAULTS_FILE)
+
+    @property
+    def logs(self) -> Path:
+        """The folder of the out-of-process agents' logs (created when one is bound)."""
+        return self.run_dir / LOGS_DIR
 
     def create(self, lineup: Lineup) -> None:
         """Create the folder, write ``config.yaml`` and start the writers."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
         write_config(self.run_dir, self.scenario)
         columns = (*METRIC_COLUMNS, *reference_columns(self.scenario))
+        if any_out_of_process(lineup.agents):
+            columns += (FAULTS_COLUMN,)
         self.metrics = MetricsWriter(self.run_dir / METRICS_FILE, columns)
         self.traces = TraceAccumulator(self._trace_meta(lineup.env))
         self.actions = ActionLog(self.run_dir / ACTIONS_DIR, self.scenario.learners, _shape(lineup))
@@ -158,6 +179,7 @@ class RunFolder:
         self.traces.save(self.run_dir / TRACES_FILE)
         self.actions = ActionLog(self.run_dir / ACTIONS_DIR, self.scenario.learners, _shape(lineup))
         self.actions.truncate(episodes)
+        self.faults.cut_back(episodes)
         prune(self.run_dir, newer_than=episodes, kept=kept)
         self.episodes_done = episodes
         self.last_checkpoint = episodes
@@ -167,6 +189,7 @@ class RunFolder:
         action logs."""
         assert self.metrics is not None and self.traces is not None and self.actions is not None
         self.metrics.append(result.rows)
+        self.faults.append(result.faults)
         self.traces.add(result.traces)
         self.traces.save(self.run_dir / TRACES_FILE)
         if result.actions:
@@ -316,8 +339,22 @@ class Runner:
         self._start()
 
     def _start(self) -> None:
+        """The group and its trainer, every out-of-process agent bound to its log in its
+        run folder: the same after ``prepare`` and after ``restore``."""
+        for folder, lineup in zip(self.folders, self.lineups, strict=True):
+            bind_agents(lineup.agents, folder.logs)
         self.group = Group(self.lineups)
         self.trainer = Trainer(self.group, [folder.scenario for folder in self.folders])
+        self.trainer.bind_references([folder.logs for folder in self.folders])
+
+    def close(self) -> None:
+        """Close every agent of the lineups and of their reference days (child processes
+        of out-of-process agents). Safe twice; the verbs call it however the run ends."""
+        try:
+            if self.trainer is not None:
+                self.trainer.close()
+        finally:
+            close_agents(agent for lineup in self.lineups for agent in lineup.agents.values())
 
     def checkpoint(self) -> None:
         """Checkpoint every folder after the episodes done."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from contextlib import closing
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -93,8 +94,9 @@ def run_scenario(
 
     with folder_lock(run_dir):  # a second process on the same folder stops at once
         runner = Runner(scenario, run_dir, progress=progress, threads=threads)
-        runner.prepare()
-        play(runner, scenario.training.episodes, report=report)
+        with closing(runner):  # the agents' processes end with the training
+            runner.prepare()
+            play(runner, scenario.training.episodes, report=report)
         conclude(runner, report=report, evaluate=evaluate)
     return run_dir
 
@@ -209,8 +211,9 @@ def _resume_locked(
         write_config(run_dir, scenario)
 
     runner = Runner(scenario, run_dir, progress=progress, threads=threads)
-    runner.restore([checkpoint])
-    play(runner, total - checkpoint.episodes, report=report)
+    with closing(runner):
+        runner.restore([checkpoint])
+        play(runner, total - checkpoint.episodes, report=report)
     did_evaluate = conclude(runner, report=report, evaluate=evaluate)
     return ResumeOutcome(
         run_dir, checkpoint.episodes, total, total - checkpoint.episodes, did_evaluate, False

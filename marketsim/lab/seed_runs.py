@@ -100,8 +100,9 @@ def run_seeds(
     with _locked(out, seeds):
         check_seeds_dir(out)
         runner = Runner(scenario, out, seeds=seeds, progress=progress, threads=threads)
-        runner.prepare()
-        play(runner, scenario.training.episodes, report=report)
+        with contextlib.closing(runner):  # the agents' processes end with the training
+            runner.prepare()
+            play(runner, scenario.training.episodes, report=report)
         conclude(runner, report=report, evaluate=evaluate)
     return SeedsOutcome(out, list(seeds), 0, scenario.training.episodes, scenario.training.episodes)
 
@@ -189,8 +190,9 @@ def _resume_locked(
     for folder in runner.folders:
         if folder.scenario != load_scenario(folder.run_dir / CONFIG_FILE):
             write_config(folder.run_dir, folder.scenario)
-    runner.restore([h[at] for h in held])
-    play(runner, total - at, report=report)
+    with contextlib.closing(runner):
+        runner.restore([h[at] for h in held])
+        play(runner, total - at, report=report)
     conclude(runner, report=report, evaluate=evaluate)
     return SeedsOutcome(out, seeds, at, total, total - at)
 

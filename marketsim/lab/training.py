@@ -22,6 +22,7 @@ import dataclasses
 import statistics
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,15 @@ from tqdm import tqdm
 
 import agents
 from marketsim.lab.engine import Group, Lineup, play_day
+from marketsim.lab.faults import (
+    FAULTS_COLUMN,
+    REFERENCE,
+    TRAIN,
+    any_out_of_process,
+    bind_agents,
+    count_by_platform,
+    take_faults,
+)
 from marketsim.lab.lineup import agent_layout, build_agent
 from marketsim.lab.rundir import (
     ALL_FIXED_COLUMNS,
@@ -53,6 +63,8 @@ class EpisodeResult:
         rows: one ``metrics.csv`` row per platform, in platform order.
         traces: per-interval arrays of this episode (see ``rundir.TraceAccumulator``).
         actions: (T, N) actions of each learning platform (see ``rundir.ActionLog``).
+        faults: the faults of the day and of its reference days, as ``faults.FAULT_COLUMNS``
+            rows (phase ``train`` or ``reference``); empty for in-process agents.
     """
 
     episode: int
@@ -60,6 +72,7 @@ class EpisodeResult:
     rows: list[dict[str, Any]]
     traces: dict[str, np.ndarray]
     actions: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    faults: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     def revenue(self, platform: str) -> float:
         """The platform's revenue of the day."""
@@ -77,7 +90,8 @@ class References:
       the several-learners report section compares with (``reports.learners``).
 
     Each has its own env and agents, so it neither draws from nor changes the state of the
-    lineup that trains.
+    lineup that trains; an out-of-process platform among them is a process of its own, with
+    its own log (``bind``) and faults (phase ``reference``).
     """
 
     def __init__(self, scenario: Scenario) -> None:
@@ -101,6 +115,30 @@ class References:
                 out[p][revenue_column] = row["revenue"]
                 out[p][service_column] = rows[0]["service_rate"]  # the market's: every row's
         return out
+
+    @property
+    def lineups(self) -> list[Lineup]:
+        """The reference days' lineups (none for a run without learners)."""
+        return [x for x in (self.always_accept, self.all_fixed) if x is not None]
+
+    def bind(self, logs: Path | None) -> None:
+        """Bind the out-of-process agents of the reference lineups: each its log
+        ``<logs>/<platform>.reference.stderr.log`` (``faults.bind_agents``)."""
+        for lineup in self.lineups:
+            bind_agents(lineup.agents, logs, role=".reference")
+
+    def take_faults(self, episode: int) -> list[dict[str, Any]]:
+        """The faults of the reference days of ``episode`` (phase ``reference``)."""
+        return [
+            row
+            for lineup in self.lineups
+            for row in take_faults(lineup.agents, phase=REFERENCE, day=episode)
+        ]
+
+    def close(self) -> None:
+        """Close the reference lineups' agents."""
+        for lineup in self.lineups:
+            lineup.close()
 
 
 def reference_columns(scenario: Scenario) -> tuple[str, ...]:
@@ -157,6 +195,11 @@ class Trainer:
     Args:
         group: the lineups.
         scenarios: one per lineup (its seed gives the lineup's episode seeds).
+
+    The trainer owns its reference lineups (``close`` closes them); the group is its
+    caller's. After each day it takes every agent's faults (``faults.take_faults``) into the
+    episode's result, and a lineup with an out-of-process agent has a ``faults`` count in
+    every row.
     """
 
     def __init__(self, group: Group, scenarios: Sequence[Scenario]) -> None:
@@ -165,6 +208,16 @@ class Trainer:
         self.group = group
         self.scenarios = list(scenarios)
         self.references = [References(s) for s in self.scenarios]
+
+    def bind_references(self, logs: Sequence[Path | None]) -> None:
+        """Bind each lineup's reference agents, their logs in ``logs[k]`` (``References.bind``)."""
+        for references, folder in zip(self.references, logs, strict=True):
+            references.bind(folder)
+
+    def close(self) -> None:
+        """Close the reference lineups' agents (the group is closed by its owner)."""
+        for references in self.references:
+            references.close()
 
     def play_episode(self, episode: int) -> list[EpisodeResult]:
         """Play episode ``episode`` on every lineup (learners explore and learn); end each
@@ -192,7 +245,14 @@ class Trainer:
                 # An agent's statistic never overwrites a market or runner column.
                 row[f"agent_{key}" if key in taken else key] = _scalar(value)
             rows.append(row)
-        return EpisodeResult(episode, seed, rows, stats.traces(), dict(stats.actions))
+        # After end_episode: an agent's end of day can fault too (interval -1).
+        faults = take_faults(lineup.agents, phase=TRAIN, day=episode)
+        if any_out_of_process(lineup.agents):
+            counts = count_by_platform(faults)
+            for row in rows:
+                row[FAULTS_COLUMN] = counts.get(row["platform"], 0)
+        faults += references.take_faults(episode)
+        return EpisodeResult(episode, seed, rows, stats.traces(), dict(stats.actions), faults)
 
 
 class Observer:

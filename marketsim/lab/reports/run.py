@@ -30,8 +30,10 @@ import agents
 from marketsim.core.profiles import interval_text
 from marketsim.files import write_text_atomic
 from marketsim.lab.evaluation import read_evaluation
+from marketsim.lab.faults import FAULTS_FILE, LOGS_DIR, read_faults
 from marketsim.lab.reports import formatting as fmt
 from marketsim.lab.reports import run_figures as figures
+from marketsim.lab.reports.faults import faults_section
 from marketsim.lab.reports.learners import multi_learner_section
 from marketsim.lab.reports.run_evaluation import REVENUE_UNIT, evaluation_section
 from marketsim.lab.rundir import (
@@ -106,6 +108,8 @@ def write_report(run_dir: str | Path) -> Path:
 
     lines += ["", "## Result" + (" over the training episodes" if learners else ""), ""]
     lines += _headline(config, metrics, order, len(episodes))
+    faults = read_faults(run_dir)
+    lines += faults_section(faults)
     if learners:
         lines += [
             "",
@@ -197,6 +201,11 @@ def write_report(run_dir: str | Path) -> Path:
         ]
     if not evaluation.empty:
         lines.append(f"- `{EVALUATION_FILE}`: one row per evaluation day, seat and policy.")
+    if not faults.empty:
+        lines.append(
+            f"- `{FAULTS_FILE}`: one row per fault; `{LOGS_DIR}/`: the out-of-process agents' "
+            "stderr."
+        )
     lines.append("")
     return _write(run_dir, lines)
 

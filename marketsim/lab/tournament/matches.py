@@ -22,6 +22,16 @@ A record (``MatchRecord``) holds one row per evaluation day (``RESULT_COLUMNS``,
 ``docs/tournaments.md``) and, for a learning entrant, one row per training day
 (``TRAINING_COLUMNS``). ``write_record`` stores it as ``matches/<key>.json``, atomically and
 fsynced; ``read_records`` reads back the finished matches.
+
+Out-of-process agents (``marketsim.lab.faults``): every one is bound before the first day, its
+stderr to ``<logs>/<platform>.stderr.log`` (``logs``: the tournament folder's
+``logs/<match key>/``, given by ``play.py``); the focal entrant's faulted intervals are played
+by the seat's background policy (an agent built from the match's background spec, when that
+runs in process; else the entrant's own default). Their faults after each day (training,
+reference and evaluation days) are the record's ``faults`` (``MATCH_FAULT_COLUMNS``; the key
+is left out of a record without any), counted per evaluation day in ``focal_faults``, and
+``focal_disqualified`` says whether the entrant was disqualified by that day's end. Every
+agent of the match is closed when it ends, however it ends.
 """
 
 from __future__ import annotations
@@ -37,9 +47,18 @@ from marketsim.files import read_table, write_atomic
 from marketsim.lab.daystats import AVERAGED, ORDER_TYPES, SUMMED
 from marketsim.lab.engine import Group, Lineup, build_lineup, set_torch_threads
 from marketsim.lab.evaluation import evaluate
+from marketsim.lab.faults import (
+    DISQUALIFIED,
+    EVAL,
+    FAULTS_FILE,
+    bind_agents,
+    close_agents,
+    out_of_process,
+)
+from marketsim.lab.lineup import build_agent
 from marketsim.lab.rundir import REFERENCE_COLUMN
 from marketsim.lab.scenario import make_env
-from marketsim.lab.seeding import evaluation_seed
+from marketsim.lab.seeding import agent_seed, evaluation_seed
 from marketsim.lab.tournament.config import Match, Tournament
 from marketsim.lab.training import Trainer
 
@@ -52,6 +71,8 @@ MATCHES_DIR = "matches"
 RECORD_VERSION = 1
 # Day figures of the focal platform (metrics.csv columns of the same name, prefixed focal_).
 FOCAL_COLUMNS = (*SUMMED, "match_rate", "share", *AVERAGED)
+# The focal entrant's faults of the day, and whether it was disqualified by the day's end.
+FOCAL_FAULT_COLUMNS = ("focal_faults", "focal_disqualified")
 RESULT_COLUMNS = (
     "entrant",
     "seat",
@@ -69,7 +90,13 @@ RESULT_COLUMNS = (
     *(f"market_served_{j}" for j in ORDER_TYPES),
     "market_service_rate",
     "market_gini",
+    *FOCAL_FAULT_COLUMNS,
 )
+# A record's faults: the day's phase (train, reference, eval), the day (training episode or
+# evaluation day), the platform, and the fault (``agents.Fault``).
+MATCH_FAULT_COLUMNS = ("phase", "day", "platform", "interval", "kind", "message")
+# The tournament folder's faults.csv: each record's faults, with the match they come from.
+TOURNAMENT_FAULT_COLUMNS = ("match", "entrant", "seat", "background", "seed", *MATCH_FAULT_COLUMNS)
 TRAINING_COLUMNS = (
     "episode",
     "env_seed",
@@ -90,25 +117,43 @@ class MatchRecord:
         rows: one ``RESULT_COLUMNS`` row per evaluation day, in day order.
         training: one ``TRAINING_COLUMNS`` row per training day (empty for a rule).
         seconds: wall time of the match (not part of the results).
+        faults: one ``MATCH_FAULT_COLUMNS`` row per fault of any platform, in the order the
+            days were played (empty for in-process agents).
     """
 
     match: Match
     rows: list[dict[str, Any]]
     training: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
     def to_json(self) -> str:
-        return json.dumps(
-            {
-                "version": RECORD_VERSION,
-                "match": asdict(self.match),
-                "rows": self.rows,
-                "training": self.training,
-                "seconds": self.seconds,
-            },
-            indent=1,
-            allow_nan=True,
-        )
+        data = {
+            "version": RECORD_VERSION,
+            "match": asdict(self.match),
+            "rows": self.rows,
+            "training": self.training,
+            "seconds": self.seconds,
+        }
+        if self.faults:  # a record without faults reads as before (and as older ones)
+            data["faults"] = self.faults
+        return json.dumps(data, indent=1, allow_nan=True)
+
+    def result_rows(self) -> list[dict[str, Any]]:
+        """The evaluation rows with the focal entrant's faults of each day
+        (``focal_faults``) and whether it was disqualified by the day's end
+        (``focal_disqualified``: in training, or on this or an earlier evaluation day)."""
+        seat = self.match.seat
+        mine = [f for f in self.faults if f["platform"] == seat]
+        out = []
+        for row in self.rows:
+            day = row["episode"]
+            today = [f for f in mine if f["phase"] == EVAL and f["day"] == day]
+            out_by = any(
+                f["kind"] == DISQUALIFIED and (f["phase"] != EVAL or f["day"] <= day) for f in mine
+            )
+            out.append({**row, "focal_faults": len(today), "focal_disqualified": out_by})
+        return out
 
     @classmethod
     def from_json(cls, text: str) -> MatchRecord:
@@ -120,28 +165,47 @@ class MatchRecord:
             rows=list(data["rows"]),
             training=list(data.get("training", [])),
             seconds=float(data.get("seconds", 0.0)),
+            faults=list(data.get("faults", [])),
         )
 
 
-def play_match(tournament: Tournament, match: Match) -> MatchRecord:
+def play_match(tournament: Tournament, match: Match, logs: Path | None = None) -> MatchRecord:
     """Play one match: the entrant trains in its seat if it learns, then every platform
     plays ``tournament.eval_episodes`` greedy days.
 
     The caller sets torch's threads (``backends.init_worker``); the result depends on them for
     learners, so a tournament fixes them (``Tournament.threads``).
+
+    Args:
+        tournament: the tournament.
+        match: the match.
+        logs: the folder of the match's out-of-process agents' stderr logs (created only if
+            one is bound); None: no logs.
     """
     start = time.perf_counter()
     scenario = tournament.scenario(match)
     entrant = tournament.entrants[match.entrant]
     training: list[dict[str, Any]] = []
-    if entrant.learns:
-        players, training = _train(scenario, match.seat, tournament.threads)
-    else:
-        players = build_lineup(scenario).agents
-
-    background = Lineup(make_env(scenario), players, match.seat)
-    env_seeds = [evaluation_seed(match.seed, day) for day in range(tournament.eval_episodes)]
-    days = evaluate(players[match.seat], match.seat, background, env_seeds)
+    faults: list[dict[str, Any]] = []
+    held: list[Any] = []  # every agent built, closed however the match ends
+    try:
+        if entrant.learns:  # before the learner is built, as a run does
+            set_torch_threads(scenario, tournament.threads)
+        lineup = build_lineup(scenario)
+        held += lineup.agents.values()
+        fallback = None
+        if out_of_process(lineup.agents[match.seat]):
+            fallback = _background_fallback(tournament, match, lineup.env)
+            held.append(fallback)
+        bind_agents(lineup.agents, logs, fallbacks={match.seat: fallback})
+        if entrant.learns:
+            training = _train(scenario, lineup, match.seat, logs, faults)
+        players = lineup.agents
+        background = Lineup(make_env(scenario), players, match.seat)
+        env_seeds = [evaluation_seed(match.seed, day) for day in range(tournament.eval_episodes)]
+        days = evaluate(players[match.seat], match.seat, background, env_seeds, faults=faults)
+    finally:
+        close_agents(agent for agent in held if agent is not None)
     rows = [
         {
             "entrant": match.entrant,
@@ -157,7 +221,21 @@ def play_match(tournament: Tournament, match: Match) -> MatchRecord:
         }
         for day in days
     ]
-    return MatchRecord(match, rows, training, time.perf_counter() - start)
+    return MatchRecord(match, rows, training, time.perf_counter() - start, faults)
+
+
+def _background_fallback(tournament: Tournament, match: Match, env: Any) -> Any:
+    """The seat's background policy, for the focal entrant's faulted intervals: built from
+    the match's background spec in the seat, with the seed the seat's platform has. None if
+    that policy itself runs out of process (the entrant then falls back on its own
+    default): a fallback must answer at once."""
+    spec = tournament.backgrounds[match.background]
+    k = list(env.possible_agents).index(match.seat)
+    fallback = build_agent(env, match.seat, spec, agent_seed(match.seed, k))
+    if out_of_process(fallback):
+        fallback.close()
+        return None
+    return fallback
 
 
 def _market_row(day: dict[str, Any]) -> dict[str, Any]:
@@ -174,29 +252,38 @@ def _market_row(day: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _train(scenario: Any, seat: str, threads: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Train the seat's learner for ``scenario.training.episodes`` days, in memory; returns
-    the trained lineup's agents and one training row per day."""
-    set_torch_threads(scenario, threads)
-    lineup = build_lineup(scenario)
+def _train(
+    scenario: Any,
+    lineup: Lineup,
+    seat: str,
+    logs: Path | None,
+    faults: list[dict[str, Any]],
+) -> list[dict[str, Any]]:
+    """Train the seat's learner of ``lineup`` for ``scenario.training.episodes`` days, in
+    memory; returns one training row per day and adds the days' faults to ``faults``."""
     trainer = Trainer(Group([lineup]), [scenario])
     k = list(lineup.env.possible_agents).index(seat)
     training = []
-    for episode in range(scenario.training.episodes):
-        (result,) = trainer.play_episode(episode)
-        mine = result.rows[k]
-        training.append(
-            {
-                "episode": episode,
-                "env_seed": result.env_seed,
-                "revenue": mine["revenue"],
-                "always_accept_revenue": mine[REFERENCE_COLUMN],
-                "mean_action": float(result.actions[seat].mean()),
-                "market_revenue": float(sum(r["revenue"] for r in result.rows)),
-                "market_service_rate": mine["service_rate"],
-            }
-        )
-    return lineup.agents, training
+    try:
+        trainer.bind_references([logs])
+        for episode in range(scenario.training.episodes):
+            (result,) = trainer.play_episode(episode)
+            faults += result.faults
+            mine = result.rows[k]
+            training.append(
+                {
+                    "episode": episode,
+                    "env_seed": result.env_seed,
+                    "revenue": mine["revenue"],
+                    "always_accept_revenue": mine[REFERENCE_COLUMN],
+                    "mean_action": float(result.actions[seat].mean()),
+                    "market_revenue": float(sum(r["revenue"] for r in result.rows)),
+                    "market_service_rate": mine["service_rate"],
+                }
+            )
+    finally:
+        trainer.close()  # its reference days' agents; the lineup is the match's
+    return training
 
 
 # --------------------------------------------------------------------------- records
@@ -243,7 +330,17 @@ def sorted_rows(tournament: Tournament, records: Mapping[Match, MatchRecord]) ->
     """Every evaluation row, sorted by the matches' order in the file, then by day."""
     rows = []
     for match in sorted(records, key=tournament.order):
-        rows.extend(sorted(records[match].rows, key=lambda r: r["episode"]))
+        rows.extend(sorted(records[match].result_rows(), key=lambda r: r["episode"]))
+    return rows
+
+
+def sorted_faults(tournament: Tournament, records: Mapping[Match, MatchRecord]) -> list[dict]:
+    """Every record's faults (``TOURNAMENT_FAULT_COLUMNS``), in the matches' order in the
+    file, each match's in the order its days were played."""
+    rows = []
+    for match in sorted(records, key=tournament.order):
+        head = {"match": match.key, **asdict(match)}
+        rows.extend({**head, **fault} for fault in records[match].faults)
     return rows
 
 
@@ -254,3 +351,9 @@ def read_results(out: str | Path) -> pd.DataFrame:
     frame with those columns.
     """
     return read_table(Path(out) / RESULTS_FILE, RESULT_COLUMNS)
+
+
+def read_faults(out: str | Path) -> pd.DataFrame:
+    """``faults.csv`` of a tournament folder (``TOURNAMENT_FAULT_COLUMNS``): one row per fault
+    of every recorded match; no file (no agent faulted): an empty frame with those columns."""
+    return read_table(Path(out) / FAULTS_FILE, TOURNAMENT_FAULT_COLUMNS)

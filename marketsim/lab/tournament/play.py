@@ -11,6 +11,9 @@ The folder (``docs/tournaments.md``):
 - ``failures/<key>.txt``: the traceback of a match that raised (it is retried next time).
 - ``results.csv``: one row per evaluation day, every recorded match, sorted by the file's
   order (entrant, seat, background, seed, day); rebuilt from the records at the end.
+- ``faults.csv`` and ``logs/<key>/<platform>.stderr.log``: only with out-of-process agents
+  (``marketsim.lab.faults``): every recorded fault, rebuilt with ``results.csv``, and each
+  such agent's stderr, written by the worker that plays the match.
 - ``report.md``, ``report.html`` and the PNG figures (``marketsim.lab.tournament.report``).
 - ``.marketsim.lock``: held while a process plays into the folder (``files.folder_lock``); a
   second process on the folder is refused at once, as on run and experiment folders.
@@ -38,6 +41,7 @@ from tqdm import tqdm
 from marketsim.files import FolderInUse, csv_cells, folder_lock, write_text_atomic
 from marketsim.lab.backends import BackendError, Call, check_backend, run_tasks
 from marketsim.lab.configfile import differences
+from marketsim.lab.faults import FAULTS_FILE, LOGS_DIR
 from marketsim.lab.tournament.config import (
     Match,
     Tournament,
@@ -48,10 +52,12 @@ from marketsim.lab.tournament.matches import (
     MATCHES_DIR,
     RESULT_COLUMNS,
     RESULTS_FILE,
+    TOURNAMENT_FAULT_COLUMNS,
     TOURNAMENT_FILE,
     MatchRecord,
     play_match,
     read_records,
+    sorted_faults,
     sorted_rows,
     write_record,
 )
@@ -191,9 +197,10 @@ def _run_locked(
             f"marketsim: match {match.key} failed (see {folder / match.key}.txt)", file=sys.stderr
         )
 
+    logs = out.absolute() / LOGS_DIR  # a worker's working folder may be another
     try:
         run_tasks(
-            [Call(m, play_match, (tournament, m)) for m in pending],
+            [Call(m, play_match, (tournament, m, logs / m.key)) for m in pending],
             recorded,
             on_failure=failed,
             backend=backend,
@@ -259,17 +266,24 @@ def prepare_out_dir(out: Path, tournament: Tournament) -> None:
 
 def write_results(out: Path, tournament: Tournament, records: dict[Match, MatchRecord]) -> Path:
     """``results.csv`` from the records, sorted (entrant, seat, background, seed, day in the
-    file's order), floats to 12 significant digits; written atomically."""
-
-    buffer = io.StringIO()
-    writer = csv.DictWriter(
-        buffer, fieldnames=RESULT_COLUMNS, lineterminator="\n", extrasaction="ignore"
-    )
-    writer.writeheader()
-    writer.writerows(csv_cells(r) for r in sorted_rows(tournament, records))
+    file's order), floats to 12 significant digits; written atomically. With it
+    ``faults.csv``, the records' faults in the same order, if there are any (else none)."""
     path = out / RESULTS_FILE
-    write_text_atomic(path, buffer.getvalue())
+    _write_table(path, RESULT_COLUMNS, sorted_rows(tournament, records))
+    faults = sorted_faults(tournament, records)
+    if faults:
+        _write_table(out / FAULTS_FILE, TOURNAMENT_FAULT_COLUMNS, faults)
+    else:  # none left: a replayed match's faults are gone with its old record
+        (out / FAULTS_FILE).unlink(missing_ok=True)
     return path
+
+
+def _write_table(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(csv_cells(r) for r in rows)
+    write_text_atomic(path, buffer.getvalue())
 
 
 def _clear_failure(out: Path, match: Match) -> None:

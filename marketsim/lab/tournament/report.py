@@ -43,6 +43,7 @@ from marketsim.lab.tournament.matches import (
     MATCHES_DIR,
     RESULTS_FILE,
     TOURNAMENT_FILE,
+    read_faults,
     read_results,
 )
 from marketsim.lab.tournament.standings import (
@@ -50,6 +51,7 @@ from marketsim.lab.tournament.standings import (
     SLOT,
     Standing,
     difference_grid,
+    entrant_faults,
     grid,
     standings,
 )
@@ -118,6 +120,8 @@ def write_report(out_dir: str | Path) -> Path:
         "(a tie counts for each). Beats reference: slots where it earned more than the",
         "reference.",
     )
+
+    _faults_section(doc, results, read_faults(out), entrants)
 
     backgrounds = list(config["backgrounds"])
     seats = list(config["seats"])
@@ -298,6 +302,44 @@ def _ranking_table(doc: Document, table: list[Standing], reference: str) -> None
         ],
         rows,
         "rllrrlrr",
+    )
+
+
+def _faults_section(doc: Document, results: Any, faults: Any, entrants: list[str]) -> None:
+    """Each entrant's faults as the focal platform and its disqualified matches; the other
+    platforms' faults by background. Nothing when no agent faulted."""
+    table = entrant_faults(results, faults, entrants)
+    others = faults[faults["platform"] != faults["seat"]] if not faults.empty else faults
+    if not table and others.empty:
+        return
+    doc.h("Faults")
+    if table:
+        doc.table(
+            ["entrant", "faults", "by kind", "disqualified matches"],
+            [
+                [
+                    f"`{f.entrant}`",
+                    str(f.faults),
+                    ", ".join(f"{k} {n}" for k, n in f.by_kind.items()),
+                    f"{f.disqualified} of {f.matches}",
+                ]
+                for f in table
+            ],
+            "lrlr",
+        )
+    if not others.empty:
+        counts = others["background"].value_counts(sort=False)
+        doc.p(
+            "Faults of the other platforms, by background: "
+            + ", ".join(f"`{b}` {n}" for b, n in counts.items())
+            + "."
+        )
+    doc.p(
+        "A fault (a timeout, a crash, a malformed or out-of-bounds reply of an out-of-process",
+        "agent) is one interval played by the agent's fallback: for an entrant the seat's",
+        "background policy. After too many the agent is disqualified and the fallback plays",
+        "the rest of the match; the ranking counts those days as played. Every fault, with",
+        "its message, is in `faults.csv`; each agent's stderr in `logs/<match>/`.",
     )
 
 

@@ -143,3 +143,45 @@ def difference_grid(
     paired = _paired(results, reference)
     means = paired.groupby(["entrant", cols_key])["difference"].agg(_mean)
     return _cells(means, entrants, col_names)
+
+
+@dataclass(frozen=True)
+class EntrantFaults:
+    """One entrant's faults as the focal platform (``faults.csv`` of the tournament).
+
+    Attributes:
+        entrant: its name.
+        faults: faults over all its matches (every phase).
+        by_kind: faults per kind, in the order they first occurred.
+        disqualified: matches in which it was disqualified (``focal_disqualified``).
+        matches: matches it played.
+    """
+
+    entrant: str
+    faults: int
+    by_kind: dict[str, int]
+    disqualified: int
+    matches: int
+
+
+def entrant_faults(
+    results: pd.DataFrame, faults: pd.DataFrame, entrants: Sequence[str]
+) -> list[EntrantFaults]:
+    """Each of ``entrants`` with a fault or a disqualification as the focal platform, in the
+    given order; ``results`` is ``read_results``, ``faults`` the tournament's ``faults.csv``.
+    Results written before the fault columns existed count as none."""
+    focal = faults[faults["platform"] == faults["seat"]] if not faults.empty else faults
+    out = []
+    for e in entrants:
+        mine = results[results["entrant"] == e]
+        matches = mine.groupby(SLOT).ngroups
+        disqualified = 0
+        if "focal_disqualified" in mine and not mine.empty:
+            flags = mine["focal_disqualified"].astype("boolean").fillna(False)
+            disqualified = int(flags.groupby([mine[c] for c in SLOT]).any().sum())
+        own = focal[focal["entrant"] == e]
+        if own.empty and not disqualified:
+            continue
+        by_kind = {str(k): int(n) for k, n in own["kind"].value_counts(sort=False).items()}
+        out.append(EntrantFaults(e, len(own), by_kind, disqualified, matches))
+    return out
