@@ -449,3 +449,17 @@ def _spaces() -> tuple[Any, Any]:
 
     box = spaces.Box(0.0, 1.0, (3,), np.float32)
     return box, box
+
+
+def test_the_docs_name_every_fault_column() -> None:
+    from marketsim.lab.tournament.matches import FOCAL_FAULT_COLUMNS
+
+    docs = Path(__file__).parents[1] / "docs"
+    outputs = (docs / "outputs.md").read_text()
+    section = outputs[outputs.index("## faults.csv") : outputs.index("## report.md")]
+    assert [c for c in FAULT_COLUMNS if f"`{c}`" not in section] == []
+    tournaments = (docs / "tournaments.md").read_text()
+    named = [*TOURNAMENT_FAULT_COLUMNS, *FOCAL_FAULT_COLUMNS]
+    assert [c for c in named if f"`{c}`" not in tournaments] == []
+    guide = (docs / "agents.d" / "30-faults-in-results.md").read_text()
+    assert all(f"`{c}`" in guide for c in (*FOCAL_FAULT_COLUMNS, FAULTS_FILE))
