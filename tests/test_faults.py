@@ -212,6 +212,49 @@ def test_the_fallback_plays_the_faulted_intervals(tmp_path: Path) -> None:
     assert np.all(b["focal_action"][1] == 1.0) and np.all(a["focal_action"][1] == 0.5)
 
 
+@register(KIND + "_learner")
+class FaultyLearner(Faulty):
+    """The fake as a learning platform (it learns nothing: ``observe`` is the base's)."""
+
+    learns = True
+
+
+def test_a_learning_run_binds_and_records_every_copy_of_a_rival(tmp_path: Path) -> None:
+    """A rival of a learner plays three times: in the training lineup, on the always-accept
+    reference days, and in the evaluation; each copy has its log, its faults and its close."""
+    data = scenario(fault_every=0).to_dict()
+    data["platforms"]["platform_1"] = {
+        "agent": KIND + "_learner",
+        "learn": True,
+        "params": {"fault_every": 0},
+    }
+    data["platforms"]["platform_2"] = {"agent": KIND}
+    data["training"]["episodes"] = 1
+    run = run_scenario(
+        Scenario.from_dict(data), out_dir=tmp_path / "run", progress=False, report=False
+    )
+    names = [
+        "platform_1.evaluation.stderr.log",
+        "platform_1.stderr.log",
+        "platform_2.evaluation.stderr.log",
+        "platform_2.reference.stderr.log",
+        "platform_2.stderr.log",
+    ]
+    copies = [a for a in played() if a.log_file is not None]
+    assert sorted(a.log_file.name for a in copies) == names
+    assert sorted(p.name for p in (run / LOGS_DIR).iterdir()) == names  # each wrote its log
+    assert all(a.closes == 1 for a in copies)
+    faults = read_faults(run)
+    assert faults.groupby("phase", sort=False).size().to_dict() == {
+        "train": 2,  # the rival's intervals 1 and 3
+        "reference": 2,  # its copy on the reference day
+        "eval": 8,  # and in the evaluation, while each of 4 policies holds platform_1's seat
+    }
+    assert set(faults["platform"]) == {"platform_2"}
+    evaluation = rows(run / "evaluation.csv")
+    assert {r["faults"] for r in evaluation} == {"0"}  # the seat's own faults: none
+
+
 def test_a_run_that_fails_closes_its_agents(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="on purpose"):
         run_scenario(scenario(fail_on_day=1), out_dir=tmp_path / "run", progress=False)
