@@ -255,6 +255,20 @@ def test_a_learning_run_binds_and_records_every_copy_of_a_rival(tmp_path: Path) 
     assert {r["faults"] for r in evaluation} == {"0"}  # the seat's own faults: none
 
 
+def test_a_run_over_seeds_gives_every_seed_its_logs_and_faults(tmp_path: Path) -> None:
+    from marketsim.lab.rundir import seed_dir
+    from marketsim.lab.seed_runs import run_seeds
+
+    out = tmp_path / "seeds"
+    run_seeds(scenario(), [0, 1], out_dir=out, progress=False, report=False)
+    assert sorted(a.log_file for a in played()) == [
+        seed_dir(out, s) / LOGS_DIR / "platform_1.stderr.log" for s in (0, 1)
+    ]
+    assert [a.closes for a in played()] == [1, 1]
+    for s in (0, 1):
+        assert len(rows(seed_dir(out, s) / FAULTS_FILE)) == 4
+
+
 def test_a_run_that_fails_closes_its_agents(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="on purpose"):
         run_scenario(scenario(fail_on_day=1), out_dir=tmp_path / "run", progress=False)

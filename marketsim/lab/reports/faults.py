@@ -24,9 +24,9 @@ def faults_section(faults: pd.DataFrame) -> list[str]:
         "",
         "## Faults",
         "",
-        f"{len(faults)} fault(s) of out-of-process agents (`{FAULTS_FILE}`; each agent's stderr "
-        f"is in `{LOGS_DIR}/`). A faulted interval was played by the agent's fallback policy,",
-        "so the figures above include those intervals as the fallback played them.",
+        f"{len(faults)} fault(s) of out-of-process agents (`{FAULTS_FILE}`; each agent's",
+        f"stderr is in `{LOGS_DIR}/`). A faulted interval was played by the agent's fallback",
+        "policy, and every figure of this report counts it as the fallback played it.",
         "",
         "| platform | kind | faults | phases |",
         "|---|---|---:|---|",
