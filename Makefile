@@ -12,9 +12,11 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
 # torch is installed first, pinned, so pip takes the local CPU build instead of a CUDA one.
-$(STAMP): $(BIN)/python pyproject.toml constraints.txt
+# The plugin starter kit (examples/agents/plugin) is installed too: its entry point is the
+# installed-package kind the tests and tournaments/ladder.yaml enter.
+$(STAMP): $(BIN)/python pyproject.toml constraints.txt examples/agents/plugin/pyproject.toml
 	$(BIN)/pip install -q -c constraints.txt torch
-	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev,ray]' -e examples/agents/plugin
 	@touch $(STAMP)
 
 run: $(STAMP)

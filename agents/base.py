@@ -182,6 +182,17 @@ class Agent:
         file its stderr goes to, and the policy that plays the intervals it faults on (None:
         the agent's own default). In-process agents ignore it."""
 
+    def describe_market(
+        self,
+        *,
+        platform: str | None = None,
+        horizon: int | None = None,
+        interval_minutes: float | None = None,
+    ) -> None:
+        """What a host tells an agent of its seat beyond the spaces: the platform, the day's
+        intervals and their length (``agents.make(kind, env=..., platform=...)`` and the lab
+        call it; a process agent's ``init`` message carries it). Others ignore it."""
+
     def pop_faults(self) -> list[Fault]:
         """The faults since the last call (``Fault``), oldest first; the host records them
         after each day. In-process agents have none."""
@@ -393,7 +404,14 @@ def make(
     elif observation_space is None or action_space is None:
         raise ValueError(f"{kind}: give observation_space and action_space, or env= and platform=")
     layout = params.pop("layout", None)
-    return cls(observation_space, action_space, seed=seed, layout=layout, **params)
+    agent = cls(observation_space, action_space, seed=seed, layout=layout, **params)
+    if env is not None:
+        agent.describe_market(
+            platform=platform,
+            horizon=getattr(env, "horizon", None),
+            interval_minutes=getattr(env, "interval_minutes", None),
+        )
+    return agent
 
 
 def load(path: str | Path, *, trusted: bool | None = None) -> Agent:

@@ -233,8 +233,8 @@ class ProcessAgent(Agent):
         horizon: int | None = None,
         interval_minutes: float | None = None,
     ) -> None:
-        """What ``init`` says of the seat beyond the spaces (null where not told): a host that
-        builds the agent from an env calls this before the first episode."""
+        """What ``init`` says of the seat beyond the spaces (null where not told): the lab and
+        ``agents.make(..., env=..., platform=...)`` call it once the agent is built."""
         self.market = {
             "platform": platform,
             "horizon": horizon,

@@ -119,13 +119,11 @@ def test_folders_with_an_agent_yaml_are_entrants_after_the_files(tmp_path: Path)
 
 
 def test_an_agent_yaml_resolves_its_paths_against_its_own_folder(tmp_path: Path) -> None:
-    path = write_ladder(tmp_path, {"saved": {**HALF, "checkpoint": "model"}})
-    with pytest.raises(TournamentError) as err:
-        load_tournament(path)
+    path = write_ladder(tmp_path, {"saved": {**HALF, "checkpoint": "model"}, "half": HALF})
     where = tmp_path / "subs" / "saved" / "model"
-    assert str(err.value) == (
-        f"entrants_from: subs/saved/agent.yaml: checkpoint: checkpoint not found: {where}"
-    )
+    assert load_tournament(path).not_entered == {
+        "saved": f"entrants_from: subs/saved/agent.yaml: checkpoint: checkpoint not found: {where}"
+    }
 
 
 def test_the_folder_hash_covers_names_and_contents_but_not_caches(tmp_path: Path) -> None:
@@ -158,14 +156,15 @@ def test_the_folder_hash_covers_names_and_contents_but_not_caches(tmp_path: Path
         ("always", "subs/always/agent.yaml: entrant 'always' is also in entrants"),
     ],
 )
-def test_a_folder_name_that_cannot_be_an_entrant_is_an_error(
+def test_a_folder_name_that_cannot_be_an_entrant_is_not_entered(
     tmp_path: Path, folder: str, problem: str
 ) -> None:
     path = write_ladder(tmp_path, {folder: HALF, "half": HALF})
-    with pytest.raises(TournamentError) as err:
-        load_tournament(path)
-    assert str(err.value).startswith(f"entrants_from: {problem}")
-    assert "\n" not in str(err.value)
+    tournament = load_tournament(path)
+    assert tournament.entrants["half"].folder is not None
+    assert folder not in tournament.entrants or tournament.entrants[folder].folder is None
+    assert tournament.not_entered[folder].startswith(f"entrants_from: {problem}")
+    assert "\n" not in tournament.not_entered[folder]
 
 
 def test_a_missing_or_empty_ladder_is_an_error(tmp_path: Path) -> None:
@@ -190,33 +189,45 @@ def test_a_missing_or_empty_ladder_is_an_error(tmp_path: Path) -> None:
         ("agent: [fixed_ratio\n", "invalid YAML at line"),
     ],
 )
-def test_a_bad_agent_yaml_names_its_file_and_field(
+def test_a_bad_agent_yaml_is_not_entered_with_its_file_and_field(
     tmp_path: Path, content: str, problem: str
 ) -> None:
     path = write_ladder(tmp_path, {"half": HALF, "bad": HALF})
     (tmp_path / "subs" / "bad" / "agent.yaml").write_text(content)
-    with pytest.raises(TournamentError) as err:
-        load_tournament(path)
-    text = str(err.value)
+    tournament = load_tournament(path)
+    assert list(tournament.not_entered) == ["bad"] and "bad" not in tournament.entrants
+    text = tournament.not_entered["bad"]
     assert text.startswith("entrants_from: ") and "\n" not in text
     assert "subs/bad/agent.yaml: " in text and problem in text
 
 
-def test_a_bad_agent_yaml_is_one_line_through_the_command(tmp_path: Path) -> None:
+def test_a_ladder_of_broken_submissions_alone_is_an_error(tmp_path: Path) -> None:
+    path = write_ladder(tmp_path, {"bad": {**HALF, "params": {"ratio": 1.5}}})
+    data = yaml.safe_load(path.read_text())
+    low = {"low": data["backgrounds"]["low"]}
+    alone = {**data, "entrants": {}, "backgrounds": low}
+    with pytest.raises(TournamentError, match="^entrants_from: must name at least one entrant$"):
+        Tournament.from_dict(alone, base_dir=tmp_path)
+
+
+def test_a_broken_submission_is_a_warning_and_the_others_play(tmp_path: Path) -> None:
     path = write_ladder(tmp_path, {"half": HALF, "greedy": {**HALF, "params": {"ratio": 1.5}}})
     out = tmp_path / "out"
     result = subprocess.run(
-        [sys.executable, "-m", "marketsim", "tournament", str(path), "--out", str(out)],
+        [sys.executable, "-m", "marketsim", "tournament", str(path), "--out", str(out)]
+        + ["--no-progress", "--workers", "1"],
         capture_output=True,
         text=True,
         timeout=300,
     )
-    assert result.returncode == 2
-    assert result.stderr.strip().splitlines() == [
-        f"marketsim: error: {path}: entrants_from: subs/greedy/agent.yaml: params.ratio: "
+    assert result.returncode == 0, result.stderr
+    assert (
+        "marketsim: warning: not entered: entrants_from: subs/greedy/agent.yaml: params.ratio: "
         "must lie in [0, 1], got 1.5"
-    ]
-    assert not out.exists()
+    ) in result.stderr.splitlines()
+    recorded = yaml.safe_load((out / "tournament.yaml").read_text())
+    assert "greedy" in recorded["not_entered"] and "greedy" not in recorded["ladder"]
+    assert "greedy" not in (out / "results.csv").read_text()
 
 
 def test_the_command_takes_replay_changed() -> None:
@@ -356,4 +367,13 @@ def test_the_shipped_ladder_loads() -> None:
     assert ladder.entrants_from == ROOT / "examples" / "agents"
     assert {"always", "fixed_low"} < set(ladder.entrants)
     kits = sorted(p.parent.name for p in (ROOT / "examples" / "agents").glob("*/agent.yaml"))
-    assert [n for n in ladder.entrants if ladder.entrants[n].folder is not None] == kits
+    entered = [n for n in ladder.entrants if ladder.entrants[n].folder is not None]
+    assert sorted([*entered, *ladder.not_entered]) == kits
+    # Every kit enters where the test environment has what it needs (make test installs the
+    # plugin kit; node is on PATH in CI); the SB3 kit only once its train.py wrote model.zip.
+    expected_out = set()
+    if not (ROOT / "examples" / "agents" / "sb3" / "model.zip").exists():
+        expected_out.add("sb3")
+    if shutil.which("node") is None:
+        expected_out.add("node_bot")
+    assert set(ladder.not_entered) == expected_out, ladder.not_entered

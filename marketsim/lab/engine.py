@@ -61,9 +61,9 @@ def set_torch_threads(scenario: Scenario, threads: int | None = None) -> int | N
     Returns:
         The threads set, or None if the lineup does not use torch.
     """
-    uses_torch = "torch" in sys.modules or any(
-        agents.agent_class(cfg.agent).learns for cfg in scenario.platforms.values()
-    )
+    for cfg in scenario.platforms.values():  # a kind's module imports torch if it uses it
+        agents.agent_class(cfg.agent)
+    uses_torch = "torch" in sys.modules
     if not uses_torch:
         return None
     try:

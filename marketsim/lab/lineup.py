@@ -212,7 +212,7 @@ def make_agent(env: Any, platform: str, cfg: AgentSpec, seed: int | None) -> Any
     own = {}
     if agents.agent_class(cfg.agent).own_checkpoint:
         own = {"checkpoint": cfg.checkpoint, "trusted": trust(cfg)}
-    return agents.make(
+    agent = agents.make(
         cfg.agent,
         env.observation_space(platform),
         env.action_space(platform),
@@ -221,6 +221,16 @@ def make_agent(env: Any, platform: str, cfg: AgentSpec, seed: int | None) -> Any
         **own,
         **cfg.params,
     )
+    return seated(agent, env, platform)
+
+
+def seated(agent: Any, env: Any, platform: str) -> Any:
+    """``agent``, told its seat in ``env`` (``Agent.describe_market``: a process agent's
+    ``init`` message says it)."""
+    agent.describe_market(
+        platform=platform, horizon=int(env.horizon), interval_minutes=env.interval_minutes
+    )
+    return agent
 
 
 def load_checked(
@@ -245,7 +255,7 @@ def load_checked(
                 f"{path}: made for {what}s of shape {tuple(mine.shape)}, {platform} has "
                 f"{tuple(theirs.shape)}"
             )
-    return agent
+    return seated(agent, env, platform)
 
 
 def resolve_lineup(given: dict[str, Any], env: Any, seed: int) -> dict[str, Any]:

@@ -143,6 +143,8 @@ class Tournament:
             backgrounds given by an entrant's name (not part of equality).
         ignored_folders: subfolders of ``entrants_from`` without an ``agent.yaml`` (not part
             of equality).
+        not_entered: folders of ``entrants_from`` whose submission does not load, by name,
+            with the one-line reason (not part of equality; ``to_dict`` records them).
     """
 
     name: str
@@ -159,6 +161,7 @@ class Tournament:
     source: Path | None = field(default=None, compare=False, repr=False)
     background_entrants: dict[str, str] = field(default_factory=dict, compare=False, repr=False)
     ignored_folders: tuple[Path, ...] = field(default=(), compare=False, repr=False)
+    not_entered: dict[str, str] = field(default_factory=dict, compare=False, repr=False)
 
     def matches(self) -> list[Match]:
         """Every match, in the file's order: entrants, then seats, backgrounds, seeds."""
@@ -218,7 +221,9 @@ class Tournament:
                 entrants[name] = entry
             else:
                 ladder[name] = {"folder": str(entrant.folder), "hash": entrant.source_hash, **entry}
-        found = {"entrants_from": str(self.entrants_from), "ladder": ladder}
+        found: dict[str, Any] = {"entrants_from": str(self.entrants_from), "ladder": ladder}
+        if self.not_entered:
+            found["not_entered"] = dict(self.not_entered)
         return {
             "name": self.name,
             "market": market,
@@ -366,9 +371,10 @@ class TournamentFile(Config):
 
     # Written by the harness into a folder's tournament.yaml (``Tournament.to_dict``,
     # ``play.prepare_out_dir``); a ladder's folders are read again instead.
-    EXTRA_KEYS = ("ladder", "removed")
+    EXTRA_KEYS = ("ladder", "removed", "not_entered")
     _ladder: dict[str, LadderEntrant] = PrivateAttr(default_factory=dict)
     _ignored: tuple[Path, ...] = PrivateAttr(default=())
+    _not_entered: dict[str, str] = PrivateAttr(default_factory=dict)
     _named: dict[str, str] = PrivateAttr(default_factory=dict)  # background -> entrant
     _root: Path | None = PrivateAttr(default=None)  # entrants_from, resolved
 
@@ -390,10 +396,11 @@ class TournamentFile(Config):
             check_entrant_name(name, f"entrants.{name}")
             check_agent(entrant, f"entrants.{name}", possible[0], env, seed=0)
         if parsed.entrants_from is not None:
-            root, ladder, ignored = read_ladder(
+            root, ladder, ignored, rejected = read_ladder(
                 parsed.entrants_from, base_dir(info), parsed.entrants, env
             )
             parsed._root, parsed._ladder, parsed._ignored = root, ladder, tuple(ignored)
+            parsed._not_entered = rejected
             settle(parsed, entrants={**parsed.entrants, **{n: e.config for n, e in ladder.items()}})
         if not parsed.entrants:
             where = "entrants_from" if parsed.entrants_from is not None else "entrants"
@@ -466,6 +473,7 @@ def _tournament(parsed: TournamentFile, default_name: str | None, source: Any) -
         source=None if source is None else Path(source),
         background_entrants=dict(parsed._named),
         ignored_folders=parsed._ignored,
+        not_entered=dict(parsed._not_entered),
     )
 
 

@@ -108,7 +108,7 @@ class LadderEntrant:
 
 def read_ladder(
     written: str, base: Path, taken: Collection[str], env: Any
-) -> tuple[Path, dict[str, LadderEntrant], list[Path]]:
+) -> tuple[Path, dict[str, LadderEntrant], list[Path], dict[str, str]]:
     """The entrants of a ladder folder, each validated with its own folder as base and built
     once against ``env``'s spaces.
 
@@ -120,20 +120,27 @@ def read_ladder(
 
     Returns:
         The folder (absolute), the entrants by name (sorted), the subfolders without an
-        ``agent.yaml``.
+        ``agent.yaml``, and the folders not entered, by name: a submission that does not load
+        (a bad ``agent.yaml``, a class that does not import, a bot's program missing, ...) is
+        left out with its one-line reason, ``entrants_from: <written>/<name>/agent.yaml:
+        <field>: <problem>``, so one broken submission does not stop the others.
 
     Raises:
-        ConfigError: at ``entrants_from``, naming ``<written>/<name>/agent.yaml`` and the field.
+        ConfigError: at ``entrants_from``: the folder is missing.
     """
     root = (base / Path(written).expanduser()).resolve()
     if not root.is_dir():
         raise ConfigError(LADDER_FIELD, f"folder not found: {root}")
     folders, ignored = entrant_folders(root)
     found: dict[str, LadderEntrant] = {}
+    rejected: dict[str, str] = {}
     for folder in folders:
         shown = (Path(written) / folder.name / AGENT_FILE).as_posix()
-        found[folder.name] = _read_entrant(folder, shown, taken, env)
-    return root, found, ignored
+        try:
+            found[folder.name] = _read_entrant(folder, shown, taken, env)
+        except ConfigError as err:
+            rejected[folder.name] = str(err)
+    return root, found, ignored, rejected
 
 
 def _read_entrant(folder: Path, shown: str, taken: Collection[str], env: Any) -> LadderEntrant:

@@ -71,7 +71,7 @@ from marketsim.lab.tournament.matches import (
 )
 
 FAILURES_DIR = "failures"
-LADDER_KEYS = frozenset({"ladder", "removed"})  # of tournament.yaml: compared entrant by entrant
+LADDER_KEYS = frozenset({"ladder", "removed", "not_entered"})  # of tournament.yaml: compared entrant by entrant
 DEFAULT_OUT = Path("runs") / "tournaments"
 # Imported once by the local fork server, so each worker forked from it starts in ~0.1 s
 # instead of importing torch and the model itself (several seconds each, per pool).
@@ -343,6 +343,8 @@ def _ladder_notes(out: Path, tournament: Tournament, changes: LadderChanges) -> 
     if tournament.ignored_folders:
         names = ", ".join(p.name for p in tournament.ignored_folders)
         lines.append(f"warning: entrants_from: ignored folder(s) without an agent.yaml: {names}")
+    for reason in tournament.not_entered.values():
+        lines.append(f"warning: not entered: {reason}")
     for name, entry in changes.removed.items():
         lines.append(
             f"warning: ladder entrant {name!r} was removed ({entry.get('folder')} is gone or "

@@ -252,6 +252,10 @@ def _ladder_section(doc: Document, config: dict[str, Any], ranked: list[str]) ->
         "is taken when the tournament is loaded; a rerun after a folder changed stops unless",
         "given `--replay-changed`.",
     )
+    not_entered = config.get("not_entered") or {}
+    if not_entered:
+        doc.p("Not entered (the submission does not load; fix it and rerun to add it):")
+        doc.table(["folder", "why"], [[f"`{n}/`", why] for n, why in not_entered.items()], "ll")
     removed = config.get("removed") or {}
     if removed:
         doc.p(
