@@ -38,7 +38,7 @@ def params_table(kinds: tuple[str, ...] | None = None) -> str:
     parameter, type, default, range and meaning. A kind that extends another lists only the
     parameters it adds."""
     rows = ["| kind | parameter | type | default | range / meaning |", "|---|---|---|---|---|"]
-    for kind in kinds or agents.kinds(plugins=False):
+    for kind in kinds or built_in_kinds():
         model = agents.param_model(kind)
         inherited = _inherited(model)
         own = [n for n in model.model_fields if n not in inherited]
@@ -79,8 +79,18 @@ def _inherited(model: type[Config]) -> set[str]:
     return set(parents[0].model_fields) if parents else set()
 
 
+def built_in_kinds() -> tuple[str, ...]:
+    """The kinds the project's own modules register (``agents/``): not an installed
+    package's, nor one a test or a user's script registered in this process."""
+    return tuple(
+        k
+        for k in agents.kinds(plugins=False)
+        if agents.agent_class(k).__module__.split(".")[0] == "agents"
+    )
+
+
 def _kind_of(model: type[Config]) -> str:
-    return next(k for k in agents.kinds(plugins=False) if agents.param_model(k) is model)
+    return next(k for k in built_in_kinds() if agents.param_model(k) is model)
 
 
 TABLES: dict[str, Callable[[], str]] = {

@@ -71,7 +71,8 @@ from marketsim.lab.tournament.matches import (
 )
 
 FAILURES_DIR = "failures"
-LADDER_KEYS = frozenset({"ladder", "removed", "not_entered"})  # of tournament.yaml: compared entrant by entrant
+# Keys of tournament.yaml compared entrant by entrant, not as a whole.
+LADDER_KEYS = frozenset({"ladder", "removed", "not_entered"})
 DEFAULT_OUT = Path("runs") / "tournaments"
 # Imported once by the local fork server, so each worker forked from it starts in ~0.1 s
 # instead of importing torch and the model itself (several seconds each, per pool).
