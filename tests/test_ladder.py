@@ -210,6 +210,7 @@ def test_a_ladder_of_broken_submissions_alone_is_an_error(tmp_path: Path) -> Non
         Tournament.from_dict(alone, base_dir=tmp_path)
 
 
+@pytest.mark.slow  # a tournament through the command: ~12 s, most of it the worker's start
 def test_a_broken_submission_is_a_warning_and_the_others_play(tmp_path: Path) -> None:
     path = write_ladder(tmp_path, {"half": HALF, "greedy": {**HALF, "params": {"ratio": 1.5}}})
     out = tmp_path / "out"
