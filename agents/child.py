@@ -16,6 +16,11 @@ import subprocess
 import time
 from typing import Any
 
+# s the host polls for its bot's answer, yielding the CPU, before it sleeps in poll(): a host
+# asleep when the answer comes wakes ~0.3 ms later on these machines, per act (a tournament of
+# the Python kit: 1.66x the in-process rules' wall time without it, 1.48x with it).
+SPIN = 0.002
+
 
 class BotFault(Exception):
     """What went wrong with the bot in one exchange: a ``Fault`` kind and a message."""
@@ -147,6 +152,11 @@ class Child:
 
     @staticmethod
     def _wait(poller: Any, deadline: float) -> bool:
+        spin_until = time.monotonic() + SPIN
+        while time.monotonic() < spin_until:
+            if poller.poll(0):
+                return True
+            os.sched_yield()
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return False
@@ -175,23 +185,40 @@ class Child:
             return
         self.killed = True
         if proc.poll() is None and grace > 0:
-            try:
-                proc.wait(timeout=grace)
-            except subprocess.TimeoutExpired:
-                pass
+            _wait_exit(proc, grace)
         try:
             os.killpg(proc.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:  # pragma: no cover (SIGKILL not delivered)
-            pass
+        _wait_exit(proc, 5.0)  # SIGKILL: at once, unless the kernel is very busy
         for pipe in (proc.stdin, proc.stdout):
             try:
                 pipe.close()  # type: ignore[union-attr]
             except OSError:
                 pass
+
+
+def _wait_exit(proc: subprocess.Popen, timeout: float) -> None:
+    """Wait up to ``timeout`` s for ``proc`` to exit, woken the moment it does (a pidfd in a
+    poll: ``Popen.wait(timeout=)`` sleeps in steps of up to 50 ms, which a tournament of short
+    matches pays at every bot's exit)."""
+    if proc.poll() is not None:
+        return
+    try:
+        fd = os.pidfd_open(proc.pid)
+    except (AttributeError, OSError):  # not Linux >= 5.3: Popen's own wait
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pass
+        return
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        poller.poll(timeout * 1000)
+    finally:
+        os.close(fd)
+    proc.poll()  # reaps it if it exited
 
 
 def _signal_name(number: int) -> str:

@@ -274,7 +274,7 @@ class ProcessAgent(Agent):
             if self._log_file is not None:
                 self._log_file.parent.mkdir(parents=True, exist_ok=True)
                 log = open(self._log_file, "ab")  # noqa: SIM115 (held by the finalizer)
-            preexec = sandbox.limits(cfg.cpu_seconds, cfg.memory_mb)
+            argv, preexec = sandbox.limited(argv, cfg.cpu_seconds, cfg.memory_mb)
             child = Child(
                 argv, cfg.cwd, env, log, preexec, cfg.max_line_bytes, sandboxed=bwrap is not None
             )

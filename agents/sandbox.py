@@ -14,10 +14,14 @@ the CPU and memory its rlimits allow (``limits``: RLIMIT_CPU and RLIMIT_AS, no c
 measure time (timing side channels). Without bwrap the bot runs as the host's user with
 the host's view of files and network; ``sandbox: auto`` warns once, ``required`` refuses.
 
-``limits(cpu_seconds, memory_mb)`` is the child's ``preexec_fn``: its rlimits, and
-``PR_SET_PDEATHSIG`` so it is killed if the host dies without closing it (the signal comes
+``limited(argv, cpu_seconds, memory_mb)`` gives the child its rlimits and
+``PR_SET_PDEATHSIG``, so it is killed if the host dies without closing it (the signal comes
 when the host *thread* that started it ends: start bots from a thread that lives as long as
-they do). Standard library only.
+they do): by util-linux's ``prlimit`` and ``setpriv --pdeathsig`` in front of the command
+where both are installed, each exec'ing the next, otherwise by a ``preexec_fn`` (``limits``).
+The first keeps the spawn cheap: a ``preexec_fn`` makes ``subprocess`` fork the whole host
+instead of using vfork, about 30 ms per bot in a worker that has torch loaded, against 1-2
+ms; a tournament starts its bots at every match. Standard library only.
 """
 
 from __future__ import annotations
@@ -141,6 +145,46 @@ def wrap(
 
 def _under_system(path: Path) -> bool:
     return any(path == Path(f) or Path(f) in path.parents for f in SYSTEM_FOLDERS)
+
+
+def limited(
+    argv: Sequence[str], cpu_seconds: int, memory_mb: int
+) -> tuple[list[str], Callable[[], None] | None]:
+    """The command line and ``preexec_fn`` that start ``argv`` with its limits (module
+    docstring): ``prlimit`` and ``setpriv`` in front of it and no ``preexec_fn`` where both
+    are found, else ``argv`` as given and ``limits``."""
+    prlimit, setpriv = _util_linux()
+    if prlimit is None or setpriv is None:
+        return list(argv), limits(cpu_seconds, memory_mb)
+    memory = memory_mb * 1024 * 1024
+    return [
+        prlimit,
+        f"--cpu={cpu_seconds}:{cpu_seconds + 1}",  # SIGXCPU at the soft limit, SIGKILL at hard
+        f"--as={memory}:{memory}",
+        "--",
+        setpriv,
+        "--pdeathsig",
+        "KILL",
+        "--",
+        *argv,
+    ], None
+
+
+@functools.cache
+def _util_linux() -> tuple[str | None, str | None]:
+    """util-linux's ``prlimit`` and ``setpriv`` if both work here (once per process)."""
+    found = shutil.which("prlimit"), shutil.which("setpriv")
+    if None in found:
+        return None, None
+    try:
+        probe = subprocess.run(
+            [found[0], "--cpu=60", "--", found[1], "--pdeathsig", "KILL", "--", "true"],
+            capture_output=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+    return found if probe.returncode == 0 else (None, None)
 
 
 def limits(cpu_seconds: int, memory_mb: int) -> Callable[[], None]:

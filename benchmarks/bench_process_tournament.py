@@ -12,7 +12,7 @@ two run in turn, ``--repeats`` times; the table gives each one's median and the 
 run's focal and background revenue is compared with the rules' (a fault would show: the
 fallback, always_accept, plays another policy).
 
-Usage: ``.venv/bin/python benchmarks/bench_process_tournament.py [--seeds 2] [--eval-days 2]
+Usage: ``.venv/bin/python benchmarks/bench_process_tournament.py [--seeds 2] [--eval-days 5]
 [--repeats 3] [--horizon 96]``
 """
 
@@ -75,7 +75,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizon", type=int, default=None)
     parser.add_argument("--seeds", type=int, default=2)
-    parser.add_argument("--eval-days", type=int, default=2)
+    parser.add_argument("--eval-days", type=int, default=5)  # a tournament's default
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     warnings.simplefilter("ignore", sandbox.UnsandboxedWarning)

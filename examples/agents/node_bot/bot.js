@@ -78,9 +78,9 @@ lines.on("line", (line) => {
       send({ type: "action", t: message.t, action_b64: encode(ratios) });
       break;
     }
-    case "close":
+    case "close": // the match is over: exit now (the host kills a bot that lingers)
       lines.close();
-      break;
+      process.exit(0);
     default: // "begin", "end": a learning bot would reset or update here
       break;
   }
