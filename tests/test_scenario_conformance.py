@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +11,17 @@ from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from marketsim import load_scenario, make_env
+from marketsim import load_scenario as load
+from marketsim import make_env
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.yaml"))
+NEEDS_NODE = {"open_competition"}  # seats the Node starter bot: its load checks node is there
+
+
+def load_scenario(path: Path):  # noqa: ANN201 (the scenario)
+    if path.stem in NEEDS_NODE and shutil.which("node") is None:
+        pytest.skip(f"{path.name} seats a Node bot and node is not on PATH (CI installs it)")
+    return load(path)
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
