@@ -33,12 +33,12 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n auto --dist loadfile -m slow $(ARGS) || [ $$? -eq 5 ]
 
 lint: $(STAMP)
-	$(BIN)/ruff check marketsim agents tests benchmarks tools
-	$(BIN)/ruff format --check marketsim agents tests benchmarks tools
+	$(BIN)/ruff check marketsim agents tests benchmarks tools examples
+	$(BIN)/ruff format --check marketsim agents tests benchmarks tools examples
 
 format: $(STAMP)
-	$(BIN)/ruff format marketsim agents tests benchmarks tools
-	$(BIN)/ruff check --fix marketsim agents tests benchmarks tools
+	$(BIN)/ruff format marketsim agents tests benchmarks tools examples
+	$(BIN)/ruff check --fix marketsim agents tests benchmarks tools examples
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_env.py
