@@ -518,5 +518,5 @@ def test_the_docs_name_every_fault_column() -> None:
     tournaments = (docs / "tournaments.md").read_text()
     named = [*TOURNAMENT_FAULT_COLUMNS, *FOCAL_FAULT_COLUMNS]
     assert [c for c in named if f"`{c}`" not in tournaments] == []
-    guide = (docs / "agents.d" / "30-faults-in-results.md").read_text()
+    guide = (docs / "agents.md").read_text()
     assert all(f"`{c}`" in guide for c in (*FOCAL_FAULT_COLUMNS, FAULTS_FILE))
