@@ -5,15 +5,15 @@ The bots are the starter kits ``examples/agents/python_bot`` and ``examples/agen
 (both the threshold rule, as ``agent: process`` entrants; the Python kit twice where node is
 absent); the in-process tournament has two ``threshold`` entrants in their place. Each is 2
 entrants x 1 seat x 1 background (fixed_ratio 0.3) x ``--seeds`` seeds, ``--eval-days``
-greedy days per match on the default market (96 intervals unless ``--horizon``), one worker,
-the local backend, after one untimed run of each; the time includes the workers' start,
-every bot's start (in bubblewrap where installed) and ``results.csv``, not the report. The
-two run in turn, ``--repeats`` times; the table gives each one's median and the ratio. Every
-run's focal and background revenue is compared with the rules' (a fault would show: the
-fallback, always_accept, plays another policy).
+greedy days per match on the default market (96 intervals unless ``--horizon``), on
+``--workers`` (one) of the local backend, after one untimed run of each; the time includes
+the workers' start, every bot's start (in bubblewrap where installed) and ``results.csv``,
+not the report. The two run in turn, ``--repeats`` times; the table gives each one's median
+and the ratio. Every run's focal and background revenue is compared with the rules' (a
+fault would show: the fallback, always_accept, plays another policy).
 
 Usage: ``.venv/bin/python benchmarks/bench_process_tournament.py [--seeds 2] [--eval-days 5]
-[--repeats 3] [--horizon 96]``
+[--repeats 3] [--horizon 96] [--workers 1]``
 """
 
 from __future__ import annotations
@@ -77,6 +77,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--eval-days", type=int, default=5)  # a tournament's default
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=1, help="matches at once")
     args = parser.parse_args()
     warnings.simplefilter("ignore", sandbox.UnsandboxedWarning)
     cups = {
@@ -93,13 +94,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-process-cup-") as scratch:
         for name, cup in cups.items():  # warm-up, not timed: numba's compiled matcher cache
             warm = Path(scratch) / f"warm-{name[:5]}"
-            run_tournament(cup, warm, workers=1, progress=False, report=False)
+            run_tournament(cup, warm, workers=args.workers, progress=False, report=False)
         for repeat in range(args.repeats):
             for name, cup in cups.items():
                 out = Path(scratch) / f"{name.replace(' ', '_')}-{repeat}"
                 load = os.getloadavg()[0]
                 start = time.perf_counter()
-                run_tournament(cup, out, workers=1, progress=False, report=False)
+                run_tournament(cup, out, workers=args.workers, progress=False, report=False)
                 elapsed = time.perf_counter() - start
                 times[name].append(elapsed)
                 results.setdefault(name, []).append(rewards(out / "results.csv"))

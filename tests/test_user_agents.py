@@ -18,6 +18,7 @@ import yaml
 import agents
 from marketsim import MarketEnv, load_scenario
 from marketsim.lab.cli import main
+from marketsim.lab.docs_tables import built_in_kinds
 from marketsim.lab.experiment.config import load_experiment
 from marketsim.lab.scenario import Scenario, ScenarioError
 from marketsim.lab.tournament import Match, Tournament, play_match, run_tournament
@@ -472,7 +473,7 @@ def test_the_plugin_kit_installs_with_pip_and_marketsim_agents_lists_it(tmp_path
     text = listed.stdout
     assert "order_mix  [entry point of marketsim-order-mix 0.1.0 (order_mix:OrderMix)]" in text
     assert "params: surplus_ratio=1.0" in text
-    for kind in agents.kinds(plugins=False):
+    for kind in built_in_kinds():  # not a kind another test registered in this process
         assert f"{kind}  [built-in (agents." in text
     kit = tmp_path / "kit.yaml"
     kit.write_text(
