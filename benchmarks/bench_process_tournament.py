@@ -9,7 +9,9 @@ greedy days per match on the default market (96 intervals unless ``--horizon``),
 ``--workers`` (one) of the local backend, after one untimed run of each; the time includes
 the workers' start, every bot's start (in bubblewrap where installed) and ``results.csv``,
 not the report. The two run in turn, ``--repeats`` times; the table gives each one's median
-and the ratio. Every run's focal and background revenue is compared with the rules' (a
+and the ratio of the medians, and the goal is judged on the median of each repeat's pair
+ratio (the pair runs back to back, so the machine's load drifts least between them). Every
+run's focal and background revenue is compared with the rules' (a
 fault would show: the fallback, always_accept, plays another policy).
 
 Usage: ``.venv/bin/python benchmarks/bench_process_tournament.py [--seeds 2] [--eval-days 5]
@@ -114,7 +116,13 @@ def main() -> None:
     rules_results = results["in-process rules"][0]
     same = all(r == rules_results for runs in results.values() for r in runs)
     print(f"\nfocal and background revenue equal to the rules' in every run (2 decimals): {same}")
-    ratio = statistics.median(times["process bots"]) / rules
+    # each repeat's pair ran back to back: their ratio is the least disturbed by the machine's
+    # load drifting between repeats
+    pairs = [b / r for r, b in zip(times["in-process rules"], times["process bots"], strict=True)]
+    ratio = statistics.median(pairs)
+    print(
+        f"ratio of each repeat's pair: {', '.join(f'{x:.2f}' for x in pairs)}; median {ratio:.2f}x"
+    )
     print(f"goal (at most 1.5x the in-process wall time): {'met' if ratio <= 1.5 else 'NOT met'}")
 
 
