@@ -198,6 +198,20 @@ class Child:
                 pass
 
 
+def last_words(log: Any, limit: int = 300) -> str:
+    """The last non-empty line a bot wrote to its stderr log file (``log``: a path, or None),
+    cut to ``limit`` characters; "" if there is none."""
+    if log is None:
+        return ""
+    try:
+        with open(log, "rb") as fh:
+            fh.seek(max(0, os.fstat(fh.fileno()).st_size - 4096))
+            lines = fh.read().decode("utf-8", "replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1].strip()[:limit] if lines else ""
+
+
 def _wait_exit(proc: subprocess.Popen, timeout: float) -> None:
     """Wait up to ``timeout`` s for ``proc`` to exit, woken the moment it does (a pidfd in a
     poll: ``Popen.wait(timeout=)`` sleeps in steps of up to 50 ms, which a tournament of short

@@ -42,7 +42,7 @@ from pydantic import Field, ValidationInfo
 
 from agents import protocol, sandbox
 from agents.base import Agent, AgentParams, Fault, ObservationLayout, kinds, make, register
-from agents.child import BotFault, Child, reap
+from agents.child import BotFault, Child, last_words, reap
 from marketsim.schema import (
     Choice,
     ConfigError,
@@ -325,7 +325,8 @@ class ProcessAgent(Agent):
         )
 
     def _start_failed(self, message: str) -> None:
-        self._record("start", -1, message)
+        said = last_words(self._log_file)  # why, in the bot's own words, where it wrote them
+        self._record("start", -1, f"{message}; its stderr: {said}" if said else message)
         self._disqualify(-1, "did not start")
 
     def _record(self, kind: str, interval: int, message: str) -> None:

@@ -20,7 +20,7 @@ from pydantic import Field
 import agents
 from agents.base import Agent, AgentParams, Fault, register
 from marketsim.lab.evaluation import evaluate_run
-from marketsim.lab.faults import FAULT_COLUMNS, FAULTS_FILE, LOGS_DIR, read_faults
+from marketsim.lab.faults import FAULT_COLUMNS, FAULTS_FILE, LOGS_DIR, fault_summary, read_faults
 from marketsim.lab.reports.faults import faults_section
 from marketsim.lab.rundir import METRICS_FILE
 from marketsim.lab.runs import resume_run, run_scenario
@@ -520,3 +520,20 @@ def test_the_docs_name_every_fault_column() -> None:
     assert [c for c in named if f"`{c}`" not in tournaments] == []
     guide = (docs / "agents.md").read_text()
     assert all(f"`{c}`" in guide for c in (*FOCAL_FAULT_COLUMNS, FAULTS_FILE))
+
+
+def test_the_command_warns_of_a_run_with_faults_in_one_line(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    assert fault_summary(run) is None  # no faults.csv: a clean run, no warning
+    (run / FAULTS_FILE).write_text(
+        "phase,day,seat,policy,platform,interval,kind,message\n"
+        "train,0,,,platform_1,-1,start,closed its output: exited with code 2\n"
+        "train,0,,,platform_1,-1,disqualified,did not start: the fallback plays the rest\n"
+        "eval,1,platform_1,own,platform_3,7,timeout,no answer in time\n"
+    )
+    assert fault_summary(run) == (
+        "3 fault(s) of out-of-process agents (platform_1: start 1, disqualified 1; platform_3: "
+        f"timeout 1); their intervals were played by a fallback: see {run / FAULTS_FILE} and "
+        f"{run / 'logs'}/"
+    )

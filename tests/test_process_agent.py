@@ -539,3 +539,15 @@ def test_the_kind_is_registered_lazily():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.stdout.split() == ["True", "False"], out.stderr
     assert agents.agent_class("process") is ProcessAgent and ProcessAgent.learns
+
+
+def test_a_failed_start_quotes_the_bots_last_words_from_its_log(env, tmp_path):
+    folder = bot_folder(tmp_path)
+    agent = process(env, folder, "python", "missing.py")
+    agent.bind(log_file=tmp_path / "logs" / "bot.stderr.log")
+    day(env, agent)
+    start, disqualified = agent.pop_faults()
+    agent.close()
+    assert (start.kind, disqualified.kind) == ("start", "disqualified")
+    assert start.message.startswith("closed its output: exited with code 2; its stderr: ")
+    assert "missing.py" in start.message and "\n" not in start.message

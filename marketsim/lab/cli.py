@@ -54,6 +54,7 @@ from marketsim.lab.cliargs import (
 from marketsim.lab.evaluation import EvaluationError
 from marketsim.lab.experiment.cli import add_cli as add_experiment_cli
 from marketsim.lab.experiment.config import ExperimentError
+from marketsim.lab.faults import fault_summary
 from marketsim.lab.rundir import ResumeError
 from marketsim.lab.runner import RunDirError
 from marketsim.lab.scenario import ScenarioError, load_scenario
@@ -276,7 +277,15 @@ def _run(args: argparse.Namespace) -> int:
     except RunInterrupted as stop:
         return _interrupted(stop)
     print(f"report: {run_dir / 'report.md'}")
+    _warn_faults(run_dir)
     return EXIT_OK
+
+
+def _warn_faults(run_dir: Path) -> None:
+    """A line on stderr if the run's out-of-process agents faulted (``faults.csv``)."""
+    summary = fault_summary(run_dir)
+    if summary is not None:
+        print(f"marketsim: warning: {summary}", file=sys.stderr)
 
 
 def _resume(args: argparse.Namespace) -> int:
@@ -329,6 +338,7 @@ def _resume(args: argparse.Namespace) -> int:
         + ("; evaluated" if outcome.evaluated else "")
     )
     print(f"report: {outcome.run_dir / 'report.md'}")
+    _warn_faults(outcome.run_dir)
     return EXIT_OK
 
 
@@ -355,6 +365,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if done.evaluation is not None:
         print(f"evaluation: {done.evaluation}")
     print(f"report: {done.report}")
+    _warn_faults(Path(args.run_dir))
     return EXIT_OK
 
 

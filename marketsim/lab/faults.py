@@ -207,3 +207,27 @@ def read_faults(run_dir: str | Path) -> pd.DataFrame:
     """A run's ``faults.csv`` (``files.read_table``); an empty frame with ``FAULT_COLUMNS``
     if it has none (no agent faulted)."""
     return read_table(Path(run_dir) / FAULTS_FILE, FAULT_COLUMNS)
+
+
+def fault_summary(run_dir: str | Path) -> str | None:
+    """One line on a run folder's faults for the command's last words, or None without
+    any: ``3 fault(s) of out-of-process agents (platform_1: start 1, disqualified 1); their
+    intervals were played by a fallback: see <run>/faults.csv and <run>/logs/``."""
+    path = Path(run_dir) / FAULTS_FILE
+    if not path.is_file():
+        return None
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return None
+    kinds: dict[str, dict[str, int]] = {}
+    for row in rows:
+        mine = kinds.setdefault(row["platform"], {})
+        mine[row["kind"]] = mine.get(row["kind"], 0) + 1
+    parts = "; ".join(
+        f"{p}: " + ", ".join(f"{k} {n}" for k, n in counts.items()) for p, counts in kinds.items()
+    )
+    return (
+        f"{len(rows)} fault(s) of out-of-process agents ({parts}); their intervals were played "
+        f"by a fallback: see {path} and {Path(run_dir) / LOGS_DIR}/"
+    )
