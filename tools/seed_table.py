@@ -17,6 +17,13 @@ process, its learners trained as one batched population, with a report over seed
 2-core machine two solo runs side by side, as here, are faster (``docs/performance.md``).
 The seed table and its rows are ``marketsim.lab.reports.over_seeds``'s.
 
+``--budgets 10,20,40,100`` trains each seed in steps: to 10 days, evaluate, then on (``--resume
+--episodes``, which continues bit for bit as one uninterrupted run would) to 20, evaluate, and
+so on; each step's evaluation is kept as ``seed-s/evaluations/ep-<E>.csv`` and tabulated in
+``OUT/table-ep-<E>.md``. The training is the last budget's run: the noise and replay schedules
+are the scenario's, not fitted to each budget, so "after 20 days" is the first 20 days of the
+longest run.
+
 The table (printed, and written to ``OUT/table.md`` and ``OUT/table.json``): per seed the
 trained policy's gain over always-accept on its evaluation days with the 95% interval and the
 days won, and threshold's on the same days; then the mean gain over seeds with its t interval
@@ -169,7 +176,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--eval-days", type=int, default=10, help="evaluation days per seed")
     parser.add_argument("--reference", action="store_true", help="add the per-cell reference")
     parser.add_argument("--table-only", action="store_true", help="run nothing, tabulate")
+    parser.add_argument(
+        "--budgets",
+        default=None,
+        help="train in steps, evaluating after each: e.g. 10,20,40,100 (the last is the run's)",
+    )
     args = parser.parse_args(argv)
+    if args.budgets is not None:
+        try:
+            budgets = sorted(parse_seeds(args.budgets))
+        except ValueError as err:
+            parser.error(f"--budgets: {err}")
+        if not budgets or budgets[0] < 1:
+            parser.error("--budgets must be episode counts >= 1")
+        code = 0
+        for budget in budgets:
+            step = [*(argv if argv is not None else sys.argv[1:])]
+            step = _without(step, "--budgets")
+            step = _without(step, "--episodes") + ["--episodes", str(budget)]
+            code = main(step)
+            if code != 0:
+                return code
+            _keep_step(args.out, parse_seeds(args.seeds), budget)
+        return code
     try:
         seeds = parse_seeds(args.seeds)
     except ValueError as err:
@@ -211,6 +240,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     data = {"title": title, "rows": rows, "summary": summary}
     (args.out / "table.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     return 0
+
+
+def _without(argv: list[str], flag: str) -> list[str]:
+    """``argv`` without ``flag`` and its value (``--flag V`` or ``--flag=V``)."""
+    out: list[str] = []
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == flag:
+            skip = True
+        elif not arg.startswith(flag + "="):
+            out.append(arg)
+    return out
+
+
+def _keep_step(out: Path, seeds: list[int], budget: int) -> None:
+    """Keep each seed's evaluation after ``budget`` days, and the table, beside the run."""
+    for seed in seeds:
+        folder = seed_dir(out, seed) / "evaluations"
+        folder.mkdir(exist_ok=True)
+        shutil.copyfile(seed_dir(out, seed) / "evaluation.csv", folder / f"ep-{budget:06d}.csv")
+    for name in ("table.md", "table.json"):
+        shutil.copyfile(out / name, out / name.replace("table", f"table-ep-{budget:06d}"))
 
 
 if __name__ == "__main__":
