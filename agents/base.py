@@ -262,6 +262,7 @@ _LAZY: dict[str, str] = {
     "pi_ddpg": "agents.pi_ddpg",
     "sb3": "agents.sb3",
     "process": "agents.process",  # no torch; kept off the light path all the same
+    "cell_bandit": "agents.bandit",  # no torch either
 }
 
 
