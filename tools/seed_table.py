@@ -191,6 +191,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error("--budgets must be episode counts >= 1")
         code = 0
         for budget in budgets:
+            if _kept(args.out, parse_seeds(args.seeds), budget):
+                continue  # done on an earlier call (the runs may have gone beyond it)
             step = [*(argv if argv is not None else sys.argv[1:])]
             step = _without(step, "--budgets")
             step = _without(step, "--episodes") + ["--episodes", str(budget)]
@@ -254,6 +256,12 @@ def _without(argv: list[str], flag: str) -> list[str]:
         elif not arg.startswith(flag + "="):
             out.append(arg)
     return out
+
+
+def _kept(out: Path, seeds: list[int], budget: int) -> bool:
+    """Whether every seed's evaluation after ``budget`` days is kept already."""
+    name = f"ep-{budget:06d}.csv"
+    return all((seed_dir(out, seed) / "evaluations" / name).is_file() for seed in seeds)
 
 
 def _keep_step(out: Path, seeds: list[int], budget: int) -> None:
