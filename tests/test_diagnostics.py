@@ -131,27 +131,26 @@ def test_probe_pairs_the_critic_with_the_market_on_cells_holding_drivers() -> No
     assert result.states == 4 and result.critic.shape == result.effect.shape
 
 
-def test_reference_fit_predicts_and_chooses_from_the_grid() -> None:
+def test_the_reference_is_a_cell_bandit_fitted_on_random_days_only() -> None:
     profile = synthetic_profile(radius=1, seed=0)
     ref = reference.fit(profile, days=2)
-    assert 0.0 < ref.r2 <= 1.0
-    market = Market(profile)
-    market.reset(11)
-    phi = reference.cell_features(market)
-    best = ref.best_ratios(phi)
-    assert set(np.round(best, 1)) <= set(reference.GRID)
-    # The chosen ratio's prediction is the highest on the grid, cell by cell.
-    for k in range(len(best)):
-        values = [ref.predict(phi[k : k + 1], np.array([a]))[0] for a in reference.GRID]
-        assert ref.predict(phi[k : k + 1], np.array([best[k]]))[0] == pytest.approx(max(values))
+    assert ref.kind == "cell_bandit" and ref.fitted and ref.days == 2
+    assert ref.rows == 2 * 96 * 7  # every cell-interval of both days
+    env = MarketEnv(profile)
+    obs, _ = env.reset(seed=11)
+    action = ref.act(obs["platform_1"])
+    assert set(action.tolist()) <= set(ref.arms.tolist())
+    # Greedy: the arm with the highest predicted fares, cell by cell.
+    values = ref.arm_values(obs["platform_1"])
+    np.testing.assert_array_equal(action, ref.arms[np.argmax(values, axis=1)].astype(np.float32))
 
 
 def test_reference_finds_a_gain_over_always_accept_on_the_default_market() -> None:
-    """What per-cell credit can reach: fitted on 20 random days, the greedy reference beats
-    always-accept on 4 other days (it gains about 3.5% when fitted on 100)."""
-    ref = reference.fit("beijing", days=20)
+    """Fitted on 10 random days, the greedy reference beats always-accept on 4 other days by
+    well over the threshold rule's 4% (it gains about 6.6% when fitted on 20)."""
+    ref = reference.fit("beijing", days=10)
     result = reference.evaluate(ref, "beijing", seeds=range(4))
-    assert result["paired"].relative > 0.01, result["paired"]
+    assert result["paired"].relative > 0.045, result["paired"]
 
 
 seed_table = _tool("seed_table")
