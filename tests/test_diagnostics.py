@@ -222,3 +222,25 @@ def test_compare_runs_moving_average_and_curves_figure(tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert compare.summary([0.5]) == "+0.50 (one seed: no interval)"
     assert compare.summary([1.0, 2.0, 3.0]) == "+2.00 (95% CI -0.48 to +4.48)"
+
+
+critic_argmax = _tool("critic_argmax")
+
+
+def test_the_critics_argmax_never_has_a_lower_q_than_the_actor() -> None:
+    """The search's action is the actor's or one whose whole Q the critic rates higher, with
+    every moved cell on the grid."""
+    env = MarketEnv(synthetic_profile(radius=1, seed=0))
+    obs, _ = env.reset(seed=0)
+    learner = _ddpg(env, seed=3)
+    learner.begin_episode()
+    learner.act(obs["platform_1"])
+    history = torch.from_numpy(learner._history[None])
+    grid = np.linspace(0.0, 1.0, 5)
+    with torch.no_grad():
+        actor = learner.decision(history)
+        searched = critic_argmax.argmax_decision(grid, sweeps=3)(learner, history)
+    assert float(searched["q_actor"][0]) >= float(actor["q_actor"][0])
+    moved = ~torch.isclose(searched["action"][0], actor["action"][0])
+    assert moved.any()  # this untrained critic prefers other ratios
+    assert all(np.isclose(grid, float(a)).any() for a in searched["action"][0][moved])
