@@ -87,6 +87,15 @@ class CellBanditParams(AgentParams):
     )
 
 
+def ring_columns(cell_ij: np.ndarray) -> np.ndarray:
+    """(n_cells, R) one-hot of each cell's ring 1..R around the grid's centre (the cell whose
+    farthest cell is nearest); ring 0, the centre, is all zeros."""
+    ij = np.asarray(cell_ij, dtype=np.int64)
+    far = hex_distance(ij[:, None, 0] - ij[None, :, 0], ij[:, None, 1] - ij[None, :, 1])
+    ring = far[int(np.argmin(far.max(axis=1)))]
+    return (ring[:, None] == np.arange(1, int(ring.max()) + 1)[None, :]).astype(float)
+
+
 class CellFeatures:
     """What the platform observes of each cell, as regression features: ``(n_cells, F)``.
 
@@ -111,10 +120,7 @@ class CellFeatures:
         self.neighbours = np.stack(
             [cell_at[ij[:, 0] + 1 + di, ij[:, 1] + 1 + dj] for di, dj in offsets], axis=1
         )
-        # The ring of each cell around the centre: the cell whose farthest cell is nearest.
-        far = hex_distance(ij[:, None, 0] - ij[None, :, 0], ij[:, None, 1] - ij[None, :, 1])
-        ring = far[int(np.argmin(far.max(axis=1)))]
-        self.rings = (ring[:, None] == np.arange(1, int(ring.max()) + 1)[None, :]).astype(float)
+        self.rings = ring_columns(ij)
         self.n_features = 21 + self.rings.shape[1]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:

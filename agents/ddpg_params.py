@@ -13,6 +13,7 @@ from agents.base import AgentParams
 from marketsim.schema import Choice, Flag, Integer, Integers, Number
 
 ACTOR_OUTPUTS = ("tanh", "linear")
+ENCODERS = ("convlstm", "cell_features")
 
 
 class DDPGParams(AgentParams):
@@ -69,6 +70,12 @@ class DDPGParams(AgentParams):
     )
     history_length: Integer(1, 255) = Field(
         4, description="L, observations of the day the encoder reads (current included)"
+    )
+    encoder: Choice(ENCODERS) = Field(
+        "convlstm",
+        description="grid networks' encoder: `convlstm`, the paper's hex ConvLSTM on the last "
+        "L observations; `cell_features`, `cell_bandit`'s per-cell features of the newest "
+        "observation through one learned layer (a study of the encoder, docs/training.md)",
     )
     hidden_channels: Integer(1) = Field(
         12, description="ConvLSTM and head channels of the grid networks"

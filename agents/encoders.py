@@ -34,6 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.bandit import CHANNELS as FEATURE_CHANNELS
+from agents.bandit import ring_columns
 from marketsim.core.grid import HEX_KERNEL_MASK
 
 # Live taps of a hex kernel: the cell and its six neighbours.
@@ -176,6 +178,78 @@ class GridEncoder(nn.Module):
         """(B, L, C, H, W) -> (hidden, n_cells, B)."""
         frames = self.cells.from_planes(history)  # (C, n_cells, L, B)
         return self.lstm(frames, self.cells)
+
+
+class CellFeatureEncoder(nn.Module):
+    """The bandit's view of each cell as an encoding: ``cell_bandit``'s features
+    (``agents.bandit.CellFeatures``) of the newest observation, then one learned 1x1 layer
+    with ReLU to ``out_channels``. No memory and no spatial layers: what a cell's neighbours
+    hold enters as the features' sums over them. For the study of where the deep learners
+    lose to the bandit (``encoder: cell_features``, docs/training.md "The yardstick").
+
+    It reads the scaled observation (``agents.observations``: counts as log1p), so the counts
+    are recovered with expm1; the columns holding raw counts are divided by 10, and the two
+    orders-per-driver columns taken as log1p, so no input is much above 5.
+
+    Args:
+        channels: the layout's channel names (needs idle, orders, matches and time).
+        cell_ij: (n_cells, 2) matrix position of each cell, in action order.
+        shape: (H, W).
+        out_channels: channels of the encoding.
+    """
+
+    def __init__(
+        self,
+        channels: tuple[str, ...],
+        cell_ij: np.ndarray,
+        shape: tuple[int, int],
+        out_channels: int,
+    ) -> None:
+        super().__init__()
+        self.cells = GridCells(cell_ij, shape)
+        self.out_channels = out_channels
+        self.index = [list(channels).index(name) for name in FEATURE_CHANNELS]
+        rings = torch.as_tensor(ring_columns(cell_ij).T[:, :, None], dtype=torch.float32)
+        self.register_buffer("rings", rings, persistent=False)  # (R, n_cells, 1)
+        centre = int(np.flatnonzero(LIVE_TAPS == 4)[0])
+        self.taps = [t for t in range(HEX_TAPS) if t != centre]
+        n_features = 20 + rings.shape[0]
+        self.layer = nn.Conv2d(n_features, out_channels, kernel_size=1)
+
+    def features(self, history: torch.Tensor) -> torch.Tensor:
+        """(B, L, C, H, W) -> (F, n_cells, B): the newest observation's features."""
+        frame = self.cells.from_planes(history[:, -1])[self.index]  # (10, n_cells, B)
+        counts = torch.expm1(frame[:8].clamp(min=0.0))
+        idle = counts[0] + counts[1]
+        orders, matched = counts[2:5], frame[5:8]
+        sin, cos = frame[8], frame[9]
+        zero = torch.zeros_like(orders[:, :1])
+        neighbours = self.cells.neighbours[self.taps]  # (6, n_cells), n_cells: no cell
+        around = torch.cat([orders, zero], dim=1)[:, neighbours].sum(dim=1)
+        around_idle = torch.cat([idle[None], zero[:1]], dim=1)[0][neighbours].sum(dim=0)
+        per_driver = idle.clamp(min=1.0)
+        standard = orders[1] + orders[2]
+        B = history.shape[0]
+        columns = [
+            torch.log1p(idle)[None],
+            (idle / 10.0)[None],
+            torch.log1p(orders),
+            torch.log1p(around),
+            matched,
+            torch.log1p(around_idle)[None],
+            torch.log1p(orders[0] / per_driver)[None],
+            torch.log1p(standard / per_driver)[None],
+            (torch.minimum(idle, standard) / 10.0)[None],
+            (torch.minimum(idle, orders[0]) / 10.0)[None],
+            torch.stack([sin, cos, 2.0 * sin * cos, cos * cos - sin * sin]),
+            self.rings.expand(-1, -1, B),
+        ]
+        return torch.cat(columns, dim=0)
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        """(B, L, C, H, W) -> (out_channels, n_cells, B)."""
+        x = self.features(history)
+        return F.relu(linear(self.layer.weight.flatten(1), x, self.layer.bias))
 
 
 class MLPEncoder(nn.Module):

@@ -31,6 +31,7 @@ from torch import nn
 
 from agents.encoders import (
     HEX_TAPS,
+    CellFeatureEncoder,
     GridCells,
     GridEncoder,
     HexConv2d,
@@ -349,6 +350,8 @@ def build_actor_critic(
         hidden = p["hidden_channels"]
 
         def encoder() -> nn.Module:
+            if p.get("encoder", "convlstm") == "cell_features":
+                return CellFeatureEncoder(layout.channels, layout.cell_ij, layout.shape, hidden)
             return GridEncoder(len(layout.channels), layout.cell_ij, layout.shape, hidden)
 
         bias = p["cell_bias"]

@@ -215,3 +215,29 @@ def test_a_resumed_run_equals_the_uninterrupted_one(tmp_path: Path):
         assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes()
     whole = np.load(tmp_path / "whole" / "actions" / "platform_1.npy")
     np.testing.assert_array_equal(np.load(tmp_path / "cut" / "actions" / "platform_1.npy"), whole)
+
+
+def test_the_cell_features_encoder_reads_what_the_bandit_reads():
+    """``encoder: cell_features`` (the study of the deep learners' encoder) computes, from the
+    learner's scaled history, the bandit's features of the newest observation (rescaled)."""
+    import torch
+
+    env = MarketEnv("beijing", horizon=6)
+    learner = agents.make(
+        "pi_ddpg", env=env, platform="platform_1", seed=0, encoder="cell_features",
+        action_echo=False, hidden_channels=4,
+    )  # fmt: skip
+    obs, _ = env.reset(seed=2)
+    rival = np.full(env.grid.n_cells, 0.3, np.float32)
+    learner.begin_episode()
+    for _ in range(3):
+        action = learner.act(obs["platform_1"], explore=True)
+        obs, *_ = env.step({**dict.fromkeys(env.agents, rival), "platform_1": action})
+    learner.act(obs["platform_1"])
+    got = learner.critic.encoder.features(torch.from_numpy(learner._history[None]))
+    c = CellFeatures(learner.layout)(obs["platform_1"])[:, 1:]  # without the constant
+    expected = np.column_stack(
+        [c[:, 0], c[:, 1] / 10, c[:, 2:12], np.log1p(c[:, 12:14]), c[:, 14:16] / 10, c[:, 16:]]
+    )
+    np.testing.assert_allclose(got[:, :, 0].numpy().T, expected, atol=1e-5)
+    assert learner.critic.encode(torch.from_numpy(learner._history[None])).shape == (4, 37, 1)
