@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import importlib.util
+import json
 import math
 import sys
 from pathlib import Path
@@ -244,3 +245,33 @@ def test_the_critics_argmax_never_has_a_lower_q_than_the_actor() -> None:
     moved = ~torch.isclose(searched["action"][0], actor["action"][0])
     assert moved.any()  # this untrained critic prefers other ratios
     assert all(np.isclose(grid, float(a)).any() for a in searched["action"][0][moved])
+
+
+yardstick = _tool("yardstick")
+
+
+def _budget_table(folder, budget: int, pcts: list[float], days: list[float]) -> None:
+    rows = [
+        {
+            "seed": seed,
+            "always_accept_days": days,
+            "trained": {"pct": p, "low_pct": p - 0.5, "high_pct": p + 0.5},
+            "threshold": {"pct": 4.0},
+        }
+        for seed, p in enumerate(pcts)
+    ]
+    folder.mkdir(exist_ok=True)
+    (folder / f"table-ep-{budget:06d}.json").write_text(json.dumps({"rows": rows}))
+
+
+def test_the_yardstick_pairs_learners_by_seed_and_refuses_other_days(tmp_path, capsys):
+    _budget_table(tmp_path / "a", 20, [6.0, 6.5, 7.0], [100.0, 101.0])
+    _budget_table(tmp_path / "b", 20, [4.0, 5.5, 5.0], [100.0, 101.0])
+    assert yardstick.main(["--budgets", "20", f"a={tmp_path / 'a'}", f"b={tmp_path / 'b'}"]) == 0
+    out = capsys.readouterr().out
+    assert "| **mean of 3** | **+6.50%" in out
+    assert "| above always-accept / threshold | 3 / 3 | 3 / 2 |" in out
+    assert "| points vs `a` | - | -1.67 [" in out  # the mean of -2, -1, -2
+    _budget_table(tmp_path / "c", 20, [4.0, 5.5, 5.0], [100.0, 99.0])
+    with pytest.raises(SystemExit, match="evaluation days"):
+        yardstick.main(["--budgets", "20", f"a={tmp_path / 'a'}", f"c={tmp_path / 'c'}"])
