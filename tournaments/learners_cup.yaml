@@ -1,13 +1,14 @@
-# Learners against the rules: DDPG and pi-DDPG train in their seat in every match (the other
-# four platforms on the background), then all entrants are evaluated greedily on the same days.
+# Learners against the rules and the yardstick: DDPG, pi-DDPG and cell_bandit train in their
+# seat in every match (the other four platforms on the background), then all entrants are
+# evaluated greedily on the same days.
 #
 #   marketsim tournament tournaments/learners_cup.yaml --workers 2     # 7-18 min on 2 cores
 #
-# 5 entrants x 2 seats x 2 backgrounds x 2 seeds = 40 matches; the 16 learning ones train for
-# 15 full days each (3-10 s a day with one torch thread, as fast as the host is: 7 min in
-# all on 2026-12-14, 17 min 41 s on 2026-12-16, when one training interval took twice as
-# long; docs/performance.md; 18 min with --workers 1 on 2026-12-17). A modest budget: the paper trains
-# for 1,000 days, so read the learners' rows as "after 15 days", not as what they can reach.
+# 6 entrants x 2 seats x 2 backgrounds x 2 seeds = 48 matches; the 24 learning ones train for
+# 15 full days each: DDPG and pi-DDPG at 3-10 s a day with one torch thread, as fast as the
+# host is (18 min with --workers 1 on 2026-12-17, before cell_bandit joined; docs/performance.md),
+# cell_bandit at under a second. A modest budget: the paper trains for 1,000 days, so read the
+# deep learners' rows as "after 15 days", not as what they can reach.
 # An interrupted run resumes where it stopped with the same command.
 
 name: learners_cup
@@ -44,6 +45,10 @@ entrants:
       action_echo: false
       per_alpha: 0.0
       refine_bound: project
+  cell_bandit:                  # the yardstick: a per-cell contextual bandit (docs/training.md)
+    agent: cell_bandit
+    train_episodes: 15
+    params: {warmup_days: 5, epsilon: 0.1}
   threshold: {agent: threshold}
   always: {agent: always_accept}
   fixed_low: {agent: fixed_ratio, params: {ratio: 0.3}}
