@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
-from marketsim.lab.checkpoints import newest_checkpoint  # noqa: E402
+from marketsim.lab.checkpoints import list_checkpoints, newest_checkpoint  # noqa: E402
 from marketsim.lab.engine import Lineup  # noqa: E402
 from marketsim.lab.evaluation import evaluate  # noqa: E402
 from marketsim.lab.lineup import load_checked  # noqa: E402
@@ -76,15 +76,26 @@ def argmax_decision(grid: np.ndarray, sweeps: int):
 
 
 def compare(
-    run_dir: Path, days: int = 10, grid: int = 11, sweeps: int = 3
+    run_dir: Path,
+    days: int = 10,
+    grid: int = 11,
+    sweeps: int = 3,
+    episodes: int | None = None,
 ) -> dict[str, dict[str, float]]:
     """Play ``trained``, ``argmax`` and ``always_accept`` in the run's first learning seat on
-    its first ``days`` evaluation days; each policy's mean revenue and its paired gain over
-    always_accept (mean, 95% interval, days won)."""
+    its first ``days`` evaluation days, from the checkpoint after ``episodes`` days (default:
+    the newest); each policy's mean revenue and its paired gain over always_accept (mean, 95%
+    interval, days won)."""
     scenario = load_scenario(run_dir / CONFIG_FILE)
-    checkpoint = newest_checkpoint(run_dir)
+    if episodes is None:
+        checkpoint = newest_checkpoint(run_dir)
+    else:
+        found = [c for c in list_checkpoints(run_dir) if c.episodes == episodes]
+        checkpoint = found[0] if found else None
     if checkpoint is None:
-        raise SystemExit(f"{run_dir}: no checkpoint")
+        raise SystemExit(
+            f"{run_dir}: no checkpoint" + (f" after {episodes} days" if episodes else "")
+        )
     torch.set_num_threads(1)
     env = make_env(scenario)
     seat = scenario.learners[0] if scenario.learners else scenario.focal
@@ -127,10 +138,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--days", type=int, default=10, help="evaluation days (default 10)")
     parser.add_argument("--grid", type=int, default=11, help="ratios per cell (default 11)")
     parser.add_argument("--sweeps", type=int, default=3, help="search rounds (default 3)")
+    parser.add_argument(
+        "--checkpoint", type=int, default=None, help="its episodes (default newest)"
+    )
     args = parser.parse_args(argv)
     if args.days < 2 or args.grid < 2 or args.sweeps < 1:
         parser.error("--days and --grid must be >= 2, --sweeps >= 1")
-    result = compare(args.run_dir, args.days, args.grid, args.sweeps)
+    result = compare(args.run_dir, args.days, args.grid, args.sweeps, args.checkpoint)
     episodes = int(result["checkpoint_episodes"]["value"])
     print(f"{args.run_dir}: checkpoint after {episodes} days, {args.days} evaluation days")
     for label in ("trained", "argmax"):
