@@ -17,8 +17,10 @@ from pydantic import Field
 from agents.base import register
 from agents.ddpg import DDPG
 from agents.ddpg_params import DDPGParams
-from agents.refiner import BOUNDS, refine, refine_steps
+from agents.refiner import BOUNDS, critic_argmax, refine, refine_steps
 from marketsim.schema import Choice, Integer, Number
+
+REFINERS = ("gradient", "grid")
 
 
 class PiDDPGParams(DDPGParams):
@@ -32,6 +34,15 @@ class PiDDPGParams(DDPGParams):
         10, description="K_max, the most refinement steps per decision (6.3)"
     )
     refine_lr: Number(0) = Field(0.1, description="eta, the refiner's gradient step (6.3)")
+    refiner: Choice(REFINERS) = Field(
+        "gradient",
+        description="`gradient`: the paper's refiner, K gradient steps on the critic; `grid`: "
+        "the critic's own argmax, searched cell by cell over `refine_grid` ratios for "
+        '`refine_sweeps` rounds (`agents.refiner.grid_search`; docs/training.md, "The '
+        'yardstick")',
+    )
+    refine_grid: Integer(2) = Field(11, description="`refiner: grid`: ratios 0..1 tried per cell")
+    refine_sweeps: Integer(0) = Field(3, description="`refiner: grid`: rounds of the search")
     refine_bound: Choice(BOUNDS) = Field(
         "freeze",
         description="`freeze`: the paper's refiner, a ratio that reaches 0 or 1 stops moving; "
@@ -63,6 +74,13 @@ class PiDDPG(DDPG):
         ones (``q_refined``), (B,)."""
         encoding = self.critic.encode(history)  # once per decision, reused by every step
         action = self._actor_action(history, encoding)
+        if self.params["refiner"] == "grid":
+            result = self._grid_search(encoding, action, self.params["refine_sweeps"])
+            return {
+                "action": result.action,
+                "q_actor": result.q_before,
+                "q_refined": result.q_after,
+            }
         result = refine(
             self.critic.action_head(encoding),
             action,
@@ -71,6 +89,9 @@ class PiDDPG(DDPG):
             bound=self.params["refine_bound"],
         )
         return {"action": result.action, "q_actor": result.q_before, "q_refined": result.q_after}
+
+    def _grid_search(self, encoding: torch.Tensor, action: torch.Tensor, sweeps: int) -> Any:
+        return critic_argmax(self.critic, encoding, action, self.params["refine_grid"], sweeps)
 
     def refinement_at(self, steps: Sequence[int]) -> list[tuple[float, float]]:
         """At the current history (that of the last ``act``), Q of the actor's action and of
@@ -85,6 +106,12 @@ class PiDDPG(DDPG):
             action = self._actor_action(history, encoding)
             head = self.critic.action_head(encoding)
             for k in steps:
+                if self.params["refiner"] == "grid":  # K sweeps of the search
+                    result = self._grid_search(encoding, action, k)
+                    out.append(
+                        (float(result.q_before[0]) / scale, float(result.q_after[0]) / scale)
+                    )
+                    continue
                 result = refine(
                     head,
                     action,

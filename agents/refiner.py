@@ -23,7 +23,7 @@ critic's parameters.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import torch
 
@@ -130,3 +130,63 @@ def refine(
     if q_before is None:
         q_before = q_after
     return Refinement(final, q_before, q_after, w, b)
+
+
+def grid_search(
+    q_many: Callable[[torch.Tensor], torch.Tensor],
+    action: torch.Tensor,
+    grid: torch.Tensor,
+    sweeps: int,
+) -> Refinement:
+    """The critic's own argmax, searched cell by cell over ``grid`` (``refiner: grid``).
+
+    Each sweep tries, for every cell c and every ratio g of ``grid``, the current action with
+    cell c set to g (the other cells held), moves every cell to its best ratio at once, and
+    keeps the move only if Q of the whole new action is higher than the current one's. The
+    result's Q is therefore never below the actor's. Fixed sweeps and no branching on values,
+    so ``agents.population`` can run it under ``torch.func.vmap``.
+
+    Args:
+        q_many: actions (B, M, n) -> Q (B, M), M candidate actions per decision.
+        action: the actor's actions (B, n) in [0, 1].
+        grid: (G,) ratios in [0, 1].
+        sweeps: rounds of the search (>= 0).
+
+    Returns:
+        A ``Refinement`` whose ``w`` and ``b`` are the identity layer (no affine layer here).
+    """
+    if sweeps < 0:
+        raise ValueError(f"grid search sweeps must be >= 0, got {sweeps}")
+    base = action.detach()
+    B, n = base.shape
+    G = grid.numel()
+    own = torch.eye(n, dtype=torch.bool)[:, None, :]  # (n, 1, n): candidate (c, g) moves c
+    q_before = q_many(base[:, None, :])[:, 0]
+    current, q_now = base, q_before
+    for _ in range(sweeps):
+        tries = torch.where(own, grid[None, :, None], current[:, None, None, :])  # (B, n, G, n)
+        q = q_many(tries.reshape(B, n * G, n)).reshape(B, n, G)
+        moved = grid[q.argmax(dim=2)]  # (B, n)
+        q_moved = q_many(moved[:, None, :])[:, 0]
+        better = q_moved > q_now
+        current = torch.where(better[:, None], moved, current)
+        q_now = torch.where(better, q_moved, q_now)
+    return Refinement(current, q_before, q_now, torch.ones_like(base), torch.zeros_like(base))
+
+
+def critic_argmax(
+    critic: Any, encoding: torch.Tensor, action: torch.Tensor, points: int, sweeps: int
+) -> Refinement:
+    """``grid_search`` on a critic (``agents.networks.Critic``) for the decisions of
+    ``encoding``, from ``action`` (B, n), over ``points`` ratios from 0 to 1: the head's
+    response to the encoding is computed once and repeated for every candidate action."""
+    response = critic.encoding_response(encoding)
+    grid = torch.linspace(0.0, 1.0, points, dtype=action.dtype)
+    batch_last = critic.cells is not None  # grid responses are (channels, cells, B)
+
+    def q_many(actions: torch.Tensor) -> torch.Tensor:
+        B, M, n = actions.shape
+        many = response.repeat_interleave(M, dim=-1 if batch_last else 0)
+        return critic.head_at(many, actions.reshape(B * M, n)).reshape(B, M)
+
+    return grid_search(q_many, action, grid, sweeps)

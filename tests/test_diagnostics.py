@@ -240,7 +240,7 @@ def test_the_critics_argmax_never_has_a_lower_q_than_the_actor() -> None:
     grid = np.linspace(0.0, 1.0, 5)
     with torch.no_grad():
         actor = learner.decision(history)
-        searched = critic_argmax.argmax_decision(grid, sweeps=3)(learner, history)
+        searched = critic_argmax.argmax_decision(5, sweeps=3)(learner, history)
     assert float(searched["q_actor"][0]) >= float(actor["q_actor"][0])
     moved = ~torch.isclose(searched["action"][0], actor["action"][0])
     assert moved.any()  # this untrained critic prefers other ratios

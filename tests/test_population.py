@@ -157,3 +157,21 @@ def test_members_that_cannot_share_a_population_are_refused(market):
         Population([make(), later])
     with pytest.raises(ValueError, match="3 observations for a population of 2"):
         Population([make(), make()]).act([None] * 3)
+
+
+def test_a_population_with_the_grid_refiner_equals_its_solo_members(market):
+    """``refiner: grid`` (the critic's argmax cell by cell) runs under the population's vmap
+    and gives each member the solo learner's actions."""
+    obs_space, act_space, layout, pool = market
+    params = {**SMALL, **SHIPPED, "refiner": "grid", "refine_grid": 5, "refine_sweeps": 2}
+
+    def learners():
+        return [
+            agents.make("pi_ddpg", obs_space, act_space, seed=s, layout=layout, **params)
+            for s in (3, 7)
+        ]
+
+    solo, members = learners(), learners()
+    expected = play(solo, 12, pool, None)
+    got = play(members, 12, pool, Population(members))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-4)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -134,3 +135,43 @@ def test_inside_the_box_both_bounds_rules_take_the_same_steps():
     frozen = refine(q, start, steps=5, lr=0.1)
     projected = refine(q, start, steps=5, lr=0.1, bound="project")
     torch.testing.assert_close(frozen.action, projected.action)
+
+
+def test_the_grid_search_finds_a_separable_maximum_on_the_grid_and_never_loses_q():
+    from agents.refiner import grid_search
+
+    target = torch.tensor([[0.0, 0.5, 1.0, 0.25], [1.0, 1.0, 0.0, 0.75]])
+    grid = torch.linspace(0.0, 1.0, 5)
+
+    def q_many(actions: torch.Tensor) -> torch.Tensor:  # (B, M, n) -> (B, M)
+        return -((actions - target[:, None, :]) ** 2).sum(dim=2)
+
+    start = torch.full((2, 4), 0.6)
+    result = grid_search(q_many, start, grid, sweeps=1)
+    torch.testing.assert_close(result.action, target)
+    assert torch.all(result.q_after >= result.q_before)
+    torch.testing.assert_close(result.q_after, torch.zeros(2))
+    unchanged = grid_search(q_many, target, grid, sweeps=3)  # already at the maximum
+    torch.testing.assert_close(unchanged.action, target)
+    assert grid_search(q_many, start, grid, sweeps=0).action.equal(start)
+
+
+def test_pi_ddpg_with_the_grid_refiner_acts_with_the_searched_action():
+    import agents
+    from marketsim.env import MarketEnv
+
+    env = MarketEnv("beijing", horizon=4)
+    learner = agents.make(
+        "pi_ddpg", env=env, platform="platform_1", seed=1, hidden_channels=4,
+        refiner="grid", refine_grid=5, refine_sweeps=2, actor_output="linear",
+    )  # fmt: skip
+    obs, _ = env.reset(seed=0)
+    learner.begin_episode()
+    action = learner.act(obs["platform_1"])
+    history = torch.from_numpy(learner._history[None])
+    with torch.no_grad():
+        decision = learner.decision(history)
+    assert float(decision["q_refined"][0]) >= float(decision["q_actor"][0])
+    np.testing.assert_allclose(action, decision["action"][0].numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="refiner"):
+        agents.make("pi_ddpg", env=env, platform="platform_1", refiner="newton")

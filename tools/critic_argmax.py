@@ -7,10 +7,11 @@ it restores a run's newest checkpoint and plays, in the learner's seat against t
 platforms, on the run's evaluation days (``evaluation_seed``, paired):
 
 - ``trained``: the checkpoint as ``marketsim evaluate`` plays it (actor, refiner);
-- ``argmax``: the same critic, the action chosen by search: starting from the actor's action,
-  ``--sweeps`` rounds in which every cell tries each ratio of a grid of ``--grid`` points with
-  the other cells held, all cells then moving to their best ratio together; a round is kept
-  only if the critic's Q of the whole action rose;
+- ``argmax``: the same critic, the action chosen by search (``agents.refiner.grid_search``,
+  what pi-DDPG's ``refiner: grid`` does): starting from the actor's action, ``--sweeps``
+  rounds in which every cell tries each ratio of a grid of ``--grid`` points with the other
+  cells held, all cells then moving to their best ratio together; a round is kept only if the
+  critic's Q of the whole action rose;
 - ``always_accept``, the baseline.
 
 If ``argmax`` beats ``trained``, the critic knew better than the actor; if not, the critic
@@ -36,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
+from agents.refiner import critic_argmax  # noqa: E402
 from marketsim.lab.checkpoints import list_checkpoints, newest_checkpoint  # noqa: E402
 from marketsim.lab.engine import Lineup  # noqa: E402
 from marketsim.lab.evaluation import evaluate  # noqa: E402
@@ -46,31 +48,15 @@ from marketsim.lab.seeding import evaluation_seed  # noqa: E402
 from marketsim.lab.stats import paired_difference  # noqa: E402
 
 
-def argmax_decision(grid: np.ndarray, sweeps: int):
-    """A ``decision`` for a DDPG learner: the critic's Q maximised over ``grid`` per cell
-    (module docstring), starting from the actor's action."""
-    ratios = torch.as_tensor(grid, dtype=torch.float32)
+def argmax_decision(points: int, sweeps: int):
+    """A ``decision`` for a DDPG learner: ``agents.refiner.critic_argmax`` from the actor's
+    action (the search pi-DDPG's ``refiner: grid`` makes)."""
 
     def decision(self: Any, history: torch.Tensor) -> dict[str, torch.Tensor]:
         encoding = self.critic.encode(history)
-        action = self._actor_action(history, encoding)[0]  # (n,), in [0, 1]
-        n, G = action.numel(), len(ratios)
-        if self.critic.cells is not None:  # grid encodings: (channels, cells, ..., B)
-            many = encoding.expand(*encoding.shape[:-1], n * G)
-        else:  # flat: (B, features)
-            many = encoding.expand(n * G, *encoding.shape[1:])
-        q_now = self.critic.head(encoding, action[None])[0]
-        for _ in range(sweeps):
-            tries = action.repeat(n * G, 1)  # row c * G + g: cell c at ratio g
-            cells = torch.arange(n).repeat_interleave(G)
-            tries[torch.arange(n * G), cells] = ratios.repeat(n)
-            q = self.critic.head(many, tries).reshape(n, G)
-            moved = ratios[q.argmax(dim=1)]
-            q_moved = self.critic.head(encoding, moved[None])[0]
-            if q_moved <= q_now:
-                break
-            action, q_now = moved, q_moved
-        return {"action": action[None], "q_actor": q_now[None]}
+        action = self._actor_action(history, encoding)
+        result = critic_argmax(self.critic, encoding, action, points, sweeps)
+        return {"action": result.action, "q_actor": result.q_after}
 
     return decision
 
@@ -106,8 +92,7 @@ def compare(
     searcher = load_checked(checkpoint.path / seat, scenario.platforms[seat].agent, env, seat)
     if not hasattr(searcher, "critic"):
         raise SystemExit(f"{run_dir}: {seat} is a {searcher.kind}, not a learner with a critic")
-    points = np.linspace(0.0, 1.0, grid)
-    searcher.decision = types.MethodType(argmax_decision(points, sweeps), searcher)
+    searcher.decision = types.MethodType(argmax_decision(grid, sweeps), searcher)
     always = agents.make("always_accept", env=env, platform=seat)
     background = Lineup(env, lineup, scenario.focal)
     seeds = [evaluation_seed(scenario.seed, d) for d in range(days)]
