@@ -196,3 +196,27 @@ def test_ray_runs_calls_and_stops_commands_at_their_checkpoint(tmp_path: Path) -
     while not mark.exists() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert mark.read_text() == "stopped"
+
+
+def test_a_command_started_with_sigint_ignored_still_stops_on_sigint(tmp_path: Path) -> None:
+    """A process a shell starts in the background (nohup, &) has SIGINT ignored, and a child
+    inherits that: the stop a run over seeds sends while its command starts up was lost, and
+    the stop waited for ever. The command must start with SIGINT at its default."""
+    import signal
+
+    from marketsim.lab.backends import _start
+
+    slow = (sys.executable, "-c", "import time; time.sleep(60)")
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        process = _start(Command("slow", slow, tmp_path / "slow.log"))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    time.sleep(0.5)
+    process.send_signal(signal.SIGINT)
+    try:
+        code = process.wait(timeout=20)
+    except Exception:
+        process.kill()
+        raise
+    assert code != 0  # KeyboardInterrupt, not the 60 s sleep

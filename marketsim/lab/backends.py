@@ -48,6 +48,7 @@ import multiprocessing
 import os
 import signal
 import subprocess
+import threading
 import time
 import traceback
 from collections.abc import Callable, Hashable, Sequence
@@ -309,6 +310,14 @@ def _start(command: Command, cwd: Path | None = None) -> subprocess.Popen:
         # inherit the mask and never see the stop).
         unblock = hasattr(signal, "pthread_sigmask")  # not on Windows
         mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}) if unblock else None
+        # Nor ignored: a process started in the background by a shell (nohup, &, cron) has
+        # SIGINT ignored, a child would inherit that through exec, and a stop sent while it
+        # starts up (before a run installs its handler) would be lost and the stop wait forever.
+        ignored = threading.current_thread() is threading.main_thread() and (
+            signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        )
+        if ignored:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             return subprocess.Popen(
                 list(command.argv),
@@ -321,6 +330,8 @@ def _start(command: Command, cwd: Path | None = None) -> subprocess.Popen:
         finally:
             if unblock:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            if ignored:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _stop(processes: Sequence[subprocess.Popen]) -> None:
