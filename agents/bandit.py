@@ -157,7 +157,9 @@ class CellFeatures:
 
 @register("cell_bandit")
 class CellBandit(Agent):
-    """A per-cell contextual bandit on the cells' own fares (module docstring).
+    """A per-cell contextual bandit: a ridge regression per ratio on each cell's own fares.
+
+    What it reads, how it explores and learns: the module docstring.
 
     Parameters: ``CellBanditParams`` (``arms``, ``warmup_days``, ``epsilon``, ``ridge``,
     ``arm_ridge``).
