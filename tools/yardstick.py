@@ -12,7 +12,8 @@ columns would not pair and the tool stops.
     .venv/bin/python tools/yardstick.py --budgets 20,100 \\
         cell_bandit=docs/yardstick/cell_bandit-0-4 pi_ddpg=docs/yardstick/pi_ddpg-0-4
 
-A folder without a budget's table leaves its column out of that budget's table (and says so).
+A column may join several folders (``NAME=DIR1,DIR2``: seeds run apart). A column without a
+budget's table in each of its folders is left out of that budget's table (which says so).
 """
 
 from __future__ import annotations
@@ -32,12 +33,16 @@ from marketsim.lab.stats import t_quantile  # noqa: E402
 from marketsim.schema import parse_seeds  # noqa: E402
 
 
-def read_budget(folder: Path, budget: int) -> dict[int, dict[str, Any]] | None:
-    """The rows by seed of ``folder``'s table after ``budget`` days, or None."""
-    path = folder / f"table-ep-{budget:06d}.json"
-    if not path.is_file():
-        return None
-    return {int(row["seed"]): row for row in json.loads(path.read_text())["rows"]}
+def read_budget(folders: Sequence[Path], budget: int) -> dict[int, dict[str, Any]] | None:
+    """The rows by seed of the folders' tables after ``budget`` days (one learner's seeds,
+    run in several folders), or None if one of them has no such table."""
+    rows: dict[int, dict[str, Any]] = {}
+    for folder in folders:
+        path = folder / f"table-ep-{budget:06d}.json"
+        if not path.is_file():
+            return None
+        rows.update({int(row["seed"]): row for row in json.loads(path.read_text())["rows"]})
+    return rows
 
 
 def cell(low: float, mid: float, high: float) -> str:
@@ -101,16 +106,18 @@ def budget_table(columns: dict[str, dict[int, dict[str, Any]]], against: str) ->
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("columns", nargs="+", help="NAME=DIR, a seed_table --budgets folder")
+    parser.add_argument(
+        "columns", nargs="+", help="NAME=DIR[,DIR...]: seed_table --budgets folders of one learner"
+    )
     parser.add_argument("--budgets", default="20,100", help="training days, e.g. 20,100")
     parser.add_argument("--against", default=None, help="the column gaps are measured to")
     args = parser.parse_args(argv)
-    folders: dict[str, Path] = {}
+    folders: dict[str, list[Path]] = {}
     for spec in args.columns:
         name, eq, folder = spec.partition("=")
         if not eq or not name or not folder:
             parser.error(f"columns are NAME=DIR, got {spec!r}")
-        folders[name] = Path(folder)
+        folders[name] = [Path(f) for f in folder.split(",")]
     against = args.against or next(iter(folders))
     if against not in folders:
         parser.error(f"--against {against!r} is not a column")
