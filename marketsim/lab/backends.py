@@ -48,7 +48,6 @@ import multiprocessing
 import os
 import signal
 import subprocess
-import threading
 import time
 import traceback
 from collections.abc import Callable, Hashable, Sequence
@@ -305,33 +304,23 @@ def _start(command: Command, cwd: Path | None = None) -> subprocess.Popen:
         log.write(f"$ {' '.join(command.argv)}\n")
         log.flush()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        # A session of its own: a Ctrl-C at the terminal reaches the parent, which forwards
-        # it once. SIGINT unblocked for the child (a Ray worker blocks it, and a child would
-        # inherit the mask and never see the stop).
+        # Own session: a Ctrl-C reaches the parent, which forwards it once. SIGINT neither
+        # blocked (Ray) nor ignored (nohup, &) for the child: both pass exec and lose stops.
         unblock = hasattr(signal, "pthread_sigmask")  # not on Windows
         mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}) if unblock else None
-        # Nor ignored: a process started in the background by a shell (nohup, &, cron) has
-        # SIGINT ignored, a child would inherit that through exec, and a stop sent while it
-        # starts up (before a run installs its handler) would be lost and the stop wait forever.
-        ignored = threading.current_thread() is threading.main_thread() and (
-            signal.getsignal(signal.SIGINT) == signal.SIG_IGN
-        )
-        if ignored:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
-            return subprocess.Popen(
-                list(command.argv),
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                env=env,
-                cwd=command.cwd or cwd,
-                start_new_session=True,
-            )
+            with sigint_deliverable():
+                return subprocess.Popen(
+                    list(command.argv),
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    cwd=command.cwd or cwd,
+                    start_new_session=True,
+                )
         finally:
             if unblock:
                 signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-            if ignored:
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _stop(processes: Sequence[subprocess.Popen]) -> None:
