@@ -199,11 +199,19 @@ def test_missing_platforms_without_default() -> None:
 
 
 def test_learner_params_checked_against_the_real_spaces() -> None:
-    learner = next((k for k in agents.kinds() if agents.agent_class(k).learns), None)
+    checked = ("batch_size", "buffer_size", "gamma")
+    learner = next(
+        (
+            k
+            for k in agents.kinds()
+            if agents.agent_class(k).learns and set(checked) & set(agents.param_names(k))
+        ),
+        None,
+    )
     if learner is None:
-        pytest.skip("no learner kind registered")
+        pytest.skip("no learner kind with a batch size, buffer or gamma registered")
     names = agents.param_names(learner)
-    bad = next(n for n in ("batch_size", "buffer_size", "gamma") if n in names)
+    bad = next(n for n in checked if n in names)
     data = changed("platforms.platform_1", {"agent": learner, "learn": True, "params": {bad: True}})
     assert error_of(data).startswith(f"platforms.platform_1.params.{bad}: must be")
     ok = Scenario.from_dict(changed("platforms.platform_1", {"agent": learner, "learn": True}))
