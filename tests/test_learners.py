@@ -82,7 +82,8 @@ def test_kinds_are_registered_with_their_parameters():
     assert {"ddpg", "pi_ddpg"} <= set(agents.kinds())
     assert agents.agent_class("pi_ddpg") is PiDDPG and issubclass(PiDDPG, DDPG)
     names = agents.param_names("pi_ddpg")
-    refiner = {"refine_steps_max", "refine_lr", "refine_bound"}
+    refiner = {"refiner", "refine_steps_max", "refine_lr", "refine_bound"}
+    refiner |= {"refine_grid", "refine_sweeps"}  # refiner: grid
     assert set(agents.param_names("ddpg")) | refiner == set(names)
 
 
